@@ -1,0 +1,180 @@
+"""OBU configuration: TOML defaults plus dotted command-line overrides, validated (pure).
+
+Only ``load_obu_config`` touches the file system; everything else works on dicts.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+DEFAULT_OBU_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "obu.toml"
+
+
+class ConfigError(ValueError):
+    """A configuration file or override is broken; the message says where and why."""
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``section.key=value``; the value is read as a TOML value, else kept as a string."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} is not of the form section.key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError(f"override {text!r} has an empty key")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+def apply_overrides(tree: dict[str, Any], overrides: list[str] | None) -> dict[str, Any]:
+    """Return a deep copy of ``tree`` with each ``a.b.c=value`` override set."""
+    out = copy.deepcopy(tree)
+    for text in overrides or []:
+        key, value = parse_override(text)
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"override {text!r}: {part!r} is a value, not a section")
+            node = child
+        node[parts[-1]] = value
+    return out
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file, turning every failure into one ConfigError naming the file."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{p}: no such file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc}") from exc
+
+
+def _number(tree: dict[str, Any], section: str, key: str, *, lo: float, hi: float,
+            lo_open: bool = False) -> float:
+    sect = tree.get(section)
+    if not isinstance(sect, dict) or key not in sect:
+        raise ConfigError(f"[{section}] {key} is missing")
+    value = sect[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"[{section}] {key} = {value!r} is not a number")
+    v = float(value)
+    if not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
+        bound = "(" if lo_open else "["
+        raise ConfigError(f"[{section}] {key} = {value!r} is outside {bound}{lo}, {hi}]")
+    return v
+
+
+def _string(tree: dict[str, Any], section: str, key: str) -> str:
+    sect = tree.get(section)
+    if not isinstance(sect, dict) or key not in sect:
+        raise ConfigError(f"[{section}] {key} is missing")
+    value = sect[key]
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"[{section}] {key} = {value!r} is not a non-empty string")
+    return value
+
+
+_KNOWN = {
+    "detector": {"tau_s", "dv_up_kmh", "dv_down_kmh", "dummy_at_x_m"},
+    "ivc": {"cycle_s", "range_m", "max_age_s", "capacity", "loss_probability"},
+    "predictor": {"window_s"},
+    "can": {"interface", "dbc", "stale_timeout_s", "status_period_s", "speed_message",
+            "speed_signal", "speed_scale_to_kmh"},
+}
+
+
+@dataclass(frozen=True, slots=True)
+class ObuConfig:
+    # detector
+    tau_s: float = 10.0
+    dv_up_kmh: float = 15.0
+    dv_down_kmh: float = 10.0
+    # propagation experiment: emit one DUMMY message on crossing this road position (None: off)
+    dummy_at_x_m: float | None = None
+    # ivc
+    cycle_s: float = 2.0
+    range_m: float = 250.0
+    max_age_s: float = 600.0
+    capacity: int = 256
+    loss_probability: float = 0.0
+    # predictor
+    window_s: float = 120.0
+    # can
+    can_interface: str = "udp_multicast"
+    dbc_path: str = str(DEFAULT_OBU_CONFIG_PATH.parent / "vehicle.dbc")
+    stale_timeout_s: float = 1.0
+    status_period_s: float = 1.0
+    speed_message: str = "VehicleSpeed"
+    speed_signal: str = "VehicleSpeed"
+    speed_scale_to_kmh: float = 1.0
+
+    @staticmethod
+    def from_tree(tree: dict[str, Any], base_dir: str | Path | None = None) -> ObuConfig:
+        """Validate a parsed TOML tree; unknown sections or keys are errors (typos must not pass)."""
+        for section, value in tree.items():
+            if section not in _KNOWN:
+                raise ConfigError(f"unknown section [{section}]")
+            if not isinstance(value, dict):
+                raise ConfigError(f"[{section}] must be a table")
+            for key in value:
+                if key not in _KNOWN[section]:
+                    raise ConfigError(f"[{section}] unknown key {key!r}")
+        capacity = _number(tree, "ivc", "capacity", lo=1, hi=1_000_000)
+        if capacity != int(capacity):
+            raise ConfigError(f"[ivc] capacity = {capacity!r} is not a whole number")
+        interface = _string(tree, "can", "interface")
+        if interface not in ("virtual", "udp_multicast", "socketcan"):
+            raise ConfigError(f"[can] interface = {interface!r}: use virtual, udp_multicast or socketcan")
+        dbc = Path(_string(tree, "can", "dbc"))
+        if not dbc.is_absolute() and base_dir is not None:
+            dbc = Path(base_dir) / dbc
+        dummy = tree.get("detector", {}).get("dummy_at_x_m")
+        dummy_at_x_m = (None if dummy is None else
+                        _number(tree, "detector", "dummy_at_x_m", lo=-1e7, hi=1e7))
+        return ObuConfig(
+            dummy_at_x_m=dummy_at_x_m,
+            tau_s=_number(tree, "detector", "tau_s", lo=0.0, hi=3600.0, lo_open=True),
+            dv_up_kmh=_number(tree, "detector", "dv_up_kmh", lo=0.0, hi=300.0, lo_open=True),
+            dv_down_kmh=_number(tree, "detector", "dv_down_kmh", lo=0.0, hi=300.0, lo_open=True),
+            cycle_s=_number(tree, "ivc", "cycle_s", lo=0.0, hi=3600.0, lo_open=True),
+            range_m=_number(tree, "ivc", "range_m", lo=0.0, hi=100_000.0),
+            max_age_s=_number(tree, "ivc", "max_age_s", lo=0.0, hi=86_400.0, lo_open=True),
+            capacity=int(capacity),
+            loss_probability=_number(tree, "ivc", "loss_probability", lo=0.0, hi=1.0),
+            window_s=_number(tree, "predictor", "window_s", lo=0.0, hi=86_400.0),
+            can_interface=interface,
+            dbc_path=str(dbc),
+            stale_timeout_s=_number(tree, "can", "stale_timeout_s", lo=0.0, hi=3600.0, lo_open=True),
+            status_period_s=_number(tree, "can", "status_period_s", lo=0.0, hi=3600.0, lo_open=True),
+            speed_message=_string(tree, "can", "speed_message"),
+            speed_signal=_string(tree, "can", "speed_signal"),
+            speed_scale_to_kmh=_number(tree, "can", "speed_scale_to_kmh", lo=0.0, hi=1e6,
+                                       lo_open=True),
+        )
+
+
+def load_obu_config(path: str | Path | None = None, overrides: list[str] | None = None) -> ObuConfig:
+    """Load ``config/obu.toml`` (or ``path``), apply ``section.key=value`` overrides, validate."""
+    p = Path(path) if path is not None else DEFAULT_OBU_CONFIG_PATH
+    tree = apply_overrides(read_toml(p), overrides)
+    return ObuConfig.from_tree(tree, base_dir=p.resolve().parent)
+
+
+def default_obu_tree() -> dict[str, Any]:
+    """The parsed default config/obu.toml, for simbridge to merge scenario overrides into."""
+    return read_toml(DEFAULT_OBU_CONFIG_PATH)
