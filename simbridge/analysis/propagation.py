@@ -1,0 +1,271 @@
+"""Message propagation via the opposite carriageway (paper section 3): analytic law, tau, KS (pure).
+
+The analytic law (paper eq. 7) for the time ``tau`` until a message generated at a point is
+available ``r_u`` upstream of it, carried by transmitters on the opposite carriageway with
+Poisson density ``lambda_tr`` (per metre) and speed ``v_tr``::
+
+    P(tau < t) = Theta(t - (r_u - 2R)/v_tr) * (1 - exp(-lambda_tr (2R + v_tr t - r_u)))
+
+Empirical rule used here (``first_availability``), documented in one place:
+
+- a message is *held* by a vehicle from the time of that vehicle's store event for it (the
+  origin holds it from generation, a receiver from the event that put it into its store);
+- positions come from the recorded trajectories, linearly interpolated in time;
+- the message is *available* at the first time ``t >= t_held`` at which some holder is within
+  ``R`` of the target point ``x_gen - sign(origin carriageway) * r_u`` (``r_u`` upstream of the
+  generation point in the origin carriageway's sense);
+- ``tau = t_available - t_gen``.
+
+Censoring (``censor``): only messages generated at least ``warmup_s`` after the start and at
+least ``horizon_s`` before the end of the run (and whose target lies on the road) are kept; a kept
+message never seen within ``horizon_s`` has ``tau = inf`` and counts as "not yet available" in the
+empirical CDF, which is then compared with the analytic one on ``[0, horizon_s]`` only. Messages
+generated late are thus excluded rather than counted as fast or slow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from obu.model import direction_sign
+
+Q95 = 0.95
+
+
+def analytic_cdf(t_s: np.ndarray | float, *, r_u_m: float, range_m: float, v_tr_mps: float,
+                 lambda_tr_per_m: float) -> np.ndarray:
+    """P(tau < t) of paper eq. 7; 0 for t below the minimal time (r_u - 2R)/v_tr."""
+    if v_tr_mps <= 0 or lambda_tr_per_m <= 0:
+        raise ValueError(f"v_tr_mps={v_tr_mps} and lambda_tr_per_m={lambda_tr_per_m} must be > 0")
+    t = np.asarray(t_s, dtype=float)
+    arg = 2.0 * range_m + v_tr_mps * t - r_u_m
+    # Theta(t - t_min): below t_min the exponent's argument is negative too, so clip at 0.
+    return np.where((arg > 0.0) & (t >= 0.0), 1.0 - np.exp(-lambda_tr_per_m * np.maximum(arg, 0.0)), 0.0)
+
+
+def tau_min_s(*, r_u_m: float, range_m: float, v_tr_mps: float) -> float:
+    """The earliest possible availability, max(0, (r_u - 2R)/v_tr)."""
+    return max(0.0, (r_u_m - 2.0 * range_m) / v_tr_mps)
+
+
+def analytic_quantile(q: float, *, r_u_m: float, range_m: float, v_tr_mps: float,
+                      lambda_tr_per_m: float) -> float:
+    """t with P(tau <= t) = q; for q = 0.95 this is paper eq. 9 (when r_u >= 2R)."""
+    if not 0.0 < q < 1.0:
+        raise ValueError(f"quantile {q} outside (0, 1)")
+    t = (r_u_m - 2.0 * range_m - math.log(1.0 - q) / lambda_tr_per_m) / v_tr_mps
+    return max(t, tau_min_s(r_u_m=r_u_m, range_m=range_m, v_tr_mps=v_tr_mps), 0.0)
+
+
+def analytic_mean_s(*, r_u_m: float, range_m: float, v_tr_mps: float, lambda_tr_per_m: float) -> float:
+    """<tau> = (r_u - 2R)/v_tr + 1/(lambda_tr v_tr) (paper eq. 8, valid for r_u >= 2R)."""
+    return (r_u_m - 2.0 * range_m) / v_tr_mps + 1.0 / (lambda_tr_per_m * v_tr_mps)
+
+
+def tau95_s(*, r_u_m: float, range_m: float, rho_per_m: float, v_tr_mps: float, alpha: float) -> float:
+    """Paper eq. 9 with lambda_tr = alpha * rho (the sensitivity curves of Fig. 4 right)."""
+    return analytic_quantile(Q95, r_u_m=r_u_m, range_m=range_m, v_tr_mps=v_tr_mps,
+                             lambda_tr_per_m=alpha * rho_per_m)
+
+
+def ks_distance(samples_s: Sequence[float] | np.ndarray, cdf, *, horizon_s: float = math.inf) -> float:
+    """Kolmogorov-Smirnov distance sup_t |F_n(t) - F(t)| over t in [0, horizon_s].
+
+    ``samples_s`` may hold ``inf`` for messages not available within the horizon: they count in
+    n but never below the horizon. ``cdf`` is a vectorised continuous CDF.
+    """
+    x = np.sort(np.asarray(samples_s, dtype=float))
+    n = x.size
+    if n == 0:
+        raise ValueError("no samples for the KS distance")
+    if np.isnan(x).any():
+        raise ValueError("NaN in tau samples")
+    finite = x[np.isfinite(x) & (x <= horizon_s)]
+    m = finite.size
+    d = 0.0
+    if m:
+        f = np.asarray(cdf(finite), dtype=float)
+        i = np.arange(1, m + 1)
+        d = max(float(np.max(i / n - f)), float(np.max(f - (i - 1) / n)))
+    if math.isfinite(horizon_s):
+        d = max(d, abs(float(np.asarray(cdf(np.array([horizon_s])))[0]) - m / n))
+    else:
+        d = max(d, 1.0 - m / n)  # F -> 1 while F_n stays at m/n
+    return d
+
+
+def empirical_quantile(samples_s: Sequence[float] | np.ndarray, q: float) -> float:
+    """Smallest sample t with F_n(t) >= q (inf if more than 1-q of the samples are censored)."""
+    x = np.sort(np.asarray(samples_s, dtype=float))
+    if x.size == 0:
+        return math.nan
+    k = math.ceil(q * x.size) - 1
+    return float(x[max(k, 0)])
+
+
+# --- trajectories -> positions -------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Track:
+    """One vehicle's trajectory, time-sorted."""
+
+    t_s: np.ndarray
+    x_m: np.ndarray
+    carriageway: int
+
+
+def tracks_from_columns(t_s: np.ndarray, vid: np.ndarray, x_m: np.ndarray,
+                        carriageway: np.ndarray, only: Iterable[int] | None = None) -> dict[int, Track]:
+    """Split long-format trajectory columns into per-vehicle time-sorted tracks."""
+    t_s, vid, x_m, carriageway = (np.asarray(a) for a in (t_s, vid, x_m, carriageway))
+    if only is not None:
+        keep = np.isin(vid, np.fromiter(only, dtype=np.int64))
+        t_s, vid, x_m, carriageway = t_s[keep], vid[keep], x_m[keep], carriageway[keep]
+    order = np.lexsort((t_s, vid))
+    t_s, vid, x_m, carriageway = t_s[order], vid[order], x_m[order], carriageway[order]
+    out: dict[int, Track] = {}
+    if vid.size == 0:
+        return out
+    cuts = np.flatnonzero(np.diff(vid)) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, vid.size], strict=True):
+        out[int(vid[lo])] = Track(t_s[lo:hi].astype(float), x_m[lo:hi].astype(float), int(carriageway[lo]))
+    return out
+
+
+def position_at(track: Track, t_s: float) -> float:
+    """Linearly interpolated position; NaN outside the recorded time span."""
+    if track.t_s.size == 0 or t_s < track.t_s[0] - 1e-9 or t_s > track.t_s[-1] + 1e-9:
+        return math.nan
+    return float(np.interp(t_s, track.t_s, track.x_m))
+
+
+def first_time_within(track: Track, t_from_s: float, x_target_m: float, radius_m: float,
+                      t_until_s: float = math.inf) -> float:
+    """First t in [t_from, t_until] with |x(t) - x_target| <= radius (linear interpolation); inf if none."""
+    t, x = track.t_s, track.x_m
+    if t.size == 0 or t_from_s > t[-1] + 1e-9:
+        return math.inf
+    x0 = position_at(track, max(t_from_s, float(t[0])))
+    t0 = max(t_from_s, float(t[0]))
+    if abs(x0 - x_target_m) <= radius_m:
+        return t0 if t0 <= t_until_s else math.inf
+    # segments after t0; the first entry into [target - r, target + r] is a crossing of one bound
+    i0 = int(np.searchsorted(t, t0, side="right"))
+    ts = np.r_[t0, t[i0:]]
+    xs = np.r_[x0, x[i0:]]
+    lo_b, hi_b = x_target_m - radius_m, x_target_m + radius_m
+    # a segment touches the zone if its x range overlaps [lo_b, hi_b]; xs[0] itself is outside
+    seg_lo = np.minimum(xs[:-1], xs[1:])
+    seg_hi = np.maximum(xs[:-1], xs[1:])
+    touching = np.flatnonzero((seg_lo <= hi_b) & (seg_hi >= lo_b))
+    if touching.size == 0:
+        return math.inf
+    j = int(touching[0])
+    xa, xb, ta, tb = xs[j], xs[j + 1], ts[j], ts[j + 1]
+    # xa is outside the zone (it is xs[0], or the end of a segment that did not touch it)
+    bound = hi_b if xa > hi_b else lo_b
+    frac = 0.0 if xb == xa else (bound - xa) / (xb - xa)
+    t_hit = float(ta + min(max(frac, 0.0), 1.0) * (tb - ta))
+    return t_hit if t_hit <= t_until_s else math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class Generation:
+    """A DUMMY message's generation: identity, origin carriageway, where and when."""
+
+    key: tuple[int, int]
+    carriageway: int
+    x_m: float
+    t_s: float
+
+
+def first_availability(gen: Generation, holds: Sequence[tuple[int, float]], tracks: dict[int, Track], *,
+                       r_u_m: float, range_m: float, horizon_s: float = math.inf) -> float:
+    """tau of one message by the rule in the module docstring; ``holds`` = (vid, t_store) pairs."""
+    x_target = gen.x_m - direction_sign(gen.carriageway) * r_u_m
+    t_until = gen.t_s + horizon_s
+    best = math.inf
+    for vid, t_store in holds:
+        track = tracks.get(vid)
+        if track is None or t_store >= best:
+            continue
+        t_hit = first_time_within(track, max(t_store, gen.t_s), x_target, range_m, min(t_until, best))
+        best = min(best, t_hit)
+    return best - gen.t_s if math.isfinite(best) else math.inf
+
+
+def censor(gens: Sequence[Generation], *, t_start_s: float, t_end_s: float, warmup_s: float,
+           horizon_s: float, road_length_m: float, r_u_m: float) -> tuple[list[Generation], dict[str, int]]:
+    """Keep the messages whose tau is observable over the whole horizon (see module docstring)."""
+    kept: list[Generation] = []
+    dropped = {"warmup": 0, "late": 0, "target_off_road": 0}
+    for g in gens:
+        x_target = g.x_m - direction_sign(g.carriageway) * r_u_m
+        if g.t_s < t_start_s + warmup_s:
+            dropped["warmup"] += 1
+        elif g.t_s + horizon_s > t_end_s:
+            dropped["late"] += 1
+        elif not 0.0 <= x_target <= road_length_m:
+            dropped["target_off_road"] += 1
+        else:
+            kept.append(g)
+    return kept, dropped
+
+
+# --- transmitter traffic measured in the run -------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class TransmitterTraffic:
+    v_tr_mps: float  # space-mean speed on the transmitting carriageway in the window
+    rho_tr_per_m: float  # vehicles per metre, all lanes
+    equipped_density_per_m: float  # measured equipped vehicles per metre, for reference
+    n_snapshots: int
+
+
+def measure_traffic(t_s: np.ndarray, carriageway: np.ndarray, x_m: np.ndarray, v_mps: np.ndarray,
+                    equipped: np.ndarray, *, on_carriageway: int, x_lo_m: float, x_hi_m: float,
+                    t_lo_s: float, t_hi_s: float) -> TransmitterTraffic:
+    """Density and space-mean speed of one carriageway in a space-time window, from trajectories."""
+    t_s = np.asarray(t_s, dtype=float)
+    sel = ((np.asarray(carriageway) == on_carriageway) & (x_m >= x_lo_m) & (x_m <= x_hi_m)
+           & (t_s >= t_lo_s) & (t_s <= t_hi_s))
+    times = np.unique(t_s[(t_s >= t_lo_s) & (t_s <= t_hi_s)])
+    n_snap = int(times.size)
+    if n_snap == 0 or not sel.any() or x_hi_m <= x_lo_m:
+        raise ValueError(f"no vehicles on carriageway {on_carriageway} in x [{x_lo_m}, {x_hi_m}] "
+                         f"t [{t_lo_s}, {t_hi_s}] to measure v_tr and rho_tr")
+    length = x_hi_m - x_lo_m
+    return TransmitterTraffic(
+        v_tr_mps=float(np.mean(np.asarray(v_mps)[sel])),
+        rho_tr_per_m=float(sel.sum() / (n_snap * length)),
+        equipped_density_per_m=float((sel & np.asarray(equipped, dtype=bool)).sum() / (n_snap * length)),
+        n_snapshots=n_snap,
+    )
+
+
+def mixture_cdf(components: Sequence[tuple[float, dict]]):
+    """CDF of a mixture: (weight, analytic_cdf kwargs) per origin carriageway, weights summing to 1."""
+    def cdf(t):
+        return sum(w * analytic_cdf(t, **kw) for w, kw in components)
+    return cdf
+
+
+def mixture_quantile(components: Sequence[tuple[float, dict]], q: float, t_max_s: float = 1e5) -> float:
+    """Invert a mixture CDF by bisection (components may differ slightly in v_tr, lambda_tr)."""
+    cdf = mixture_cdf(components)
+    lo, hi = 0.0, t_max_s
+    if float(cdf(np.array([hi]))[0]) < q:
+        return math.inf
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if float(cdf(np.array([mid]))[0]) < q:
+            lo = mid
+        else:
+            hi = mid
+    return hi
