@@ -1,0 +1,122 @@
+"""python-can shell: open a bus from config, send and drain frames, record and read candump logs.
+
+Network safety: ``udp_multicast`` is IPv4 only, with ``hop_limit=0`` so that no datagram leaves the
+host, and one port per vehicle (two groups on one port hear each other).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import can
+
+log = logging.getLogger(__name__)
+
+INTERFACES = ("virtual", "udp_multicast", "socketcan")
+# administratively scoped IPv4 multicast block for per-vehicle groups
+BASE_GROUP = ipaddress.IPv4Address("239.77.0.0")
+
+
+class BusOpenError(RuntimeError):
+    """A bus could not be opened; the message names interface, channel and port."""
+
+
+def udp_endpoint(slot: int, base_port: int) -> tuple[str, int]:
+    """Group address and port of vehicle slot ``slot``: one port (and one group) per vehicle."""
+    if not 0 <= slot < 65536:
+        raise ValueError(f"slot {slot} outside 0..65535")
+    port = base_port + slot
+    if not 1024 <= port <= 65535:
+        raise ValueError(f"port {port} (base {base_port} + slot {slot}) outside 1024..65535")
+    return str(BASE_GROUP + slot), port
+
+
+def check_multicast_group(channel: str) -> str:
+    try:
+        addr = ipaddress.ip_address(channel)
+    except ValueError as exc:
+        raise BusOpenError(f"udp_multicast channel {channel!r} is not an IP address") from exc
+    if addr.version != 4 or not addr.is_multicast:
+        raise BusOpenError(f"udp_multicast channel {channel!r} must be an IPv4 multicast group (224.0.0.0/4)")
+    return str(addr)
+
+
+def open_bus(interface: str, channel: str, *, port: int | None = None) -> can.BusABC:
+    """Open a python-can bus: ``virtual`` (one process), ``udp_multicast`` (IPv4, hop_limit=0)
+    or ``socketcan`` (a real interface such as can0)."""
+    if interface not in INTERFACES:
+        raise BusOpenError(f"CAN interface {interface!r}: use one of {', '.join(INTERFACES)}")
+    try:
+        if interface == "virtual":
+            return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        if interface == "udp_multicast":
+            group = check_multicast_group(channel)
+            if port is None or not 1024 <= int(port) <= 65535:
+                raise BusOpenError(f"udp_multicast needs a port in 1024..65535, got {port!r}")
+            # hop_limit=0: the datagrams never leave this host; fd=False: classic CAN only
+            return can.Bus(interface="udp_multicast", channel=group, port=int(port), hop_limit=0, fd=False)
+        return can.Bus(interface="socketcan", channel=channel)
+    except BusOpenError:
+        raise
+    except (can.CanError, OSError, ImportError, ValueError) as exc:
+        raise BusOpenError(f"cannot open {interface} bus {channel!r} port {port}: {exc}") from exc
+
+
+def make_message(arbitration_id: int, data: bytes, timestamp_s: float = 0.0,
+                 channel: str | None = None) -> can.Message:
+    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
+                       timestamp=timestamp_s, channel=channel, is_rx=False)
+
+
+def send_frames(bus: can.BusABC, frames: Iterable[tuple[int, bytes]], *, timestamp_s: float = 0.0,
+                recorder: can.Listener | None = None, channel: str | None = None) -> int:
+    """Send frames in order; each is also handed to ``recorder`` (a can.Logger) if given."""
+    n = 0
+    for arbitration_id, data in frames:
+        msg = make_message(arbitration_id, data, timestamp_s, channel)
+        bus.send(msg)
+        if recorder is not None:
+            recorder.on_message_received(msg)
+        n += 1
+    return n
+
+
+def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
+    """Every frame already waiting on the bus, without blocking."""
+    out: list[can.Message] = []
+    while len(out) < max_frames:
+        try:
+            msg = bus.recv(timeout=0.0)
+        except can.CanOperationError as exc:  # e.g. a datagram that does not unpack to a frame
+            log.warning("dropped an unreadable frame: %s", exc)
+            continue
+        if msg is None:
+            break
+        out.append(msg)
+    return out
+
+
+def open_recorder(path: str | Path) -> can.Listener:
+    """A candump ``.log`` writer (python-can's Logger picks CanutilsLogWriter by suffix)."""
+    p = Path(path)
+    if p.suffix != ".log":
+        raise ValueError(f"{p}: recordings are candump .log files")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return can.Logger(str(p))
+
+
+def read_log(path: str | Path) -> Iterator[can.Message]:
+    """Frames of a recorded log, in file order; unreadable lines end the log with a warning."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such CAN log")
+    reader = can.LogReader(str(p))
+    try:
+        yield from reader
+    except (ValueError, IndexError) as exc:
+        log.warning("%s: stopped at an unreadable line: %s", p, exc)
+    finally:
+        reader.stop()
