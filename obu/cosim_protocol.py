@@ -1,0 +1,395 @@
+"""The zenoh key space and the co-simulation protocol (pure; both ``obu`` and ``simbridge`` import it).
+
+Key space
+---------
+``ivc/<road>/<carriageway>/<cell>/<station>``
+    One IVC broadcast packet (payload: ``obu/packet.py`` bytes) of ``station``, published once per
+    communication cycle on the cell of the sender's own GNSS position,
+    ``cell = floor(x_m / cell_m)`` with ``cell_m`` = the broadcast range. A receiver subscribes to
+    ``ivc/<road>/*/<cell>/*`` for every cell that can hold a sender within range (plus a margin, see
+    ``CellPlanner``). The radio only delivers; the OBU core applies the range rule.
+``cosim/<run>/up/<host>``
+    Everything a host (an ``obu run`` process or an ``obu fleet`` process) tells simbridge:
+    ``Hello``, ``Ready``, ``StepAck``, ``CloseAck``, ``Bye``. One key per host, so zenoh's
+    per-publisher ordering keeps them in the order they were sent.
+``cosim/<run>/down/<host>``
+    Everything simbridge tells one host: ``Assign``, ``Release``, ``CycleClose``, ``Shutdown``.
+
+Lockstep, one step at simulated time t (integer ms on the GNSS time CAN frame)
+---------------------------------------------------------------------------------
+1. simbridge writes the step's CAN frames to every equipped vehicle's bus, GnssTime last.
+2. A host, on GnssTime of a station: ``core.on_sample(t)``; if ``core.cycle_due(t)``:
+   ``core.on_cycle(t)`` and publish the packet on its ``ivc`` key. It updates its ``ivc``
+   subscriptions for its new position *before* it acks (so the router knows them before any later
+   packet is published), then sends ``StepAck(t, [(station, key or "")...])``.
+3. simbridge waits for the acks of every active station. If t is a cycle step, it sends every
+   host a ``CycleClose(t, [(station, key)...])`` listing who published and on which key.
+4. A host waits until it holds the packet of every listed publisher whose key it subscribes to
+   (zenoh orders per publisher, not globally, so simbridge having A's ack says nothing about B
+   having A's packet), then feeds the cycle's packets to the core in ascending sender id
+   (``core.on_packet``) and sends ``CloseAck(t, missing)``.
+5. Only when all close acks are in does simbridge start the next step.
+Every wait has a timeout; a timeout is a logged, counted fault (``missing`` lists what did not
+arrive), never a hang.
+
+Process lifetime
+----------------
+A host starts, connects to the router (a zenoh session in router mode inside simbridge) and sends
+``Hello``. simbridge keeps a few warm hosts; when an equipped vehicle enters it sends ``Assign``
+(station, CAN channel, event-log path, OBU config tree, seed) and waits for ``Ready``; when the
+vehicle leaves it sends ``Release`` (the host closes the log and is free again, or exits).
+
+All messages are msgpack arrays ``[PROTOCOL_VERSION, kind, *fields]``; ``decode`` validates the
+shape and types and raises ``ProtocolError`` on anything else.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import msgpack
+
+PROTOCOL_VERSION = 1
+IVC_PREFIX = "ivc"
+COSIM_PREFIX = "cosim"
+
+
+class ProtocolError(ValueError):
+    """A control message or key that does not follow this protocol."""
+
+
+# ---------------------------------------------------------------------------------------------
+# key space
+
+
+def _check_chunk(name: str, value: str) -> str:
+    if not value or any(c in value for c in "/*$?#") or value.strip() != value:
+        raise ProtocolError(f"{name} {value!r} is not a plain key chunk")
+    return value
+
+
+def ivc_cell(x_m: float, cell_m: float) -> int:
+    """The cell index of a road position; cells are ``cell_m`` wide and start at x = 0."""
+    if not math.isfinite(x_m):
+        raise ProtocolError(f"position {x_m!r} is not finite")
+    return math.floor(x_m / cell_m)
+
+
+def ivc_key(road: str, carriageway: int, cell: int, station: int) -> str:
+    """Where ``station`` publishes its packet when it is on ``carriageway`` in ``cell``."""
+    return f"{IVC_PREFIX}/{_check_chunk('road', road)}/{int(carriageway)}/{int(cell)}/{int(station)}"
+
+
+def ivc_cell_selector(road: str, cell: int) -> str:
+    """Key expression of all packets sent from one cell (both carriageways, every sender)."""
+    return f"{IVC_PREFIX}/{_check_chunk('road', road)}/*/{int(cell)}/*"
+
+
+def ivc_road_selector(road: str) -> str:
+    """Key expression of every packet on a road (the fleet host's one subscription)."""
+    return f"{IVC_PREFIX}/{_check_chunk('road', road)}/**"
+
+
+@dataclass(frozen=True, slots=True)
+class IvcKey:
+    road: str
+    carriageway: int
+    cell: int
+    station: int
+
+
+def parse_ivc_key(key: str) -> IvcKey:
+    """Split an ``ivc`` key; anything that is not ``ivc/<road>/<cw>/<cell>/<station>`` is an error."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[0] != IVC_PREFIX:
+        raise ProtocolError(f"not an ivc key: {key!r}")
+    try:
+        cw, cell, station = int(parts[2]), int(parts[3]), int(parts[4])
+    except ValueError as exc:
+        raise ProtocolError(f"ivc key {key!r} has a non-integer field") from exc
+    if cw not in (0, 1) or station < 0:
+        raise ProtocolError(f"ivc key {key!r}: carriageway must be 0/1 and station >= 0")
+    return IvcKey(parts[1], cw, cell, station)
+
+
+def up_key(run: str, host: str) -> str:
+    return f"{COSIM_PREFIX}/{_check_chunk('run', run)}/up/{_check_chunk('host', host)}"
+
+
+def up_selector(run: str) -> str:
+    return f"{COSIM_PREFIX}/{_check_chunk('run', run)}/up/*"
+
+
+def down_key(run: str, host: str) -> str:
+    return f"{COSIM_PREFIX}/{_check_chunk('run', run)}/down/{_check_chunk('host', host)}"
+
+
+def cells_covering(x_lo_m: float, x_hi_m: float, cell_m: float) -> range:
+    """Cells that intersect [x_lo_m, x_hi_m]."""
+    return range(ivc_cell(x_lo_m, cell_m), ivc_cell(x_hi_m, cell_m) + 1)
+
+
+@dataclass(slots=True)
+class CellPlanner:
+    """Which ``ivc`` cells a receiver must subscribe to, with hysteresis (pure).
+
+    A sender within ``range_m`` of the receiver is in a cell that intersects
+    [x - range, x + range]. Because a sender may publish a cycle before the receiver has processed
+    that step, the subscription made at the previous step must already cover the new position:
+    ``margin_m`` must exceed the distance a vehicle moves in one step. The planner re-plans only
+    when [x - range - margin, x + range + margin] leaves the subscribed cells, and then subscribes
+    to [x - range - 2 margin, x + range + 2 margin], so changes are rare.
+    """
+
+    range_m: float
+    margin_m: float
+    cell_m: float = 0.0  # 0: as wide as the range
+    cells: frozenset[int] = field(default_factory=frozenset)
+
+    def __post_init__(self) -> None:
+        if self.cell_m <= 0.0:
+            self.cell_m = max(self.range_m, 1.0)
+        if self.range_m < 0 or self.margin_m < 0:
+            raise ProtocolError("range and margin must be >= 0")
+
+    def update(self, x_m: float) -> tuple[frozenset[int], frozenset[int]]:
+        """Move to ``x_m``; return (cells to subscribe, cells to unsubscribe)."""
+        need = set(cells_covering(x_m - self.range_m - self.margin_m,
+                                  x_m + self.range_m + self.margin_m, self.cell_m))
+        if need <= self.cells:
+            return frozenset(), frozenset()
+        want = frozenset(cells_covering(x_m - self.range_m - 2 * self.margin_m,
+                                        x_m + self.range_m + 2 * self.margin_m, self.cell_m))
+        add, drop = want - self.cells, self.cells - want
+        self.cells = want
+        return add, drop
+
+
+# ---------------------------------------------------------------------------------------------
+# control messages
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+_CHECKS: dict[str, Any] = {
+    "int": _is_int,
+    "str": lambda v: isinstance(v, str),
+    "bool": lambda v: isinstance(v, bool),
+    "dict": lambda v: isinstance(v, dict),
+    "pairs": lambda v: isinstance(v, list) and all(
+        isinstance(p, list) and len(p) == 2 and _is_int(p[0]) and isinstance(p[1], str) for p in v),
+    "ints": lambda v: isinstance(v, list) and all(_is_int(i) for i in v),
+    "int_pairs": lambda v: isinstance(v, list) and all(
+        isinstance(p, list) and len(p) == 2 and _is_int(p[0]) and _is_int(p[1]) for p in v),
+}
+
+_KINDS: dict[str, type[Message]] = {}
+
+
+class Message:
+    """Base of the control messages: positional msgpack encoding, typed decoding."""
+
+    KIND: ClassVar[str] = ""
+    TYPES: ClassVar[tuple[str, ...]] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        _KINDS[cls.KIND] = cls
+
+    def encode(self) -> bytes:
+        values = []
+        for f in fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if isinstance(v, tuple):  # tuples of pairs go over the wire as lists
+                v = [list(p) if isinstance(p, tuple) else p for p in v]
+            values.append(v)
+        return msgpack.packb([PROTOCOL_VERSION, self.KIND, *values], use_bin_type=True)
+
+
+def decode(data: bytes) -> Message:
+    """Decode one control message; anything malformed raises ``ProtocolError``."""
+    try:
+        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False)
+    except Exception as exc:  # msgpack raises several unrelated types for garbage
+        raise ProtocolError(f"not msgpack: {exc}") from exc
+    if not isinstance(obj, list) or len(obj) < 2:
+        raise ProtocolError("not a protocol message (expected [version, kind, ...])")
+    version, kind, *values = obj
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(f"protocol version {version!r}, expected {PROTOCOL_VERSION}")
+    cls = _KINDS.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise ProtocolError(f"unknown message kind {kind!r}")
+    names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    if len(values) != len(names):
+        raise ProtocolError(f"{kind}: {len(values)} fields, expected {len(names)}")
+    for i, (name, typ, v) in enumerate(zip(names, cls.TYPES, values, strict=True)):
+        if not _CHECKS[typ](v):
+            raise ProtocolError(f"{kind}.{name} = {v!r} is not {typ}")
+        if typ in ("pairs", "int_pairs"):
+            values[i] = tuple(tuple(p) for p in v)
+        elif typ == "ints":
+            values[i] = tuple(v)
+    return cls(*values)
+
+
+@dataclass(frozen=True, slots=True)
+class Hello(Message):
+    """host -> bridge: I am up and connected (sent once after the session opens)."""
+
+    KIND: ClassVar[str] = "hello"
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "int")
+    host: str
+    pid: int
+    capacity: int  # how many stations this host can take (1 for ``obu run``)
+
+
+@dataclass(frozen=True, slots=True)
+class Assign(Message):
+    """bridge -> host: from now on you are ``station`` on this CAN channel."""
+
+    KIND: ClassVar[str] = "assign"
+    TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "dict", "int")
+    station: int
+    can_interface: str
+    can_channel: str
+    can_port: int
+    events_path: str
+    obu_tree: dict  # OBU config tree (as in config/obu.toml), validated by the host
+    seed: int
+
+
+@dataclass(frozen=True, slots=True)
+class Ready(Message):
+    """host -> bridge: the assigned station's bus, core and log are open (or why not)."""
+
+    KIND: ClassVar[str] = "ready"
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "bool", "str")
+    host: str
+    station: int
+    ok: bool
+    error: str
+
+
+@dataclass(frozen=True, slots=True)
+class Release(Message):
+    """bridge -> host: the vehicle left; close the station's bus and log."""
+
+    KIND: ClassVar[str] = "release"
+    TYPES: ClassVar[tuple[str, ...]] = ("int",)
+    station: int
+
+
+@dataclass(frozen=True, slots=True)
+class StepAck(Message):
+    """host -> bridge: these stations processed step ``t_ms``; ``key`` is the ivc key published on
+    ("" if the step was not a cycle for that station)."""
+
+    KIND: ClassVar[str] = "step_ack"
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "pairs")
+    host: str
+    t_ms: int
+    stations: tuple[tuple[int, str], ...]
+
+
+@dataclass(frozen=True, slots=True)
+class CycleClose(Message):
+    """bridge -> host: cycle ``t_ms`` is complete on the bridge side; these (station, key) published."""
+
+    KIND: ClassVar[str] = "close"
+    TYPES: ClassVar[tuple[str, ...]] = ("int", "pairs")
+    t_ms: int
+    publishers: tuple[tuple[int, str], ...]
+
+
+@dataclass(frozen=True, slots=True)
+class CloseAck(Message):
+    """host -> bridge: the cycle's packets were fed to the cores. ``missing`` lists
+    (receiver, sender) pairs that timed out; ``bad_keys`` counts packets on malformed keys."""
+
+    KIND: ClassVar[str] = "close_ack"
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "int_pairs", "int")
+    host: str
+    t_ms: int
+    missing: tuple[tuple[int, int], ...]
+    bad_keys: int
+
+
+@dataclass(frozen=True, slots=True)
+class Shutdown(Message):
+    """bridge -> host: the run is over; release everything and exit."""
+
+    KIND: ClassVar[str] = "shutdown"
+    TYPES: ClassVar[tuple[str, ...]] = ("str",)
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Bye(Message):
+    """host -> bridge: I am exiting (after Shutdown, or on a fatal error)."""
+
+    KIND: ClassVar[str] = "bye"
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "str")
+    host: str
+    reason: str
+
+
+# ---------------------------------------------------------------------------------------------
+# the receiving side of one cycle
+
+
+@dataclass(slots=True)
+class CycleCollector:
+    """Buffers the ivc packets a host receives and releases them at a cycle close (pure).
+
+    Packets of cycle k can only be published after every host acked the close of cycle k-1,
+    so everything buffered when the close of k is processed belongs to cycle k.
+    """
+
+    packets: list[tuple[int, int, str, bytes]] = field(default_factory=list)  # sender, n, key, payload
+    bad_keys: int = 0
+    _n: int = 0
+
+    def add(self, key: str, payload: bytes) -> bool:
+        """Buffer one received sample; a malformed key is counted and dropped."""
+        try:
+            k = parse_ivc_key(key)
+        except ProtocolError:
+            self.bad_keys += 1
+            return False
+        self._n += 1
+        self.packets.append((k.station, self._n, str(key), bytes(payload)))
+        return True
+
+    def senders(self) -> set[int]:
+        return {p[0] for p in self.packets}
+
+    def missing(self, expected: set[int]) -> set[int]:
+        return expected - self.senders()
+
+    def take(self) -> list[tuple[int, str, bytes]]:
+        """All buffered packets, in ascending sender id (arrival order among equal ids)."""
+        out = sorted(self.packets, key=lambda p: (p[0], p[1]))
+        self.packets = []
+        return [(s, k, b) for s, _, k, b in out]
+
+
+def expected_senders(close: CycleClose, road: str, cells: frozenset[int] | set[int] | None,
+                     self_station: int | None) -> set[int]:
+    """Publishers of a close whose packet a receiver subscribed to ``cells`` must wait for
+    (``cells`` None: every publisher on ``road``). A station does not hear itself."""
+    out = set()
+    for station, key in close.publishers:
+        if station == self_station:
+            continue
+        try:
+            k = parse_ivc_key(key)
+        except ProtocolError:
+            continue
+        if k.road == road and (cells is None or k.cell in cells):
+            out.add(station)
+    return out

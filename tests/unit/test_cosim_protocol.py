@@ -1,0 +1,130 @@
+"""The zenoh key space and the co-simulation control messages (pure)."""
+
+from __future__ import annotations
+
+import contextlib
+
+import msgpack
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from obu import cosim_protocol as cp
+
+
+def test_ivc_key_and_cell():
+    assert cp.ivc_cell(0.0, 250.0) == 0
+    assert cp.ivc_cell(249.99, 250.0) == 0
+    assert cp.ivc_cell(250.0, 250.0) == 1
+    assert cp.ivc_cell(-0.1, 250.0) == -1
+    assert cp.ivc_key("paper", 1, 3, 42) == "ivc/paper/1/3/42"
+    assert cp.ivc_cell_selector("paper", 3) == "ivc/paper/*/3/*"
+    assert cp.parse_ivc_key("ivc/paper/1/3/42") == cp.IvcKey("paper", 1, 3, 42)
+
+
+@pytest.mark.parametrize("key", ["ivc/paper/1/3", "ivc/paper/2/3/4", "ivc/paper/x/3/4", "foo/a/0/1/2",
+                                 "ivc/paper/0/1/-3", "", "ivc/paper/0/1/2/9"])
+def test_bad_ivc_keys_are_errors(key):
+    with pytest.raises(cp.ProtocolError):
+        cp.parse_ivc_key(key)
+
+
+@pytest.mark.parametrize("road", ["", "a/b", "a*", " a"])
+def test_bad_road_names_refused(road):
+    with pytest.raises(cp.ProtocolError):
+        cp.ivc_key(road, 0, 0, 1)
+
+
+def test_non_finite_position_refused():
+    with pytest.raises(cp.ProtocolError):
+        cp.ivc_cell(float("nan"), 250.0)
+
+
+def test_planner_hand_computed():
+    p = cp.CellPlanner(range_m=250.0, margin_m=100.0)
+    assert p.cell_m == 250.0
+    add, drop = p.update(1000.0)
+    # subscribed [1000-250-200, 1000+250+200] = [550, 1450] -> cells 2..5
+    assert add == {2, 3, 4, 5} and drop == set()
+    # need [1000+90-350, 1090+350] = [740, 1440] -> cells 2..5: covered, no change
+    assert p.update(1090.0) == (frozenset(), frozenset())
+    # need [1160-350, 1160+350] = [810, 1510] -> cell 6 missing; want [710, 1610] -> 2..6
+    add, drop = p.update(1160.0)
+    assert add == {6} and drop == set()
+    add, drop = p.update(1700.0)  # want [1250, 2150] -> 5..8
+    assert add == {7, 8} and drop == {2, 3, 4}
+    assert p.cells == {5, 6, 7, 8}
+
+
+@given(x0=st.floats(0, 10_000), steps=st.lists(st.floats(-15.0, 15.0), min_size=1, max_size=60),
+       range_m=st.floats(50.0, 500.0), sender_dx=st.floats(-1.0, 1.0))
+def test_planner_covers_every_sender_in_range_one_step_ahead(x0, steps, range_m, sender_dx):
+    """The subscription made at step k must cover a sender in range at step k+1 (moves <= margin)."""
+    p = cp.CellPlanner(range_m=range_m, margin_m=20.0)
+    x = x0
+    p.update(x)
+    for dx in steps:
+        before = p.cells  # what the router knows when step k+1 is published
+        x += dx
+        sender_x = x + sender_dx * range_m
+        assert cp.ivc_cell(sender_x, p.cell_m) in before
+        p.update(x)
+
+
+def _roundtrip(msg: cp.Message) -> cp.Message:
+    return cp.decode(msg.encode())
+
+
+def test_messages_roundtrip():
+    msgs = [
+        cp.Hello("h1", 123, 1),
+        cp.Assign(7, "udp_multicast", "239.0.0.1", 30001, "/tmp/x/obu-7.jsonl",
+                  {"ivc": {"range_m": 250.0}}, 9),
+        cp.Ready("h1", 7, True, ""),
+        cp.Release(7),
+        cp.StepAck("h1", 2000, ((7, "ivc/paper/0/3/7"), (9, ""))),
+        cp.CycleClose(2000, ((7, "ivc/paper/0/3/7"),)),
+        cp.CloseAck("h1", 2000, ((9, 7),), 2),
+        cp.Shutdown("done"),
+        cp.Bye("h1", "shutdown"),
+    ]
+    for m in msgs:
+        assert _roundtrip(m) == m
+
+
+@pytest.mark.parametrize("data", [
+    b"", b"\xc1", b"garbage", msgpack.packb([1]), msgpack.packb({"a": 1}),
+    msgpack.packb([2, "hello", "h", 1, 1]),            # wrong version
+    msgpack.packb([1, "nope", 1]),                      # unknown kind
+    msgpack.packb([1, "hello", "h", 1]),                # missing field
+    msgpack.packb([1, "hello", "h", True, 1]),          # bool is not int
+    msgpack.packb([1, "close", 2000, [[1]]]),           # bad pair
+    msgpack.packb([1, "close", 2000, [["a", "k"]]]),    # bad station
+])
+def test_bad_messages_are_protocol_errors(data):
+    with pytest.raises(cp.ProtocolError):
+        cp.decode(data)
+
+
+@given(st.binary(max_size=64))
+def test_decode_never_crashes_on_garbage(data):
+    with contextlib.suppress(cp.ProtocolError):
+        cp.decode(data)
+
+
+def test_collector_orders_by_sender_and_counts_bad_keys():
+    c = cp.CycleCollector()
+    assert c.add("ivc/r/0/1/9", b"a")
+    assert c.add("ivc/r/1/1/3", b"b")
+    assert not c.add("ivc/r/1/1", b"junk")
+    assert c.add("ivc/r/0/2/3", b"c")
+    assert c.missing({3, 9, 11}) == {11}
+    assert c.take() == [(3, "ivc/r/1/1/3", b"b"), (3, "ivc/r/0/2/3", b"c"), (9, "ivc/r/0/1/9", b"a")]
+    assert c.take() == [] and c.bad_keys == 1
+
+
+def test_expected_senders_respects_cells_and_self():
+    close = cp.CycleClose(2000, ((1, "ivc/r/0/3/1"), (2, "ivc/r/1/4/2"), (5, "ivc/r/0/9/5"),
+                                 (6, "ivc/other/0/3/6"), (7, "junk")))
+    assert cp.expected_senders(close, "r", {3, 4}, self_station=2) == {1}
+    assert cp.expected_senders(close, "r", None, self_station=None) == {1, 2, 5}

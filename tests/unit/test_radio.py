@@ -1,0 +1,111 @@
+"""The zenoh radio on loopback: endpoint policy, cell subscriptions, waiting, ordering."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import pytest
+
+from obu import cosim_protocol as cp
+from obu import radio
+
+
+@pytest.mark.parametrize("ep", ["tcp/0.0.0.0:7447", "udp/127.0.0.1:7447", "tcp/[::]:7447",
+                                "tcp/10.0.0.1:7447", "tcp/127.0.0.1:0", "tcp/127.0.0.1:99999", "",
+                                "tcp/127.0.0.1:7447#iface=eth0"])
+def test_only_loopback_tcp_endpoints(ep):
+    with pytest.raises(radio.RadioError):
+        radio.check_endpoint(ep)
+
+
+def test_config_has_scouting_off():
+    c = radio.zenoh_config("client", connect=["tcp/127.0.0.1:7447"])
+    assert json.loads(c.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(c.get_json("scouting/gossip/enabled")) is False
+    assert json.loads(c.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(c.get_json("listen/endpoints")) == []
+
+
+@pytest.fixture(scope="module")
+def router():
+    r = radio.Router(port=random.randint(20000, 40000))
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def sessions(router):
+    opened = [radio.open_client(router.endpoint) for _ in range(3)]
+    yield opened
+    for s in opened:
+        s.close()
+
+
+def test_packets_reach_receivers_whose_cells_hold_the_sender(sessions):
+    a = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0)
+    b = radio.ZenohRadio(sessions[1], "r", 2, range_m=250.0, margin_m=50.0)
+    c = radio.ZenohRadio(sessions[2], "r", 3, range_m=250.0, margin_m=50.0)
+    a.move(1000.0)  # cells of [650, 1350] -> 2..5
+    b.move(1200.0)  # cells 3..5
+    c.move(3000.0)  # cells 10..13
+    # subscriptions are declared before the publisher's put only by causality in lockstep; here we
+    # round-trip a packet first so the router surely knows them
+    key = a.publish(0, 1000.0, b"from-a")
+    assert key == "ivc/r/0/4/1"
+    assert b.wait_for({1}, timeout_s=5.0) == set()
+    assert c.wait_for({1}, timeout_s=0.3) == {1}  # far away: never delivered
+    b.publish(1, 1200.0, b"from-b")
+    assert a.wait_for({2}, timeout_s=5.0) == set()
+    assert b.take() == [(1, "ivc/r/0/4/1", b"from-a")]
+    assert a.take() == [(2, "ivc/r/1/4/2", b"from-b")]
+    assert a.received == 1 and a.published == 1
+    for x in (a, b, c):
+        x.close()
+
+
+def test_station_does_not_hear_itself_and_bad_keys_are_counted(sessions):
+    a = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0)
+    a.move(100.0)
+    a.publish(0, 100.0, b"self")
+    sessions[1].put("ivc/r/0/0/x", b"bad key")
+    sessions[1].put("ivc/r/0/0/7", b"\x00garbage payload")  # the core will reject the payload
+    assert a.wait_for({7}, timeout_s=5.0) == set()
+    assert a.take() == [(7, "ivc/r/0/0/7", b"\x00garbage payload")]
+    assert a.bad_keys == 1
+    a.close()
+
+
+def test_take_orders_by_sender_id(sessions):
+    rx = radio.ZenohRadio(sessions[0], "r", 50, range_m=250.0, margin_m=50.0)
+    rx.move(500.0)
+    tx1 = radio.ZenohRadio(sessions[1], "r", 9, range_m=250.0, margin_m=50.0)
+    tx2 = radio.ZenohRadio(sessions[2], "r", 4, range_m=250.0, margin_m=50.0)
+    tx1.publish(0, 400.0, b"nine")
+    tx2.publish(1, 600.0, b"four")
+    assert rx.wait_for({4, 9}, timeout_s=5.0) == set()
+    assert [s for s, _, _ in rx.take()] == [4, 9]
+    for x in (rx, tx1, tx2):
+        x.close()
+
+
+def test_moving_resubscribes(sessions):
+    rx = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0)
+    tx = radio.ZenohRadio(sessions[1], "r", 2, range_m=250.0, margin_m=50.0)
+    rx.move(0.0)
+    assert cp.ivc_cell(2000.0, 250.0) not in rx.cells
+    rx.move(2000.0)
+    assert 8 in rx.cells and 0 not in rx.cells
+    tx.publish(0, 2100.0, b"p")
+    assert rx.wait_for({2}, timeout_s=5.0) == set()
+    tx.publish(0, 10.0, b"old cell")  # cell 0 was dropped
+    assert rx.wait_for({99}, timeout_s=0.3) == {99}
+    assert [p for _, _, p in rx.take()] == [b"p"]
+    rx.close()
+    tx.close()
+
+
+def test_wait_for_can_be_aborted(sessions):
+    rx = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0)
+    assert rx.wait_for({5}, timeout_s=30.0, abort=lambda: True) == {5}
+    rx.close()
