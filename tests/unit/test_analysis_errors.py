@@ -91,3 +91,27 @@ def test_crossings_and_matching():
     m2 = mt.match([c], dets[1:], tol_s=30.0)
     assert len(m2.missed) == 1 and len(m2.hits) == 0
     assert mt.vehicle_hours(tracks) == pytest.approx(400.0 / 3600.0)
+
+
+def test_holdings_replay_from_event_logs():
+    from obu import events as ev
+    from simbridge.analysis.holdings import reconstruct
+
+    dummy = int(FrontType.DUMMY)
+    logs = {
+        1: [ev.Detection(1.0, 1, 0, dummy, 0, 5000.0, 30.0, None),
+            ev.Sent(2.0, 1, 59), ev.Sent(4.0, 1, 59),
+            ev.Received(4.0, 2, 4900.0, 1, 0)],  # already has it: nothing new
+        2: [ev.Sent(2.0, 0, 33), ev.Received(2.0, 1, 5000.0, 1, 1),
+            ev.Sent(4.0, 1, 59)],
+        3: [ev.Sent(2.0, 0, 33), ev.Sent(4.0, 0, 33), ev.Received(4.0, 2, 4900.0, 1, 1),
+            ev.Dropped(6.0, "expired", 1, 0)],
+        4: [ev.Sent(4.0, 0, 33), ev.Received(4.0, 3, 4000.0, 0, 0)],  # 3 sent at 4 before it received
+    }
+    h = reconstruct(logs, {1: 0, 2: 1, 3: 0, 4: 1}, max_age_s=600.0)
+    assert h.mismatches == 0 and h.receptions == 4
+    assert [(x.vid, x.t_s, x.sender) for x in h.holds] == [(1, 1.0, None), (2, 2.0, 1), (3, 4.0, 2)]
+    assert h.messages[(1, 0)].front == dummy
+    # a logged n_new that the replay cannot explain is counted, not hidden
+    logs[4][1] = ev.Received(4.0, 3, 4000.0, 0, 1)
+    assert reconstruct(logs, {1: 0, 2: 1, 3: 0, 4: 1}, max_age_s=600.0).mismatches == 1
