@@ -1,0 +1,363 @@
+"""Two-carriageway IDM + MOBIL freeway, vectorised with numpy (pure: time and the seed are inputs).
+
+One ``step()`` advances ``dt_s`` in phases from the complete old state, as MovSim's
+``RoadNetwork.timeStep`` does:
+
+1. lane changes: MOBIL on a snapshot of the old state (``mobil.mobil_targets``); the simultaneous
+   changes are then re-checked on the new configuration and a change is undone if its actual new
+   follower would have to brake harder than ``b_safe`` or a gap would be negative;
+2. accelerations: IDM for every vehicle behind its leader in the (new) lane;
+3. positions: ballistic update ``x += v dt + a dt^2 / 2``, ``v += a dt``; a vehicle that would
+   reach negative speed stops inside the step after ``-v^2 / (2 a)`` (no negative speed);
+4. free outflow: a vehicle whose front passes the downstream end leaves;
+5. inflow (MovSim-like insertion): each lane of each upstream end accumulates its demand
+   ``q dt``; when at least one vehicle waits, the next one (its desired speed and equipment drawn
+   from the one seeded Generator) enters with speed ``v = min(v0, v_last)`` if the gap to the last
+   vehicle of the lane is at least the IDM desired gap ``s0 + v T`` for that speed. So it enters
+   consistent with the traffic it joins. It is placed up to ``v dt`` into the road (as far as the gap
+   allows) to account for the time it waited within the step; the backlog is kept, never dropped.
+
+The temporary blockage is a standing zero-length obstacle on the blocked lanes, seen as leader
+by every vehicle upstream of it, except those that at its onset are already too close to stop at
+``b_safe`` (they pass it, like a vehicle that cannot stop at a light turning red).
+
+Usage (the API other modules rely on)::
+
+    engine = TrafficEngine(scenario.traffic, seed)      # or TrafficEngine.from_scenario(scenario)
+    res = engine.step()        # res.entered / res.left: vids (np.ndarray) entered / left this step
+    engine.t_s, engine.dt_s    # time after the last step [s], step [s]
+    snap = engine.snapshot()   # arrays sorted by vid: vid, carriageway, lane, x_m, v_mps, a_mps2, equipped
+
+Vehicle ids are unique ints in insertion order, starting at 0.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from simbridge.traffic.idm import idm_accel
+from simbridge.traffic.mobil import mobil_targets
+from simbridge.traffic.road import Snapshot, StepResult, TrafficConfig, road_x_m
+
+_EMPTY_I = np.zeros(0, dtype=np.int64)
+
+
+class TrafficEngine:
+    """The traffic world; see the module docstring for the update rule."""
+
+    def __init__(self, config: TrafficConfig, seed: int = 0) -> None:
+        self.config = config
+        self.dt_s = float(config.dt_s)
+        self.t_s = 0.0
+        self.steps = 0
+        self._rng = np.random.default_rng(seed)
+        road = config.road
+        self._lanes = int(road.lanes)
+        self._n_cw = int(road.carriageways)
+        self._length_m = float(road.length_m)
+        self._stride = self._length_m + 10_000.0  # key = group * stride + s keeps lanes apart
+        n_groups = self._n_cw * self._lanes
+        q = np.zeros(n_groups)
+        for cw in range(self._n_cw):
+            q[cw * self._lanes:(cw + 1) * self._lanes] = config.inflow_veh_h_lane[cw] / 3600.0
+        self._q_veh_s = q
+        self._queue = np.zeros(n_groups)  # vehicles waiting at each lane's entrance
+        self._pending: list[tuple[float, bool] | None] = [None] * n_groups  # drawn, not yet entered
+        self.entered_per_group = np.zeros(n_groups, dtype=np.int64)
+        self.demand_per_group = np.zeros(n_groups)
+        self.lane_change_count = 0
+        self.reverted_lane_changes = 0
+        self._next_vid = 0
+        # state arrays, in vid order (vehicles enter with increasing vid and are only deleted)
+        self._vid = _EMPTY_I.copy()
+        self._cw = np.zeros(0, dtype=np.int8)
+        self._lane = np.zeros(0, dtype=np.int8)
+        self._s = np.zeros(0)
+        self._v = np.zeros(0)
+        self._a = np.zeros(0)
+        self._v0 = np.zeros(0)
+        self._equipped = np.zeros(0, dtype=bool)
+        self._exempt = np.zeros(0, dtype=bool)  # passes the blockage (too close at its onset)
+        self._blockage_was_active = False
+
+    @classmethod
+    def from_scenario(cls, scenario: Any) -> TrafficEngine:
+        return cls(scenario.traffic, scenario.seed)
+
+    # ----------------------------------------------------------------- read access
+    @property
+    def n_vehicles(self) -> int:
+        return int(self._vid.size)
+
+    def snapshot(self) -> Snapshot:
+        """The state after the last step (cheap: a handful of small array operations)."""
+        return Snapshot(
+            t_s=self.t_s,
+            vid=self._vid,
+            carriageway=self._cw,
+            lane=self._lane,
+            x_m=road_x_m(self._cw, self._s, self._length_m),
+            v_mps=self._v,
+            a_mps2=self._a,
+            equipped=self._equipped,
+        )
+
+    def delivered_inflow(self) -> dict[str, list[float]]:
+        """Entered vehicles and demand per carriageway (sums over lanes) so far."""
+        lanes = self._lanes
+        ent = [float(self.entered_per_group[c * lanes:(c + 1) * lanes].sum()) for c in range(self._n_cw)]
+        dem = [float(self.demand_per_group[c * lanes:(c + 1) * lanes].sum()) for c in range(self._n_cw)]
+        return {"entered": ent, "demand": dem}
+
+    # ----------------------------------------------------------------- the step
+    def _obstacles(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        blk = self.config.blockage
+        if blk is None or not blk.active(t_s) or blk.carriageway >= self._n_cw:
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
+        lanes = np.array([ln for ln in blk.lanes if 0 <= ln < self._lanes], dtype=np.int64)
+        s_b = blk.x_m if blk.carriageway == 0 else self._length_m - blk.x_m
+        # an obstacle's "front" sits one vehicle length ahead so that its rear is at s_b
+        s_front = np.full(lanes.size, s_b + self.config.drivers.length_m)
+        return s_front, blk.carriageway * self._lanes + lanes
+
+    def _sorted_state(self, group_veh: np.ndarray, obs_s: np.ndarray, obs_g: np.ndarray
+                      ) -> dict[str, np.ndarray]:
+        """Vehicles plus obstacles, sorted by (group, s), with leader/follower indices."""
+        n = self._vid.size
+        group = np.concatenate((group_veh, obs_g)) if obs_g.size else group_veh
+        s = np.concatenate((self._s, obs_s)) if obs_g.size else self._s
+        key = group * self._stride + s
+        order = np.argsort(key, kind="stable")
+        key_s = key[order]
+        g_s = group[order]
+        m = order.size
+        is_veh = order < n
+        same_next = np.zeros(m, dtype=bool)
+        if m > 1:
+            same_next[:-1] = g_s[1:] == g_s[:-1]
+        lead = np.where(same_next, np.arange(1, m + 1), -1)
+        if obs_g.size:
+            # exempt vehicles look through the obstacle to the vehicle beyond it
+            ex = np.zeros(m, dtype=bool)
+            ex[is_veh] = self._exempt[order[is_veh]]
+            nxt = np.minimum(np.arange(1, m + 1), m - 1)
+            through = ex & same_next & ~is_veh[nxt]
+            if through.any():
+                nxt2 = np.minimum(np.arange(2, m + 2), m - 1)
+                ok2 = np.zeros(m, dtype=bool)
+                ok2[:-2] = g_s[2:] == g_s[:-2]
+                lead = np.where(through, np.where(ok2, nxt2, -1), lead)
+        follow = np.full(m, -1)
+        follow[1:] = np.where(same_next[:-1], np.arange(0, m - 1), -1)
+        return {"order": order, "key": key_s, "group": g_s, "s": s[order], "is_veh": is_veh,
+                "lead": lead, "follow": follow}
+
+    def _accelerations(self, st: dict[str, np.ndarray], v_s: np.ndarray, v0_s: np.ndarray) -> np.ndarray:
+        d = self.config.drivers
+        lead = st["lead"]
+        has = lead >= 0
+        ld = np.where(has, lead, 0)
+        s = st["s"]
+        gap = np.where(has, s[ld] - d.length_m - s, np.inf)
+        dv = np.where(has, v_s - v_s[ld], 0.0)
+        acc = idm_accel(gap, v_s, dv, v0_s, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
+        return np.where(st["is_veh"], acc, 0.0)
+
+    def step(self) -> StepResult:
+        """Advance by ``dt_s``; returns the vids that entered and left in this step."""
+        cfg = self.config
+        d = cfg.drivers
+        dt = self.dt_s
+        t = self.t_s
+        n = self._vid.size
+        lanes = self._lanes
+        obs_s, obs_g = self._obstacles(t)
+        active = obs_g.size > 0
+        if active and not self._blockage_was_active:
+            self._mark_exempt(obs_s, obs_g)
+        self._blockage_was_active = active
+
+        n_obs = obs_g.size
+        v_ext = np.concatenate((self._v, np.zeros(n_obs))) if n_obs else self._v
+        v0_ext = np.concatenate((self._v0, np.ones(n_obs))) if n_obs else self._v0
+        group = self._cw.astype(np.int64) * lanes + self._lane
+
+        # phase 1: lane changes decided on the old state
+        st = self._sorted_state(group, obs_s, obs_g)
+        order = st["order"]
+        v_s = v_ext[order]
+        v0_s = v0_ext[order]
+        acc_s = self._accelerations(st, v_s, v0_s)
+        changes = 0
+        new_lane = self._lane
+        if cfg.mobil.enabled and lanes > 1 and n > 0:
+            lane_s = np.zeros(order.size, dtype=np.int64)
+            lane_s[st["is_veh"]] = self._lane[order[st["is_veh"]]]
+            tgt_s = mobil_targets(st["key"], st["group"], lane_s, st["s"], v_s, v0_s, acc_s, st["is_veh"],
+                                  st["lead"], st["follow"], lanes, self._stride, d, cfg.mobil)
+            moved_s = tgt_s != lane_s
+            if moved_s.any():
+                new_lane = self._lane.copy()
+                veh_idx = order[moved_s]
+                new_lane[veh_idx] = tgt_s[moved_s]
+                new_lane, st, v_s, v0_s, acc_s, changes = self._verify_changes(
+                    new_lane, veh_idx, obs_s, obs_g, v_ext, v0_ext)
+
+        # phase 2: accelerations (acc_s already belongs to the final configuration)
+        acc = np.empty(n)
+        acc[st["order"][st["is_veh"]]] = acc_s[st["is_veh"]]
+
+        # phase 3: ballistic positions from the complete old state
+        v_new = self._v + acc * dt
+        stops = v_new < 0.0
+        ds = self._v * dt + 0.5 * acc * dt * dt
+        if stops.any():
+            ds = np.where(stops, -self._v * self._v / (2.0 * np.where(stops, acc, -1.0)), ds)
+            v_new = np.where(stops, 0.0, v_new)
+        s_new = self._s + ds
+
+        # phase 4: free outflow
+        gone = s_new > self._length_m
+        left = self._vid[gone] if gone.any() else _EMPTY_I
+
+        # phase 5: inflow (uses the updated positions of the vehicles that stay)
+        ins = self._insertions(s_new, v_new, ~gone, new_lane, group_order=st, obs_s=obs_s, obs_g=obs_g)
+
+        keep = ~gone
+        self._vid = self._vid[keep]
+        self._cw = self._cw[keep]
+        self._lane = new_lane[keep]
+        self._s = s_new[keep]
+        self._v = v_new[keep]
+        self._a = acc[keep]
+        self._v0 = self._v0[keep]
+        self._equipped = self._equipped[keep]
+        self._exempt = self._exempt[keep]
+        entered = _EMPTY_I
+        if ins:
+            k = len(ins)
+            entered = np.arange(self._next_vid, self._next_vid + k, dtype=np.int64)
+            self._next_vid += k
+            self._vid = np.concatenate((self._vid, entered))
+            self._cw = np.concatenate((self._cw, np.array([i[0] for i in ins], dtype=np.int8)))
+            self._lane = np.concatenate((self._lane, np.array([i[1] for i in ins], dtype=np.int8)))
+            self._s = np.concatenate((self._s, np.array([i[2] for i in ins])))
+            self._v = np.concatenate((self._v, np.array([i[3] for i in ins])))
+            self._a = np.concatenate((self._a, np.zeros(k)))
+            self._v0 = np.concatenate((self._v0, np.array([i[4] for i in ins])))
+            self._equipped = np.concatenate((self._equipped, np.array([i[5] for i in ins], dtype=bool)))
+            self._exempt = np.concatenate((self._exempt, np.zeros(k, dtype=bool)))
+        self.lane_change_count += changes
+        self.steps += 1
+        self.t_s = round(self.steps * dt, 9)  # no drift: t is steps * dt
+        return StepResult(t_s=self.t_s, entered=entered, left=left, lane_changes=changes)
+
+    def _verify_changes(self, new_lane: np.ndarray, changed: np.ndarray, obs_s: np.ndarray,
+                        obs_g: np.ndarray, v_ext: np.ndarray, v0_ext: np.ndarray) -> tuple[Any, ...]:
+        """Undo simultaneous changes that are unsafe in the configuration they produce together."""
+        b_safe = self.config.mobil.b_safe_mps2
+        length = self.config.drivers.length_m
+        n = self._vid.size
+        changed_mask = np.zeros(n, dtype=bool)
+        changed_mask[changed] = True
+        for attempt in range(4):
+            group = self._cw.astype(np.int64) * self._lanes + new_lane
+            st = self._sorted_state(group, obs_s, obs_g)
+            order = st["order"]
+            v_s = v_ext[order]
+            v0_s = v0_ext[order]
+            acc_s = self._accelerations(st, v_s, v0_s)
+            is_veh = st["is_veh"]
+            ch_s = np.zeros(order.size, dtype=bool)
+            ch_s[is_veh] = changed_mask[order[is_veh]]
+            if not ch_s.any():
+                break
+            fol = st["follow"]
+            has_f = fol >= 0
+            f = np.where(has_f, fol, 0)
+            s = st["s"]
+            f_veh = has_f & is_veh[f]
+            bad = ch_s & f_veh & ((acc_s[f] < -b_safe) | (s - length - s[f] < 0.0))
+            ld = st["lead"]
+            has_l = ld >= 0
+            lidx = np.where(has_l, ld, 0)
+            bad |= ch_s & has_l & (s[lidx] - length - s < 0.0)
+            if not bad.any():
+                break
+            undo = order[bad]
+            if attempt == 3:
+                undo = order[ch_s]  # give up on this step's changes altogether
+            new_lane = new_lane.copy()
+            new_lane[undo] = self._lane[undo]
+            changed_mask[undo] = False
+            self.reverted_lane_changes += int(undo.size)
+        else:  # pragma: no cover - loop always breaks
+            pass
+        group = self._cw.astype(np.int64) * self._lanes + new_lane
+        if attempt == 3:
+            st = self._sorted_state(group, obs_s, obs_g)
+            order = st["order"]
+            v_s = v_ext[order]
+            v0_s = v0_ext[order]
+            acc_s = self._accelerations(st, v_s, v0_s)
+        return new_lane, st, v_s, v0_s, acc_s, int(changed_mask.sum())
+
+    def _mark_exempt(self, obs_s: np.ndarray, obs_g: np.ndarray) -> None:
+        """At the blockage onset: vehicles that cannot stop before it at b_safe pass it."""
+        if self._vid.size == 0:
+            return
+        b = self.config.mobil.b_safe_mps2
+        group = self._cw.astype(np.int64) * self._lanes + self._lane
+        rear = obs_s[0] - self.config.drivers.length_m
+        in_lane = np.isin(group, obs_g)
+        upstream = self._s <= rear
+        too_close = (rear - self._s) < self._v * self._v / (2.0 * b) + self.config.drivers.s0_m
+        self._exempt = self._exempt | (in_lane & upstream & too_close)
+
+    def _insertions(self, s_new: np.ndarray, v_new: np.ndarray, alive: np.ndarray, new_lane: np.ndarray,
+                    group_order: dict[str, np.ndarray], obs_s: np.ndarray, obs_g: np.ndarray
+                    ) -> list[tuple[int, int, float, float, float, bool]]:
+        cfg = self.config
+        d = cfg.drivers
+        dt = self.dt_s
+        self._queue += self._q_veh_s * dt
+        self.demand_per_group += self._q_veh_s * dt
+        waiting = np.flatnonzero(self._queue >= 1.0)
+        out: list[tuple[int, int, float, float, float, bool]] = []
+        if waiting.size == 0:
+            return out
+        n = self._vid.size
+        # upstream-most entry (vehicle or obstacle) of each lane after the position update
+        group = self._cw.astype(np.int64) * self._lanes + new_lane
+        s_all = np.concatenate((np.where(alive, s_new, np.inf), obs_s))
+        g_all = np.concatenate((group, obs_g))
+        v_all = np.concatenate((v_new, np.zeros(obs_g.size)))
+        for g in waiting:
+            cw, lane = divmod(int(g), self._lanes)
+            if self._pending[g] is None:
+                v0 = float(np.clip(self._rng.normal(d.v0_mean_mps, d.v0_sd_mps), d.v0_min_mps, d.v0_max_mps))
+                self._pending[g] = (v0, bool(self._rng.random() < cfg.alpha))
+            v0, equipped = self._pending[g]  # type: ignore[misc]
+            in_g = g_all == g
+            if in_g.any():
+                cand = np.where(in_g, s_all, np.inf)
+                k = int(np.argmin(cand))
+                if np.isfinite(cand[k]):
+                    rear = s_all[k] - d.length_m
+                    v_in = min(v0, float(v_all[k]))
+                    need = d.s0_m + v_in * d.time_gap_s
+                    if rear < need:
+                        continue
+                    s_in = min(rear - need, v_in * dt)
+                else:
+                    v_in, s_in = v0, v0 * dt * 0.0
+            else:
+                v_in, s_in = v0, 0.0
+            self._queue[g] -= 1.0
+            self.entered_per_group[g] += 1
+            self._pending[g] = None
+            out.append((cw, lane, s_in, v_in, v0, equipped))
+        del n
+        return out

@@ -1,0 +1,70 @@
+"""Intelligent Driver Model (Treiber, Hennecke, Helbing 2000), vectorised over vehicles (pure).
+
+Parameters and units (every argument may be a scalar or an array broadcastable to the others):
+
+- ``s_m``      net gap to the leader's rear bumper [m]; ``np.inf`` for a free road
+- ``v_mps``    own speed [m/s]
+- ``dv_mps``   approach rate ``v - v_leader`` [m/s] (positive when closing in)
+- ``v0_mps``   desired speed [m/s]
+- ``time_gap_s``      desired time gap [s]
+- ``s0_m``     minimum (jam) gap [m]
+- ``a_mps2``   maximum acceleration [m/s^2]
+- ``b_mps2``   comfortable deceleration [m/s^2], positive
+- ``delta``    acceleration exponent [1]
+
+The core is one pure function like MovSim's ``IDM.acc(s, v, dv)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# below this net gap the IDM interaction term is evaluated at this gap, so a touching pair
+# brakes very hard instead of producing inf/nan
+MIN_GAP_M = 0.01
+
+
+def desired_gap_m(v_mps: np.ndarray | float, dv_mps: np.ndarray | float, time_gap_s: np.ndarray | float,
+                  s0_m: np.ndarray | float, a_mps2: np.ndarray | float,
+                  b_mps2: np.ndarray | float) -> np.ndarray:
+    """IDM dynamic desired gap s* = s0 + max(0, v T + v dv / (2 sqrt(a b))) [m]."""
+    v = np.asarray(v_mps, dtype=float)
+    dyn = v * time_gap_s + v * np.asarray(dv_mps, dtype=float) / (2.0 * np.sqrt(np.asarray(a_mps2) * b_mps2))
+    return s0_m + np.maximum(dyn, 0.0)
+
+
+def idm_accel(s_m: np.ndarray | float, v_mps: np.ndarray | float, dv_mps: np.ndarray | float,
+              v0_mps: np.ndarray | float, time_gap_s: np.ndarray | float, s0_m: np.ndarray | float,
+              a_mps2: np.ndarray | float, b_mps2: np.ndarray | float,
+              delta: np.ndarray | float = 4.0) -> np.ndarray:
+    """IDM acceleration a [1 - (v/v0)^delta - (s*/s)^2] [m/s^2]; ``s_m = inf`` means no leader."""
+    v = np.asarray(v_mps, dtype=float)
+    s = np.maximum(np.asarray(s_m, dtype=float), MIN_GAP_M)
+    free = 1.0 - np.power(v / v0_mps, delta)
+    inter = desired_gap_m(v, dv_mps, time_gap_s, s0_m, a_mps2, b_mps2) / s
+    return a_mps2 * (free - inter * inter)
+
+
+def equilibrium_gap_m(v_mps: np.ndarray | float, v0_mps: np.ndarray | float, time_gap_s: np.ndarray | float,
+                      s0_m: np.ndarray | float, delta: np.ndarray | float = 4.0) -> np.ndarray:
+    """Closed-form equilibrium gap s_e(v) = (s0 + v T) / sqrt(1 - (v/v0)^delta) for 0 <= v < v0 [m]."""
+    v = np.asarray(v_mps, dtype=float)
+    return (s0_m + v * time_gap_s) / np.sqrt(1.0 - np.power(v / v0_mps, delta))
+
+
+def equilibrium_speed_mps(s_m: np.ndarray | float, v0_mps: np.ndarray | float, time_gap_s: np.ndarray | float,
+                          s0_m: np.ndarray | float, delta: np.ndarray | float = 4.0,
+                          iterations: int = 60) -> np.ndarray:
+    """Equilibrium speed v_e(s), the inverse of ``equilibrium_gap_m``, by bisection (vectorised) [m/s].
+
+    s_e(v) increases strictly on [0, v0), so bisection on v converges; gaps <= s0 give 0.
+    """
+    s = np.asarray(s_m, dtype=float)
+    lo = np.zeros(np.broadcast(s, v0_mps).shape)
+    hi = np.broadcast_to(np.asarray(v0_mps, dtype=float), lo.shape).copy()
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        too_fast = equilibrium_gap_m(mid, v0_mps, time_gap_s, s0_m, delta) > s
+        hi = np.where(too_fast, mid, hi)
+        lo = np.where(too_fast, lo, mid)
+    return 0.5 * (lo + hi)
