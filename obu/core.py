@@ -1,0 +1,298 @@
+"""The OBU core: detector, message store, predictor and packet building in one pure object.
+
+Time is passed in (the GNSS time, integer milliseconds on CAN); every time is normalised to
+``round(t_s * 1000) / 1000`` and cycle arithmetic runs in integer ms, so no float drift and
+identical logs in every run mode. Communication cycles sit on the global grid
+``t_ms % cycle_ms == 0``; the first is the first grid point at or after the first sample.
+
+Order inside one lockstep step at time t (docs/DESIGN.md): ``on_sample(t)``; if
+``cycle_due(t)``: ``on_cycle(t)`` (prune, predict, build the packet) and publish; then
+``on_packet(t, p)`` for every packet of that cycle in ascending sender id.
+
+Receiving a packet, in this order (all but decoding errors are counted silently, so a radio
+that delivers a superset of the packets in range gives the same event log):
+own packet ignored -> no own position yet -> radio range |x_sender - x_own| <= range_m ->
+optional loss (deterministic hash of seed, receiver, sender and the sender's cycle time) ->
+direction rule (opposite carriageway only) -> store (dedup, expiry, passed, capacity).
+"""
+
+from __future__ import annotations
+
+import math
+
+from obu.config import ObuConfig
+from obu.detector import Detector
+from obu.events import Detection, Dropped, Event, Fault, Prediction, Received, Rejected, Sent
+from obu.model import FrontType, JamFrontMessage
+from obu.packet import (
+    MAX_ABS_X_M,
+    MAX_MESSAGES,
+    MAX_T_S,
+    MAX_U32,
+    VERSION,
+    Packet,
+    PacketError,
+    PacketView,
+    decode_packet_view,
+    encode_header,
+    encode_messages,
+)
+from obu.predictor import PREDICTED_FRONTS, predict
+from obu.store import MessageStore
+
+_M64 = 0xFFFFFFFFFFFFFFFF
+CORE_COUNTER_NAMES = ("samples", "bad_samples", "stale_samples", "detections", "cycles",
+                      "cycles_without_position", "packets_sent", "packets_rx", "packets_accepted",
+                      "rejected", "own_packets", "no_position", "out_of_range", "lost",
+                      "wrong_direction_packets", "predictions", "predictions_skipped_stale")
+
+
+def _mix64(z: int) -> int:
+    """splitmix64 finaliser: a well-mixed 64-bit hash step."""
+    z = (z + 0x9E3779B97F4A7C15) & _M64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    return z ^ (z >> 31)
+
+
+def loss_uniform(seed: int, receiver_id: int, sender_id: int, cycle_ms: int) -> float:
+    """A uniform number in [0, 1) determined by its arguments alone (same in every run mode)."""
+    h = _mix64(seed & _M64)
+    for v in (receiver_id, sender_id, cycle_ms):
+        h = _mix64(h ^ (v & _M64))
+    return (h >> 11) / float(1 << 53)
+
+
+def _t_ms(t_s: float) -> int:
+    return round(t_s * 1000.0)
+
+
+def _valid_t(t_s: object) -> bool:
+    return (not isinstance(t_s, bool) and isinstance(t_s, float | int) and math.isfinite(t_s)
+            and 0.0 <= t_s <= MAX_T_S)
+
+
+def _event_t(t_s: object) -> float:
+    """Normalised time for an event about bad input (0.0 if the time itself is bad)."""
+    return _t_ms(t_s) / 1000.0 if _valid_t(t_s) else 0.0  # type: ignore[arg-type]
+
+
+class ObuCore:
+    """One OBU's decisions. Not thread-safe; one caller drives it in the documented order."""
+
+    def __init__(self, station_id: int, config: ObuConfig, seed: int = 0) -> None:
+        if isinstance(station_id, bool) or not isinstance(station_id, int) or not 0 <= station_id <= MAX_U32:
+            raise ValueError(f"station_id {station_id!r} must be an integer in [0, {MAX_U32}]")
+        cycle_ms = round(config.cycle_s * 1000.0)
+        if cycle_ms < 1:
+            raise ValueError(f"cycle_s {config.cycle_s} is shorter than 1 ms")
+        self.station_id = station_id
+        self.config = config
+        self.seed = int(seed)
+        self._cycle_ms = cycle_ms
+        self._detector = Detector(config)
+        self._store = MessageStore(station_id, config.capacity, config.max_age_s)
+        self._seq = 0
+        self._next_cycle_ms: int | None = None
+        self._last_t_ms: int | None = None
+        self.x_m: float | None = None
+        self.v_mps: float | None = None
+        self.carriageway: int | None = None
+        self.stale = False
+        self._new_fronts: set[FrontType] = set()  # fronts with new own-carriageway messages
+        self._predictions: dict[FrontType, Prediction] = {}
+        self._block: tuple[int, bytes, int] = (-1, b"", 0)  # (store version, encoded messages, n)
+        self._counters: dict[str, int] = dict.fromkeys(CORE_COUNTER_NAMES, 0)
+
+    # ------------------------------------------------------------------ read-only state
+    @property
+    def predictions(self) -> dict[FrontType, Prediction]:
+        """The latest prediction per front type (it stays until a new one is made)."""
+        return dict(self._predictions)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        out = dict(self._counters)
+        out.update({f"store_{k}": v for k, v in self._store.counters.items()})
+        return out
+
+    @property
+    def stored_count(self) -> int:
+        return len(self._store)
+
+    def messages(self) -> list[JamFrontMessage]:
+        """The stored messages in packet order."""
+        return self._store.messages()
+
+    @property
+    def next_cycle_t_s(self) -> float | None:
+        return None if self._next_cycle_ms is None else self._next_cycle_ms / 1000.0
+
+    # ------------------------------------------------------------------ own vehicle
+    def on_sample(self, t_s: float, v_mps: float, x_m: float, carriageway: int) -> list[Event]:
+        """One own-vehicle sample (speed, position, carriageway at GNSS time t_s)."""
+        reason = self._check_sample(t_s, v_mps, x_m, carriageway)
+        if reason is not None:
+            self._counters["bad_samples"] += 1
+            return [Rejected(_event_t(t_s), f"sample: {reason}")]
+        t_ms = _t_ms(t_s)
+        t = t_ms / 1000.0
+        self._last_t_ms = t_ms
+        if self._next_cycle_ms is None:
+            self._next_cycle_ms = -(-t_ms // self._cycle_ms) * self._cycle_ms
+        v_mps = float(v_mps)
+        x_m = float(x_m)
+        cw = int(carriageway)
+        self.x_m, self.v_mps, self.carriageway = x_m, v_mps, cw
+        self._counters["samples"] += 1
+        if self.stale:
+            self._counters["stale_samples"] += 1
+            triggers = self._detector.track_position(t, v_mps, x_m, cw)
+        else:
+            triggers = self._detector.update(t, v_mps, x_m, cw)
+        events: list[Event] = []
+        for trig in triggers:
+            msg = JamFrontMessage(self.station_id, self._seq, trig.front, cw, trig.x_m, t)
+            self._seq += 1
+            self._counters["detections"] += 1
+            events.append(Detection(t, msg.origin_id, msg.seq, int(msg.front), cw, msg.x_m, v_mps,
+                                    trig.v_ema_mps))
+            events.extend(self._store.add_own(t, msg))  # own messages are not predicted from
+        return events
+
+    def _check_sample(self, t_s: float, v_mps: float, x_m: float, carriageway: int) -> str | None:
+        for name, value in (("t_s", t_s), ("v_mps", v_mps), ("x_m", x_m)):
+            if isinstance(value, bool) or not isinstance(value, float | int) or not math.isfinite(value):
+                return f"{name} = {value!r} is not a finite number"
+        if not 0.0 <= t_s <= MAX_T_S:
+            return f"t_s = {t_s!r} is outside [0, {MAX_T_S}]"
+        if v_mps < 0.0:
+            return f"v_mps = {v_mps!r} is negative"
+        if abs(x_m) > MAX_ABS_X_M:
+            return f"x_m = {x_m!r} is outside +-{MAX_ABS_X_M}"
+        if isinstance(carriageway, bool) or carriageway not in (0, 1):
+            return f"carriageway = {carriageway!r} is not 0 or 1"
+        t_ms = _t_ms(t_s)
+        if self._last_t_ms is not None and t_ms <= self._last_t_ms:
+            return f"t_s = {t_s!r} does not advance past {self._last_t_ms / 1000.0!r}"
+        return None
+
+    def set_stale(self, t_s: float, stale: bool) -> list[Event]:
+        """Input validity: while stale no detection and no prediction; the EMA restarts after."""
+        stale = bool(stale)
+        if stale == self.stale:
+            return []
+        self.stale = stale
+        self._detector.reset()
+        return [Fault(_event_t(t_s), stale)]
+
+    # ------------------------------------------------------------------ communication cycle
+    def cycle_due(self, t_s: float) -> bool:
+        """True when t_s has reached the next grid point of the communication cycle."""
+        return self._next_cycle_ms is not None and _valid_t(t_s) and _t_ms(t_s) >= self._next_cycle_ms
+
+    def on_cycle(self, t_s: float) -> tuple[bytes, list[Event]]:
+        """Prune, predict (fronts with new own-carriageway messages), build the packet.
+
+        Returns ``(b"", [])`` if there is no own position yet (nothing can be sent).
+        Raises ValueError for a time that is not a finite number in [0, MAX_T_S].
+        """
+        if not _valid_t(t_s):
+            raise ValueError(f"on_cycle: t_s = {t_s!r} is not a valid time")
+        t_ms = _t_ms(t_s)
+        t = t_ms / 1000.0
+        self._next_cycle_ms = (t_ms // self._cycle_ms + 1) * self._cycle_ms
+        self._counters["cycles"] += 1
+        if self.x_m is None or self.carriageway is None or self.v_mps is None:
+            self._counters["cycles_without_position"] += 1
+            return b"", []
+        events: list[Event] = list(self._store.prune(t, self.x_m, self.carriageway))
+        if self.stale:
+            if self._new_fronts:
+                self._counters["predictions_skipped_stale"] += 1
+        else:
+            msgs = None
+            for front in PREDICTED_FRONTS:
+                if front not in self._new_fronts:
+                    continue
+                if msgs is None:
+                    msgs = self._store.messages()
+                p = predict(msgs, front, t, self.x_m, self.v_mps, self.carriageway, self.config.window_s,
+                            self.station_id)
+                if p is not None:
+                    self._predictions[front] = p
+                    self._counters["predictions"] += 1
+                    events.append(p)
+            self._new_fronts.clear()
+        payload = self._encode(t)
+        self._counters["packets_sent"] += 1
+        events.append(Sent(t, self._block[2], len(payload)))
+        return payload, events
+
+    def _encode(self, t: float) -> bytes:
+        version = self._store.version
+        if self._block[0] != version:
+            msgs = self._store.messages()[-MAX_MESSAGES:]  # only matters if capacity > MAX_MESSAGES
+            self._block = (version, encode_messages(msgs), len(msgs))
+        header = encode_header(VERSION, self.station_id, self.carriageway, self.x_m, t, self._block[2])
+        return header + self._block[1]
+
+    # ------------------------------------------------------------------ receiving
+    def on_packet(self, t_s: float, payload: bytes) -> list[Event]:
+        """Decode strictly (a PacketError is counted and logged as 'rejected'), then receive."""
+        self._counters["packets_rx"] += 1
+        try:
+            view = decode_packet_view(payload)
+        except PacketError as exc:
+            self._counters["rejected"] += 1
+            return [Rejected(_event_t(t_s), f"packet: {exc}")]
+        return self._receive(t_s, view)
+
+    def on_packet_decoded(self, t_s: float, packet: Packet | PacketView) -> list[Event]:
+        """The same rules for an already decoded packet (a fleet host decodes each packet once)."""
+        self._counters["packets_rx"] += 1
+        return self._receive(t_s, packet)
+
+    def _receive(self, t_s: float, p: Packet | PacketView) -> list[Event]:
+        c = self._counters
+        if not _valid_t(t_s):
+            c["rejected"] += 1
+            return [Rejected(0.0, f"packet: receive time t_s = {t_s!r} is not valid")]
+        if p.sender_id == self.station_id:
+            c["own_packets"] += 1
+            return []
+        own_x = self.x_m
+        own_cw = self.carriageway
+        if own_x is None or own_cw is None:
+            c["no_position"] += 1
+            return []
+        if abs(p.sender_x_m - own_x) > self.config.range_m:
+            c["out_of_range"] += 1
+            return []
+        prob = self.config.loss_probability
+        if prob > 0.0 and loss_uniform(self.seed, self.station_id, p.sender_id,
+                                       _t_ms(p.sender_t_s)) < prob:
+            c["lost"] += 1
+            return []
+        if isinstance(p, PacketView):
+            keys = p.keys
+            message_at = p.message
+        else:
+            keys = tuple((m.origin_id, m.seq) for m in p.messages)
+            message_at = p.messages.__getitem__
+        if not self._store.accepts_sender(p.sender_carriageway, own_cw):
+            c["wrong_direction_packets"] += 1
+            self._store.counters["wrong_direction"] += len(keys)
+            return []
+        c["packets_accepted"] += 1
+        t = _t_ms(t_s) / 1000.0
+        added, dropped = self._store.receive(t, keys, message_at, own_x, own_cw)
+        for m in added:
+            if m.carriageway == own_cw and m.front != FrontType.DUMMY:
+                self._new_fronts.add(m.front)
+        events: list[Event] = [Received(t, p.sender_id, p.sender_x_m, len(keys), len(added))]
+        events.extend(dropped)
+        return events
+
+
+__all__ = ["Dropped", "ObuCore", "loss_uniform"]

@@ -1,0 +1,153 @@
+"""Core event records: the OBU's event log, one deterministic JSON line per event (pure).
+
+Every event has a ``kind`` and a ``t_s`` (the GNSS time the core was given; never wall-clock).
+``to_json()`` gives one line with sorted keys and ``repr``-exact floats, so identical inputs in
+any run mode give byte-identical logs; ``event_from_json(line)`` reads it back for analysis.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+
+class _EventBase:
+    __slots__ = ()
+    kind: ClassVar[str]
+
+    def to_json(self) -> str:
+        """One deterministic line: sorted keys, compact, floats as ``repr`` (shortest exact)."""
+        return to_json(self)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True, slots=True)
+class Detection(_EventBase):
+    """The own vehicle detected a front (or crossed the dummy position) and created a message."""
+
+    kind: ClassVar[str] = "detection"
+    t_s: float
+    origin_id: int
+    seq: int
+    front: int  # FrontType value
+    carriageway: int
+    x_m: float
+    v_mps: float
+    v_ema_mps: float | None  # None for DUMMY messages
+
+
+@dataclass(frozen=True, slots=True)
+class Sent(_EventBase):
+    """A packet was built for broadcast at a communication cycle."""
+
+    kind: ClassVar[str] = "sent"
+    t_s: float
+    n_messages: int
+    n_bytes: int
+
+
+@dataclass(frozen=True, slots=True)
+class Received(_EventBase):
+    """A packet passed the range, loss and direction rules; ``n_new`` messages were stored."""
+
+    kind: ClassVar[str] = "received"
+    t_s: float
+    sender_id: int
+    sender_x_m: float
+    n_messages: int
+    n_new: int
+
+
+@dataclass(frozen=True, slots=True)
+class Rejected(_EventBase):
+    """An input was refused as malformed (a packet that failed decoding, a broken sample)."""
+
+    kind: ClassVar[str] = "rejected"
+    t_s: float
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Dropped(_EventBase):
+    """A stored message was removed: ``expired``, ``passed`` or ``capacity``."""
+
+    kind: ClassVar[str] = "dropped"
+    t_s: float
+    reason: str
+    origin_id: int
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class Prediction(_EventBase):
+    """One jam-front prediction made at ``t_s`` from ``n`` messages (``keys``).
+
+    The predicted front line is X(t) = x_ref_m + c_mps * (t - t_ref_s) (road coordinate), so
+    the paper's error e(t_pr) = x(t_fr) - X(t_fr) can be computed after the run.
+    ``gap_m``: distance from the own position to the front line now, in the driving
+    direction (negative: the front is behind). ``d_hat_m``/``t_hat_s``: distance and time
+    until the vehicle meets the front (``x_meet_m`` where), None if it will not meet it.
+    """
+
+    kind: ClassVar[str] = "prediction"
+    t_s: float
+    front: int  # FrontType value
+    x_ref_m: float
+    t_ref_s: float
+    c_mps: float
+    n: int
+    keys: tuple[tuple[int, int], ...]
+    x_m: float
+    v_mps: float
+    carriageway: int
+    gap_m: float
+    d_hat_m: float | None
+    t_hat_s: float | None
+    x_meet_m: float | None
+
+    def front_x_m(self, t_s: float) -> float:
+        """The predicted front position X(t) at time ``t_s``."""
+        return self.x_ref_m + self.c_mps * (t_s - self.t_ref_s)
+
+
+@dataclass(frozen=True, slots=True)
+class Fault(_EventBase):
+    """The input became invalid (``stale`` True) or valid again (False)."""
+
+    kind: ClassVar[str] = "fault"
+    t_s: float
+    stale: bool
+
+
+Event = Detection | Sent | Received | Rejected | Dropped | Prediction | Fault
+EVENT_TYPES: dict[str, type] = {cls.kind: cls for cls in
+                                (Detection, Sent, Received, Rejected, Dropped, Prediction, Fault)}
+
+
+def event_to_dict(event: Event) -> dict[str, Any]:
+    d: dict[str, Any] = {f.name: getattr(event, f.name) for f in fields(event)}
+    d["kind"] = event.kind
+    if isinstance(event, Prediction):
+        d["keys"] = [list(k) for k in event.keys]
+    return d
+
+
+def to_json(event: Event) -> str:
+    """One deterministic line: sorted keys, compact, floats as ``repr`` (shortest exact)."""
+    return json.dumps(event_to_dict(event), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+class EventFormatError(ValueError):
+    """An event log line cannot be read back."""
+
+
+def event_from_json(line: str) -> Event:
+    """Inverse of ``to_json``: ``event_from_json(to_json(e)) == e``."""
+    try:
+        d = json.loads(line)
+        cls = EVENT_TYPES[d.pop("kind")]
+        if cls is Prediction:
+            d["keys"] = tuple((int(a), int(b)) for a, b in d["keys"])
+        return cls(**d)
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise EventFormatError(f"not an event line: {line[:200]!r}: {exc}") from exc

@@ -1,0 +1,233 @@
+"""IVC packet format, version 1: the one place that defines the bytes on the radio (pure).
+
+Layout (little-endian, no padding)::
+
+    header  <2sBBIddH   33 bytes
+        magic            2s   b"JF"
+        version          u8   1
+        sender_carriageway u8 0 or 1
+        sender_id        u32
+        sender_x_m       f64  road coordinate of the sender at sending time
+        sender_t_s       f64  GNSS time of the sender's communication cycle
+        n_messages       u16  0 .. MAX_MESSAGES
+    message <IIBBdd     26 bytes, n_messages times
+        origin_id        u32
+        seq              u32
+        front            u8   FrontType value (1, 2, 3)
+        carriageway      u8   0 or 1
+        x_m              f64
+        t_s              f64
+
+Positions and times are float64, so ``decode_packet(encode_packet(p)) == p`` exactly.
+Decoding is strict: every malformed input raises :class:`PacketError` and nothing else.
+Value ranges: all floats finite, ``|x| <= MAX_ABS_X_M``, ``0 <= t <= MAX_T_S``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from functools import lru_cache
+
+from obu.model import FrontType, JamFrontMessage
+
+MAGIC = b"JF"
+VERSION = 1
+_HEADER = struct.Struct("<2sBBIddH")
+HEADER_BYTES = _HEADER.size  # 33
+_MESSAGE_FORMAT = "IIBBdd"
+MESSAGE_BYTES = struct.calcsize("<" + _MESSAGE_FORMAT)  # 26
+MAX_MESSAGES = 2048
+MAX_PACKET_BYTES = HEADER_BYTES + MAX_MESSAGES * MESSAGE_BYTES
+MAX_ABS_X_M = 1e9  # sanity bound on road coordinates (a road is far shorter)
+MAX_T_S = 1e10  # sanity bound on times (about 300 years of simulated time)
+MAX_U32 = 0xFFFFFFFF
+_FRONT_VALUES = frozenset(int(f) for f in FrontType)
+_FRONT_BY_VALUE = {int(f): f for f in FrontType}
+
+
+class PacketError(ValueError):
+    """A packet cannot be encoded or decoded; the message says why."""
+
+
+@dataclass(frozen=True, slots=True)
+class Packet:
+    """One broadcast: who sent it, where and when, and all of the sender's stored messages."""
+
+    version: int
+    sender_id: int
+    sender_carriageway: int
+    sender_x_m: float
+    sender_t_s: float
+    messages: tuple[JamFrontMessage, ...]
+
+
+@lru_cache(maxsize=512)
+def _messages_struct(n: int) -> struct.Struct:
+    # one C call packs/unpacks a whole message block; cached per message count
+    return struct.Struct("<" + _MESSAGE_FORMAT * n)
+
+
+def _check_float(name: str, value: float, lo: float, hi: float) -> None:
+    if not (isinstance(value, float | int) and not isinstance(value, bool)):
+        raise PacketError(f"{name} = {value!r} is not a number")
+    if not math.isfinite(value) or value < lo or value > hi:
+        raise PacketError(f"{name} = {value!r} is outside [{lo}, {hi}]")
+
+
+def _check_uint(name: str, value: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0 or value > hi:
+        raise PacketError(f"{name} = {value!r} is not an integer in [0, {hi}]")
+
+
+def validate_packet(p: Packet) -> None:
+    """Raise PacketError unless ``p`` can be encoded (the same ranges the decoder enforces)."""
+    if p.version != VERSION:
+        raise PacketError(f"version {p.version!r} is not {VERSION}")
+    _check_uint("sender_id", p.sender_id, MAX_U32)
+    if p.sender_carriageway not in (0, 1) or isinstance(p.sender_carriageway, bool):
+        raise PacketError(f"sender_carriageway = {p.sender_carriageway!r} is not 0 or 1")
+    _check_float("sender_x_m", p.sender_x_m, -MAX_ABS_X_M, MAX_ABS_X_M)
+    _check_float("sender_t_s", p.sender_t_s, 0.0, MAX_T_S)
+    if len(p.messages) > MAX_MESSAGES:
+        raise PacketError(f"{len(p.messages)} messages exceed MAX_MESSAGES = {MAX_MESSAGES}")
+    for i, m in enumerate(p.messages):
+        if not isinstance(m, JamFrontMessage):
+            raise PacketError(f"message {i} is not a JamFrontMessage: {m!r}")
+        _check_uint(f"message {i} origin_id", m.origin_id, MAX_U32)
+        _check_uint(f"message {i} seq", m.seq, MAX_U32)
+        if m.front not in _FRONT_VALUES or isinstance(m.front, bool):
+            raise PacketError(f"message {i} front = {m.front!r} is not a FrontType")
+        if m.carriageway not in (0, 1) or isinstance(m.carriageway, bool):
+            raise PacketError(f"message {i} carriageway = {m.carriageway!r} is not 0 or 1")
+        _check_float(f"message {i} x_m", m.x_m, -MAX_ABS_X_M, MAX_ABS_X_M)
+        _check_float(f"message {i} t_s", m.t_s, 0.0, MAX_T_S)
+
+
+def encode_header(version: int, sender_id: int, sender_carriageway: int, sender_x_m: float,
+                  sender_t_s: float, n_messages: int) -> bytes:
+    """The 33 header bytes alone (the core caches the message block and re-packs only this)."""
+    try:
+        return _HEADER.pack(MAGIC, version, sender_carriageway, sender_id, sender_x_m, sender_t_s,
+                            n_messages)
+    except struct.error as exc:
+        raise PacketError(f"header cannot be packed: {exc}") from exc
+
+
+def encode_messages(messages: tuple[JamFrontMessage, ...] | list[JamFrontMessage]) -> bytes:
+    """The message block (no validation: use for messages that passed validate/decode)."""
+    flat: list[float | int] = []
+    for m in messages:
+        flat += (m.origin_id, m.seq, int(m.front), m.carriageway, m.x_m, m.t_s)
+    try:
+        return _messages_struct(len(messages)).pack(*flat)
+    except struct.error as exc:
+        raise PacketError(f"messages cannot be packed: {exc}") from exc
+
+
+def encode_packet(p: Packet) -> bytes:
+    """Bytes of ``p``; raises PacketError if any field is out of range."""
+    validate_packet(p)
+    return encode_header(p.version, p.sender_id, p.sender_carriageway, float(p.sender_x_m),
+                         float(p.sender_t_s), len(p.messages)) + encode_messages(p.messages)
+
+
+def _bad_float_index(xs: tuple[float, ...], lo: float, hi: float) -> int:
+    for i, v in enumerate(xs):
+        if not (lo <= v <= hi):  # NaN fails too
+            return i
+    return -1
+
+
+def decode_packet_view(data: bytes) -> PacketView:
+    """Parse and validate one packet strictly, keeping messages as columns (no objects yet).
+
+    Raises PacketError (and only PacketError) on any defect.
+    """
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise PacketError(f"packet must be bytes, not {type(data).__name__}")
+    size = len(data)
+    if size > MAX_PACKET_BYTES:
+        raise PacketError(f"packet of {size} bytes exceeds MAX_PACKET_BYTES = {MAX_PACKET_BYTES}")
+    if size < HEADER_BYTES:
+        raise PacketError(f"truncated: {size} bytes is shorter than the {HEADER_BYTES}-byte header")
+    magic, version, scw, sender_id, sx, st, n = _HEADER.unpack_from(data, 0)
+    if magic != MAGIC:
+        raise PacketError(f"bad magic {bytes(magic)!r}")
+    if version != VERSION:
+        raise PacketError(f"unsupported version {version}")
+    if scw > 1:
+        raise PacketError(f"sender carriageway {scw} is not 0 or 1")
+    if not (-MAX_ABS_X_M <= sx <= MAX_ABS_X_M):  # NaN fails too
+        raise PacketError(f"sender_x_m = {sx!r} out of range")
+    if not (0.0 <= st <= MAX_T_S):
+        raise PacketError(f"sender_t_s = {st!r} out of range")
+    if n > MAX_MESSAGES:
+        raise PacketError(f"{n} messages exceed MAX_MESSAGES = {MAX_MESSAGES}")
+    expected = HEADER_BYTES + n * MESSAGE_BYTES
+    if size < expected:
+        raise PacketError(f"truncated: {n} messages need {expected} bytes, got {size}")
+    if size > expected:
+        raise PacketError(f"{size - expected} trailing bytes after {n} messages")
+    if n == 0:
+        return PacketView(version, sender_id, scw, sx, st, (), ())
+    flat = _messages_struct(n).unpack_from(data, HEADER_BYTES)
+    fronts = flat[2::6]
+    cws = flat[3::6]
+    xs = flat[4::6]
+    ts = flat[5::6]
+    if not _FRONT_VALUES.issuperset(fronts):
+        i = next(i for i, f in enumerate(fronts) if f not in _FRONT_VALUES)
+        raise PacketError(f"message {i}: unknown front type {fronts[i]}")
+    if max(cws) > 1:
+        i = next(i for i, c in enumerate(cws) if c > 1)
+        raise PacketError(f"message {i}: carriageway {cws[i]} is not 0 or 1")
+    # whole-column checks: fsum of bounded finite values is finite, any NaN/inf makes it not
+    # finite (or raises OverflowError for inf - inf mixes), so min/max are only used on clean data
+    try:
+        xs_ok = math.isfinite(math.fsum(xs)) and min(xs) >= -MAX_ABS_X_M and max(xs) <= MAX_ABS_X_M
+        ts_ok = math.isfinite(math.fsum(ts)) and min(ts) >= 0.0 and max(ts) <= MAX_T_S
+    except (OverflowError, ValueError):
+        xs_ok = ts_ok = False
+    if not xs_ok:
+        i = _bad_float_index(xs, -MAX_ABS_X_M, MAX_ABS_X_M)
+        if i >= 0:
+            raise PacketError(f"message {i}: x_m = {xs[i]!r} out of range")
+    if not ts_ok:
+        i = _bad_float_index(ts, 0.0, MAX_T_S)
+        if i >= 0:
+            raise PacketError(f"message {i}: t_s = {ts[i]!r} out of range")
+    return PacketView(version, sender_id, scw, sx, st, tuple(zip(flat[0::6], flat[1::6], strict=True)),
+                      flat)
+
+
+def decode_packet(data: bytes) -> Packet:
+    """Parse one packet strictly into value objects; raises PacketError (only) on any defect."""
+    return decode_packet_view(data).to_packet()
+
+
+@dataclass(frozen=True, slots=True)
+class PacketView:
+    """A validated packet whose messages are kept as columns, built lazily (the fast path).
+
+    ``keys`` are the message identities in packet order; ``message(i)`` builds one
+    JamFrontMessage. A receiver that already knows most messages builds only the new ones.
+    """
+
+    version: int
+    sender_id: int
+    sender_carriageway: int
+    sender_x_m: float
+    sender_t_s: float
+    keys: tuple[tuple[int, int], ...]
+    _flat: tuple[int | float, ...]
+
+    def message(self, i: int) -> JamFrontMessage:
+        b = 6 * i
+        f = self._flat
+        return JamFrontMessage(f[b], f[b + 1], _FRONT_BY_VALUE[f[b + 2]], f[b + 3], f[b + 4], f[b + 5])
+
+    def to_packet(self) -> Packet:
+        return Packet(self.version, self.sender_id, self.sender_carriageway, self.sender_x_m,
+                      self.sender_t_s, tuple(self.message(i) for i in range(len(self.keys))))
