@@ -1,0 +1,266 @@
+"""Scenario files (``config/scenarios/*.toml``): schema, ``--set`` overrides, validation.
+
+A scenario has typed traffic parts (``Scenario.traffic``: road, drivers, MOBIL, blockage, dt,
+duration, inflow, equipment rate alpha), a seed and a record interval, and keeps the resolved raw
+tree (``Scenario.raw``) so that other modules parse their own sections:
+
+- ``[obu]``: nested overrides of ``config/obu.toml`` (e.g. ``[obu.ivc] cycle_s = 0.5``), merged
+  by ``Scenario.obu_config()`` and validated at load time;
+- ``[cosim]``, ``[experiment]``: owned by other modules, not validated here.
+
+Any other top-level section, an unknown key in a traffic section or a bad value is a ConfigError.
+Speeds are km/h in the file and m/s in the typed parts.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from obu.config import (
+    DEFAULT_OBU_CONFIG_PATH,
+    ConfigError,
+    ObuConfig,
+    apply_overrides,
+    default_obu_tree,
+    read_toml,
+)
+from obu.model import kmh_to_mps
+from simbridge.traffic.road import BlockageConfig, DriverConfig, MobilConfig, RoadConfig, TrafficConfig
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "config" / "scenarios"
+
+_KNOWN: dict[str, set[str]] = {
+    "run": {"name", "seed"},
+    "road": {"length_m", "lanes", "carriageways"},
+    "traffic": {"dt_s", "duration_s", "inflow_veh_h_lane"},
+    "drivers": {"v0_mean_kmh", "v0_sd_kmh", "v0_min_kmh", "v0_max_kmh", "time_gap_s", "s0_m", "a_mps2",
+                "b_mps2", "delta", "length_m"},
+    "mobil": {"enabled", "politeness", "threshold_mps2", "b_safe_mps2", "bias_right_mps2"},
+    "blockage": {"enabled", "carriageway", "x_m", "lanes", "start_s", "duration_s"},
+    "equipment": {"alpha"},
+    "record": {"interval_s"},
+}
+_FOREIGN = {"obu", "cosim", "experiment"}  # parsed by their owners
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    seed: int
+    traffic: TrafficConfig
+    record_interval_s: float
+    raw: dict[str, Any]  # the resolved tree (file + overrides)
+    path: str | None = None
+
+    @property
+    def road(self) -> RoadConfig:
+        return self.traffic.road
+
+    @property
+    def drivers(self) -> DriverConfig:
+        return self.traffic.drivers
+
+    @property
+    def mobil(self) -> MobilConfig:
+        return self.traffic.mobil
+
+    @property
+    def blockage(self) -> BlockageConfig | None:
+        return self.traffic.blockage
+
+    @property
+    def alpha(self) -> float:
+        return self.traffic.alpha
+
+    def section(self, name: str) -> dict[str, Any]:
+        """A raw top-level section (deep copy), ``{}`` when absent."""
+        value = self.raw.get(name, {})
+        return copy.deepcopy(value) if isinstance(value, dict) else {}
+
+    def obu_config(self) -> ObuConfig:
+        """``config/obu.toml`` defaults merged with this scenario's ``[obu]`` section, validated."""
+        return obu_config_from_tree(self.raw.get("obu", {}))
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def obu_config_from_tree(obu_section: Any) -> ObuConfig:
+    if not isinstance(obu_section, dict):
+        raise ConfigError("[obu] must be a table of obu.toml sections")
+    try:
+        return ObuConfig.from_tree(_deep_merge(default_obu_tree(), obu_section),
+                                   base_dir=DEFAULT_OBU_CONFIG_PATH.parent)
+    except ConfigError as exc:
+        raise ConfigError(f"[obu] {exc}") from exc
+
+
+def _sect(tree: dict[str, Any], name: str) -> dict[str, Any]:
+    value = tree.get(name, {})
+    if not isinstance(value, dict):
+        raise ConfigError(f"[{name}] must be a table")
+    return value
+
+
+def _num(sect: dict[str, Any], section: str, key: str, default: float | None, *, lo: float, hi: float,
+         lo_open: bool = False) -> float:
+    if key not in sect:
+        if default is None:
+            raise ConfigError(f"[{section}] {key} is missing")
+        return default
+    value = sect[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"[{section}] {key} = {value!r} is not a number")
+    v = float(value)
+    if not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
+        bound = "(" if lo_open else "["
+        raise ConfigError(f"[{section}] {key} = {value!r} is outside {bound}{lo}, {hi}]")
+    return v
+
+
+def _int(sect: dict[str, Any], section: str, key: str, default: int, *, lo: int, hi: int) -> int:
+    v = _num(sect, section, key, float(default), lo=lo, hi=hi)
+    if v != int(v):
+        raise ConfigError(f"[{section}] {key} = {sect.get(key)!r} is not a whole number")
+    return int(v)
+
+
+def _bool(sect: dict[str, Any], section: str, key: str, default: bool) -> bool:
+    value = sect.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(f"[{section}] {key} = {value!r} is not true/false")
+    return value
+
+
+def _multiple(a: float, b: float) -> bool:
+    """Is a an integer multiple of b (to 1e-9)?"""
+    k = round(a / b)
+    return k >= 1 and abs(k * b - a) < 1e-9 * max(1.0, a)
+
+
+def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenario:
+    """Validate a parsed (and overridden) scenario tree."""
+    for section, value in tree.items():
+        if section in _FOREIGN:
+            if not isinstance(value, dict):
+                raise ConfigError(f"[{section}] must be a table")
+            continue
+        if section not in _KNOWN:
+            known = ", ".join(sorted(_KNOWN | _FOREIGN))
+            raise ConfigError(f"unknown section [{section}] (known: {known})")
+        if not isinstance(value, dict):
+            raise ConfigError(f"[{section}] must be a table")
+        for key in value:
+            if key not in _KNOWN[section]:
+                raise ConfigError(f"[{section}] unknown key {key!r}")
+
+    run = _sect(tree, "run")
+    name = run.get("name", Path(path).stem if path else "scenario")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"[run] name = {name!r} is not a non-empty string")
+    seed = _int(run, "run", "seed", 0, lo=0, hi=2**63 - 1)
+
+    r = _sect(tree, "road")
+    road = RoadConfig(
+        length_m=_num(r, "road", "length_m", 5000.0, lo=100.0, hi=1e6),
+        lanes=_int(r, "road", "lanes", 2, lo=1, hi=8),
+        carriageways=_int(r, "road", "carriageways", 2, lo=1, hi=2),
+    )
+
+    tr = _sect(tree, "traffic")
+    dt_s = _num(tr, "traffic", "dt_s", 0.25, lo=0.0, hi=2.0, lo_open=True)
+    duration_s = _num(tr, "traffic", "duration_s", 1200.0, lo=0.0, hi=1e6, lo_open=True)
+    if not _multiple(duration_s, dt_s):
+        raise ConfigError(f"[traffic] duration_s = {duration_s} is not a multiple of dt_s = {dt_s}")
+    inflow_raw = tr.get("inflow_veh_h_lane", 1800.0)
+    values = inflow_raw if isinstance(inflow_raw, list) else [inflow_raw] * road.carriageways
+    if len(values) != road.carriageways:
+        raise ConfigError(f"[traffic] inflow_veh_h_lane = {inflow_raw!r}: give one value or one per "
+                          f"carriageway ({road.carriageways})")
+    inflow = tuple(_num({"v": v}, "traffic", "v", None, lo=0.0, hi=5000.0) for v in values)
+
+    d = _sect(tree, "drivers")
+    v0_min = _num(d, "drivers", "v0_min_kmh", 70.0, lo=1.0, hi=400.0)
+    v0_max = _num(d, "drivers", "v0_max_kmh", 170.0, lo=1.0, hi=400.0)
+    if v0_min > v0_max:
+        raise ConfigError(f"[drivers] v0_min_kmh = {v0_min} is above v0_max_kmh = {v0_max}")
+    drivers = DriverConfig(
+        v0_mean_mps=kmh_to_mps(_num(d, "drivers", "v0_mean_kmh", 120.0, lo=1.0, hi=400.0)),
+        v0_sd_mps=kmh_to_mps(_num(d, "drivers", "v0_sd_kmh", 18.0, lo=0.0, hi=200.0)),
+        v0_min_mps=kmh_to_mps(v0_min),
+        v0_max_mps=kmh_to_mps(v0_max),
+        time_gap_s=_num(d, "drivers", "time_gap_s", 1.5, lo=0.0, hi=10.0, lo_open=True),
+        s0_m=_num(d, "drivers", "s0_m", 2.0, lo=0.0, hi=50.0),
+        a_mps2=_num(d, "drivers", "a_mps2", 1.4, lo=0.0, hi=10.0, lo_open=True),
+        b_mps2=_num(d, "drivers", "b_mps2", 2.0, lo=0.0, hi=10.0, lo_open=True),
+        delta=_num(d, "drivers", "delta", 4.0, lo=0.0, hi=20.0, lo_open=True),
+        length_m=_num(d, "drivers", "length_m", 5.0, lo=0.0, hi=30.0, lo_open=True),
+    )
+
+    m = _sect(tree, "mobil")
+    mobil = MobilConfig(
+        enabled=_bool(m, "mobil", "enabled", True),
+        politeness=_num(m, "mobil", "politeness", 0.2, lo=0.0, hi=2.0),
+        threshold_mps2=_num(m, "mobil", "threshold_mps2", 0.1, lo=0.0, hi=5.0),
+        b_safe_mps2=_num(m, "mobil", "b_safe_mps2", 4.0, lo=0.0, hi=20.0, lo_open=True),
+        bias_right_mps2=_num(m, "mobil", "bias_right_mps2", 0.3, lo=-5.0, hi=5.0),
+    )
+
+    b = _sect(tree, "blockage")
+    blockage = None
+    if b and _bool(b, "blockage", "enabled", True):
+        lanes_raw = b.get("lanes", list(range(road.lanes)))
+        if (not isinstance(lanes_raw, list) or not lanes_raw
+                or any(isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < road.lanes
+                       for x in lanes_raw)):
+            raise ConfigError(f"[blockage] lanes = {lanes_raw!r}: a non-empty list of lane indices "
+                              f"0..{road.lanes - 1}")
+        blockage = BlockageConfig(
+            carriageway=_int(b, "blockage", "carriageway", 0, lo=0, hi=road.carriageways - 1),
+            x_m=_num(b, "blockage", "x_m", None, lo=0.0, hi=road.length_m),
+            lanes=tuple(sorted(set(lanes_raw))),
+            start_s=_num(b, "blockage", "start_s", None, lo=0.0, hi=1e6),
+            duration_s=_num(b, "blockage", "duration_s", None, lo=0.0, hi=1e6, lo_open=True),
+        )
+
+    alpha = _num(_sect(tree, "equipment"), "equipment", "alpha", 0.03, lo=0.0, hi=1.0)
+    interval = _num(_sect(tree, "record"), "record", "interval_s", 1.0, lo=0.0, hi=3600.0, lo_open=True)
+    if not _multiple(interval, dt_s):
+        raise ConfigError(f"[record] interval_s = {interval} is not a multiple of [traffic] dt_s = {dt_s}")
+
+    scenario = Scenario(
+        name=name, seed=seed, record_interval_s=interval, raw=copy.deepcopy(tree), path=path,
+        traffic=TrafficConfig(road=road, drivers=drivers, mobil=mobil, blockage=blockage, dt_s=dt_s,
+                              duration_s=duration_s, inflow_veh_h_lane=inflow, alpha=alpha),
+    )
+    # the OBU sees one sample per step, so its communication cycle must lie on the step grid
+    obu = scenario.obu_config()
+    if not _multiple(obu.cycle_s, dt_s):
+        raise ConfigError(f"[obu.ivc] cycle_s = {obu.cycle_s} is not a multiple of [traffic] dt_s = {dt_s}")
+    return scenario
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Read a scenario TOML file, apply dotted ``section.key=value`` overrides, validate.
+
+    A bare name such as ``paper`` is looked up in ``config/scenarios/``.
+    """
+    p = Path(path)
+    if not p.exists() and p.suffix == "" and (SCENARIO_DIR / f"{p.name}.toml").exists():
+        p = SCENARIO_DIR / f"{p.name}.toml"
+    tree = apply_overrides(read_toml(p), overrides)
+    try:
+        return scenario_from_tree(tree, path=str(p))
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from exc
