@@ -269,3 +269,97 @@ def mixture_quantile(components: Sequence[tuple[float, dict]], q: float, t_max_s
         else:
             hi = mid
     return hi
+
+
+# --- one propagation run ----------------------------------------------------------------------
+
+
+def analyse_propagation(traj: dict[str, np.ndarray], logs: dict[int, list], *, r_u_m: float, range_m: float,
+                        alpha: float, road_length_m: float, warmup_s: float, max_age_s: float,
+                        horizon_q: float = 0.995, dummy_front: int = 3) -> dict:
+    """tau samples, measured transmitter traffic, analytic law and KS for one run (one alpha).
+
+    The horizon is the analytic ``horizon_q`` quantile of the law with the measured parameters
+    (so censoring at the horizon changes the compared CDFs by at most 1 - horizon_q).
+    """
+    from simbridge.analysis.holdings import reconstruct  # local: holdings imports this module's types
+
+    eq = np.asarray(traj["equipped"], dtype=bool)
+    tracks = tracks_from_columns(traj["t_s"][eq], traj["vid"][eq], traj["x_m"][eq], traj["carriageway"][eq])
+    cw_of = {vid: tr.carriageway for vid, tr in tracks.items()}
+    t_all = np.asarray(traj["t_s"], dtype=float)
+    t_start, t_end = float(t_all.min()), float(t_all.max())
+    gens = [Generation((int(e.origin_id), int(e.seq)), int(e.carriageway), float(e.x_m), float(e.t_s))
+            for evs in logs.values() for e in evs if e.kind == "detection" and int(e.front) == dummy_front]
+    if not gens:
+        raise ValueError("no DUMMY messages in the event logs: is [obu.detector] dummy_at_x_m set?")
+    # transmitter traffic per origin carriageway, in the window the messages travel through
+    components = []
+    traffic = {}
+    for cw in sorted({g.carriageway for g in gens}):
+        xs = [g.x_m for g in gens if g.carriageway == cw]
+        sign = direction_sign(cw)
+        x_gen = float(np.median(xs))
+        lo, hi = sorted((x_gen + sign * range_m, x_gen - sign * (r_u_m + range_m)))
+        tt = measure_traffic(t_all, traj["carriageway"], traj["x_m"], traj["v_mps"], traj["equipped"],
+                             on_carriageway=1 - cw, x_lo_m=max(lo, 0.0), x_hi_m=min(hi, road_length_m),
+                             t_lo_s=t_start + warmup_s, t_hi_s=t_end)
+        traffic[cw] = tt
+        law = {"r_u_m": r_u_m, "range_m": range_m, "v_tr_mps": tt.v_tr_mps,
+               "lambda_tr_per_m": alpha * tt.rho_tr_per_m}
+        components.append((cw, law))
+    n_by_cw = _count(g.carriageway for g in gens)
+    total = sum(n_by_cw.values())
+    mix = [(n_by_cw[cw] / total, law) for cw, law in components]
+    horizon = mixture_quantile(mix, horizon_q)
+    kept, dropped = censor(gens, t_start_s=t_start, t_end_s=t_end, warmup_s=warmup_s, horizon_s=horizon,
+                           road_length_m=road_length_m, r_u_m=r_u_m)
+    if not kept:
+        raise ValueError(f"no message observable: {dropped} "
+                         f"(run longer than warmup + horizon {horizon:.0f} s)")
+    # mixture over the kept messages' carriageways (they may differ from all generated ones)
+    n_kept = _count(g.carriageway for g in kept)
+    mix = [(n_kept[cw] / len(kept), law) for cw, law in components if n_kept[cw]]
+    cdf = mixture_cdf(mix)
+
+    def x_of(vid: int, t: float) -> float:
+        tr = tracks.get(vid)
+        return position_at(tr, t) if tr is not None else math.nan
+
+    hold = reconstruct(logs, cw_of, max_age_s=max_age_s, x_of=x_of)
+    holds = hold.holds_of()
+    taus = np.array([first_availability(g, holds.get(g.key, []), tracks, r_u_m=r_u_m, range_m=range_m,
+                                        horizon_s=horizon) for g in kept])
+    finite = taus[np.isfinite(taus)]
+    return {
+        "taus_s": taus,
+        "cdf": cdf,
+        "mixture": mix,
+        "horizon_s": horizon,
+        "summary": {
+            "alpha": alpha, "n": int(taus.size), "n_censored_at_horizon": int(taus.size - finite.size),
+            "n_generated": len(gens), "excluded": dropped, "horizon_s": horizon,
+            "ks": ks_distance(taus, cdf, horizon_s=horizon),
+            "tau95_measured_s": empirical_quantile(taus, Q95),
+            "tau95_predicted_s": mixture_quantile(mix, Q95),
+            "tau_mean_measured_s": float(finite.mean()) if finite.size else math.nan,
+            "tau_mean_predicted_s": float(sum(w * analytic_mean_s(**law) for w, law in mix)),
+            "tau_min_predicted_s": min(tau_min_s(r_u_m=r_u_m, range_m=range_m, v_tr_mps=law["v_tr_mps"])
+                                       for _, law in mix),
+            "transmitters": {str(1 - cw): {"v_tr_mps": t.v_tr_mps, "v_tr_kmh": t.v_tr_mps * 3.6,
+                                           "rho_tr_per_km": t.rho_tr_per_m * 1000.0,
+                                           "lambda_tr_per_km": alpha * t.rho_tr_per_m * 1000.0,
+                                           "equipped_density_measured_per_km":
+                                               t.equipped_density_per_m * 1000.0}
+                             for cw, t in traffic.items()},
+            "holdings_reconstruction_mismatches": hold.mismatches,
+            "r_u_m": r_u_m, "range_m": range_m,
+        },
+    }
+
+
+def _count(items: Iterable[int]) -> dict[int, int]:
+    out: dict[int, int] = {}
+    for i in items:
+        out[i] = out.get(i, 0) + 1
+    return out

@@ -1,0 +1,245 @@
+"""In-process mode: the OBU cores of all equipped vehicles driven in one process by the traffic engine.
+
+The same objects and the same order as the process mode (docs/DESIGN.md), without processes, CAN
+buses or zenoh:
+
+- an OBU (``ObuCore(station_id=vid, config, seed)``) is created when an equipped vehicle enters
+  and removed when it leaves; its events go to ``events/obu-<vid>.jsonl``;
+- per step at time t, in ascending vid: the vehicle's frames are encoded with
+  ``VehicleFrameEncoder.encode_step`` and fed through ``VehicleInputDecoder.feed`` exactly as on
+  the CAN bus, and the decoded sample goes to the core (``apply_sample``); so positions and speeds
+  are quantised as in the process mode;
+- then, for every OBU whose cycle is due, ``on_cycle(t)`` (ascending vid) collects the packets;
+- then every packet of the cycle is delivered to every OBU in ascending sender id (the in-memory
+  radio). The range rule is the core's own (``|x_sender - x_own| <= range_m``): delivering to all
+  OBUs gives the same log as a radio that delivers a superset of the packets in range, because
+  the core counts out-of-range packets silently. For speed, packets from senders further than
+  ``range_m + PREFILTER_MARGIN_M`` (by the sender position in the packet header vs the receiver's
+  last decoded position) are not delivered: the core would reject them without an event, only
+  its ``packets_rx``/``out_of_range`` counters differ (documented; not in the event log).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from obu.canframes import VehicleFrameEncoder, VehicleInputDecoder, VehicleSample, load_dbc
+from obu.config import ObuConfig
+from obu.core import ObuCore
+from obu.events import Event
+
+log = logging.getLogger(__name__)
+
+PREFILTER_MARGIN_M = 50.0  # well above the CAN position quantum; the core applies the exact rule
+
+
+@dataclass
+class RunResult:
+    """What a run mode returns: where it wrote, what it counted, how long it took."""
+
+    out_dir: Path
+    paths: dict[str, Path] = field(default_factory=dict)
+    counters: dict[str, int] = field(default_factory=dict)
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    mode: str = "inprocess"
+
+    @property
+    def rtf(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def apply_sample(core: ObuCore, sample: VehicleSample | None) -> list[Event]:
+    """Hand one decoded CAN sample to the core, as the OBU process loop does.
+
+    A stale input is reported to the core (no detection, no prediction) and, if a position is
+    known, the sample still moves the vehicle; a sample without any valid position is dropped.
+    """
+    if sample is None:
+        return []
+    events = core.set_stale(sample.t_s, sample.stale)
+    if math.isnan(sample.x_m) or math.isnan(sample.v_mps):
+        return events
+    events.extend(core.on_sample(sample.t_s, sample.v_mps, sample.x_m, sample.carriageway))
+    return events
+
+
+class _Obu:
+    __slots__ = ("core", "decoder", "encoder", "events")
+
+    def __init__(self, vid: int, config: ObuConfig, seed: int, db: Any) -> None:
+        self.core = ObuCore(vid, config, seed)
+        self.encoder = VehicleFrameEncoder(db)
+        self.decoder = VehicleInputDecoder.from_config(config, db)
+        self.events: list[str] = []
+
+
+class InProcessFleet:
+    """All OBUs of a run and the in-memory radio; driven one traffic step at a time (no I/O).
+
+    ``step(t_s, vids, v_mps, x_m, carriageway)`` takes the equipped vehicles present after the
+    traffic step (any order; processed in ascending vid). Vehicles absent from one step to the
+    next have left: their OBU's lines are handed to ``on_close(vid, lines)``.
+    """
+
+    def __init__(self, config: ObuConfig, seed: int, on_close=None, *, prefilter: bool = True) -> None:
+        self.config = config
+        self.seed = seed
+        self._db = load_dbc(config.dbc_path)
+        self._obus: dict[int, _Obu] = {}
+        self._on_close = on_close
+        self._prefilter = prefilter
+        self._reach_m = config.range_m + PREFILTER_MARGIN_M
+        self.counters: dict[str, int] = {"obus_started": 0, "obus_stopped": 0, "encode_errors": 0,
+                                         "packets_built": 0, "packets_delivered": 0, "events": 0}
+
+    @property
+    def active(self) -> list[int]:
+        return sorted(self._obus)
+
+    def _close(self, vid: int) -> None:
+        obu = self._obus.pop(vid)
+        self.counters["obus_stopped"] += 1
+        for k, v in obu.core.counters.items():
+            self.counters[f"core_{k}"] = self.counters.get(f"core_{k}", 0) + v
+        self.counters["can_rejected"] = self.counters.get("can_rejected", 0) + obu.decoder.rejected_total
+        if self._on_close is not None:
+            self._on_close(vid, obu.events)
+
+    def close_all(self) -> None:
+        for vid in list(self._obus):
+            self._close(vid)
+
+    def step(self, t_s: float, vids, v_mps, x_m, carriageway) -> None:
+        present = {int(v) for v in vids}
+        for vid in [v for v in self._obus if v not in present]:
+            self._close(vid)
+        order = sorted(range(len(present)), key=lambda i: int(vids[i]))
+        obus = self._obus
+        for i in order:
+            vid = int(vids[i])
+            obu = obus.get(vid)
+            if obu is None:
+                obu = obus[vid] = _Obu(vid, self.config, self.seed, self._db)
+                self.counters["obus_started"] += 1
+            try:
+                frames = obu.encoder.encode_step(t_s, float(v_mps[i]), float(x_m[i]), int(carriageway[i]))
+            except ValueError as exc:  # a value CAN cannot carry: the bus would see no frame
+                self.counters["encode_errors"] += 1
+                log.warning("vehicle %d at t=%.3f: %s", vid, t_s, exc)
+                continue
+            sample = None
+            for fid, data in frames:
+                s = obu.decoder.feed(fid, data)
+                if s is not None:
+                    sample = s
+            self._log(obu, apply_sample(obu.core, sample))
+        # communication cycle: every due OBU builds its packet, then all are delivered
+        packets: list[tuple[int, float | None, bytes]] = []
+        for vid in sorted(obus):
+            core = obus[vid].core
+            if core.cycle_due(t_s):
+                payload, evs = core.on_cycle(t_s)
+                self._log(obus[vid], evs)
+                if payload:
+                    packets.append((vid, core.x_m, payload))
+        if not packets:
+            return
+        self.counters["packets_built"] += len(packets)
+        reach = self._reach_m
+        for rvid in sorted(obus):
+            obu = obus[rvid]
+            for svid, sx, payload in packets:
+                if svid == rvid:
+                    continue  # the core ignores its own packet without an event
+                own_x = obu.core.x_m
+                if self._prefilter and own_x is not None and sx is not None and abs(sx - own_x) > reach:
+                    continue
+                self.counters["packets_delivered"] += 1
+                self._log(obu, obu.core.on_packet(t_s, payload))
+
+    def _log(self, obu: _Obu, events: list[Event]) -> None:
+        if events:
+            obu.events.extend(e.to_json() for e in events)
+            self.counters["events"] += len(events)
+
+
+def write_event_log(events_dir: Path, vid: int, lines: list[str]) -> Path:
+    """Append one OBU's event lines to ``events/obu-<vid>.jsonl`` (one event per line)."""
+    path = events_dir / f"obu-{vid}.jsonl"
+    with path.open("a", encoding="utf-8") as f:
+        for line in lines:
+            f.write(line)
+            f.write("\n")
+    lines.clear()
+    return path
+
+
+def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True) -> RunResult:
+    """Run the scenario with all OBU cores in this process; write the run folder (DESIGN.md)."""
+    from simbridge import recorder as rec
+    from simbridge.traffic.engine import TrafficEngine
+
+    out = Path(out_dir)
+    events_dir = out / "events"
+    events_dir.mkdir(parents=True, exist_ok=True)
+    for old in events_dir.glob("obu-*.jsonl"):
+        old.unlink()  # a fresh run: never append to a previous run's logs
+    wall0 = time.perf_counter()
+    config = scenario.obu_config()
+    seed = int(scenario.seed)
+    engine = TrafficEngine.from_scenario(scenario)
+    duration_s = float(scenario.traffic.duration_s)
+    n_steps = round(duration_s / engine.dt_s)
+    fleet = InProcessFleet(config, seed, on_close=lambda vid, lines: write_event_log(events_dir, vid, lines))
+    bar = _progress(progress, n_steps)
+    with rec.TrajectoryRecorder(out, scenario.record_interval_s) as recorder:
+        try:
+            for k in range(n_steps):
+                engine.step()
+                snap = engine.snapshot()
+                recorder.maybe_record(snap)
+                eq = snap.equipped
+                fleet.step(round(snap.t_s * 1000.0) / 1000.0, snap.vid[eq], snap.v_mps[eq], snap.x_m[eq],
+                           snap.carriageway[eq])
+                if bar is not None and (k % 200 == 0 or k == n_steps - 1):
+                    bar.update(k + 1)
+        finally:
+            fleet.close_all()  # flush every OBU's log, also after an error
+            if bar is not None:
+                bar.close()
+    counters = dict(fleet.counters)
+    wall = time.perf_counter() - wall0
+    run_json = rec.write_run_json(out, scenario, {"mode": "inprocess", "counters": counters})
+    paths = {"trajectories": out / rec.TRAJECTORIES, "run_json": run_json}
+    result = RunResult(out_dir=out, paths=paths, counters=counters, wall_s=wall,
+                       sim_s=engine.t_s, mode="inprocess")
+    result.paths.setdefault("events", events_dir)
+    return result
+
+
+class _Bar:
+    """A rich progress bar over steps."""
+
+    def __init__(self, total: int, label: str) -> None:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._p = Progress(TextColumn(f"[bold]{label}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
+                           TimeRemainingColumn())
+        self._task = self._p.add_task(label, total=total)
+        self._p.start()
+
+    def update(self, done: int) -> None:
+        self._p.update(self._task, completed=done)
+
+    def close(self) -> None:
+        self._p.stop()
+
+
+def _progress(enabled: bool, total: int, label: str = "in-process run") -> _Bar | None:
+    return _Bar(total, label) if enabled else None
