@@ -18,8 +18,10 @@ armed and then disarms; it re-arms once |dv| has come back below REARM_FRACTION 
 threshold (the speed has settled relative to its EMA). So one crossing of a front, however
 noisy the speed, gives one event; a stop-and-go wave gives one upstream event on braking and
 one downstream event on accelerating per wave, because passing from braking to accelerating
-takes dv through zero. A two-stage braking gives a second upstream event only if the speed
-settled (|dv| < REARM_FRACTION * dv_up) in between.
+takes dv through zero. The band (a quarter of the threshold) is narrow enough that the EMA
+lag left after a long acceleration plus speed noise of ~1.5 km/h rms does not re-fire the
+same trigger (tested on seeded noisy stop-and-go traces). A two-stage braking gives a second
+upstream event only if the speed settled (|dv| < REARM_FRACTION * dv_up) in between.
 
 Optional DUMMY trigger (propagation experiment): one DUMMY on the first sample whose position
 has reached ``dummy_at_x_m`` in the driving direction, coming from before it.
@@ -33,7 +35,7 @@ from dataclasses import dataclass
 from obu.config import ObuConfig
 from obu.model import FrontType, direction_sign, kmh_to_mps
 
-REARM_FRACTION = 0.5  # a trigger re-arms when |v - v_EMA| < REARM_FRACTION * its threshold
+REARM_FRACTION = 0.25  # a trigger re-arms when |v - v_EMA| < REARM_FRACTION * its threshold
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,7 +2,7 @@
 
 Layout (little-endian, no padding)::
 
-    header  <2sBBIddH   33 bytes
+    header  <2sBBIddH   26 bytes
         magic            2s   b"JF"
         version          u8   1
         sender_carriageway u8 0 or 1
@@ -35,7 +35,7 @@ from obu.model import FrontType, JamFrontMessage
 MAGIC = b"JF"
 VERSION = 1
 _HEADER = struct.Struct("<2sBBIddH")
-HEADER_BYTES = _HEADER.size  # 33
+HEADER_BYTES = _HEADER.size  # 26
 _MESSAGE_FORMAT = "IIBBdd"
 MESSAGE_BYTES = struct.calcsize("<" + _MESSAGE_FORMAT)  # 26
 MAX_MESSAGES = 2048
@@ -107,7 +107,7 @@ def validate_packet(p: Packet) -> None:
 
 def encode_header(version: int, sender_id: int, sender_carriageway: int, sender_x_m: float,
                   sender_t_s: float, n_messages: int) -> bytes:
-    """The 33 header bytes alone (the core caches the message block and re-packs only this)."""
+    """The 26 header bytes alone (the core caches the message block and re-packs only this)."""
     try:
         return _HEADER.pack(MAGIC, version, sender_carriageway, sender_id, sender_x_m, sender_t_s,
                             n_messages)
