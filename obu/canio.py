@@ -6,8 +6,10 @@ host, and one port per vehicle (two groups on one port hear each other).
 
 from __future__ import annotations
 
+import io
 import ipaddress
 import logging
+import socket
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -44,6 +46,24 @@ def check_multicast_group(channel: str) -> str:
     return str(addr)
 
 
+RECEIVE_BUFFER_BYTES = 4 << 20
+
+
+def _enlarge_receive_buffer(bus: can.BusABC) -> None:
+    """Small frames cost ~1 kB of socket buffer each: the default holds only ~200 of them."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is None:
+        return
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, RECEIVE_BUFFER_BYTES)
+            return
+        except OSError:
+            continue
+
+
 def open_bus(interface: str, channel: str, *, port: int | None = None) -> can.BusABC:
     """Open a python-can bus: ``virtual`` (one process), ``udp_multicast`` (IPv4, hop_limit=0)
     or ``socketcan`` (a real interface such as can0)."""
@@ -57,7 +77,9 @@ def open_bus(interface: str, channel: str, *, port: int | None = None) -> can.Bu
             if port is None or not 1024 <= int(port) <= 65535:
                 raise BusOpenError(f"udp_multicast needs a port in 1024..65535, got {port!r}")
             # hop_limit=0: the datagrams never leave this host; fd=False: classic CAN only
-            return can.Bus(interface="udp_multicast", channel=group, port=int(port), hop_limit=0, fd=False)
+            bus = can.Bus(interface="udp_multicast", channel=group, port=int(port), hop_limit=0, fd=False)
+            _enlarge_receive_buffer(bus)
+            return bus
         return can.Bus(interface="socketcan", channel=channel)
     except BusOpenError:
         raise
@@ -108,15 +130,42 @@ def open_recorder(path: str | Path) -> can.Listener:
     return can.Logger(str(p))
 
 
+class LogFrames:
+    """Frames of a recorded log in file order. A candump ``.log`` is read line by line so that an
+    unreadable line is skipped and counted in ``bad_lines`` instead of ending the replay."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: no such CAN log")
+        self.bad_lines = 0
+
+    def __iter__(self) -> Iterator[can.Message]:
+        if self.path.suffix != ".log":
+            reader = can.LogReader(str(self.path))
+            try:
+                yield from reader
+            except (ValueError, IndexError) as exc:
+                self.bad_lines += 1
+                log.warning("%s: stopped at an unreadable record: %s", self.path, exc)
+            finally:
+                reader.stop()
+            return
+        with self.path.open("r", encoding="utf-8", errors="replace") as f:
+            for lineno, line in enumerate(f, 1):
+                if not line.strip() or line.lstrip().startswith("#"):
+                    continue
+                try:
+                    msgs = list(can.CanutilsLogReader(io.StringIO(line)))
+                except (ValueError, IndexError, TypeError) as exc:
+                    msgs = []
+                    log.warning("%s:%d: unreadable line skipped: %s", self.path, lineno, exc)
+                if not msgs:
+                    self.bad_lines += 1
+                    continue
+                yield from msgs
+
+
 def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Frames of a recorded log, in file order; unreadable lines end the log with a warning."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"{p}: no such CAN log")
-    reader = can.LogReader(str(p))
-    try:
-        yield from reader
-    except (ValueError, IndexError) as exc:
-        log.warning("%s: stopped at an unreadable line: %s", p, exc)
-    finally:
-        reader.stop()
+    """Frames of a recorded log, in file order (bad lines skipped, see ``LogFrames``)."""
+    return iter(LogFrames(path))

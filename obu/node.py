@@ -1,0 +1,351 @@
+"""The OBU process loop (shell): CAN frames in -> core -> JamWarning/ObuStatus out, radio packets.
+
+``ObuNode`` holds no decisions of its own beyond sequencing; the core decides. One step per
+GnssTime frame, in the order of docs/DESIGN.md:
+
+    sample -> core.set_stale (on a change) -> core.on_sample
+    if core.cycle_due(t): core.on_cycle(t) -> radio.publish(packet); JamWarning per prediction
+    radio.poll() -> core.on_packet(t, p) for each packet
+    ObuStatus every status_period_s (GNSS time); event lines appended and flushed
+
+The step is split into public phases (``ingest``, ``run_cycle``, ``deliver``, ``finish``) so a
+lockstep driver can put its barrier between the cycle and the delivery of that cycle's packets.
+
+Staleness: the decoder flags speed/position older than ``stale_timeout_s`` in GNSS time; when no
+GnssTime frame arrives at all the loop notices it on the wall clock (monotonic), reports
+``TimeStale`` in the status frame and stops detection until good frames return.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+from obu.canframes import (
+    ObuOutputEncoder,
+    VehicleInputDecoder,
+    VehicleSample,
+    load_dbc,
+)
+from obu.config import ConfigError, ObuConfig, load_obu_config
+from obu.model import direction_sign, mps_to_kmh
+from obu.predictor import meeting_point
+
+log = logging.getLogger(__name__)
+
+
+class Radio(Protocol):
+    """What the node needs of a radio: broadcast one packet, collect received ones."""
+
+    def publish(self, payload: bytes, t_s: float, x_m: float, carriageway: int) -> None: ...
+
+    def poll(self) -> list[bytes]: ...
+
+    def close(self) -> None: ...
+
+
+class NullRadio:
+    """No radio: packets go nowhere, nothing is received (``--radio none``)."""
+
+    def __init__(self) -> None:
+        self.published = 0
+
+    def publish(self, payload: bytes, t_s: float, x_m: float, carriageway: int) -> None:
+        self.published += 1
+
+    def poll(self) -> list[bytes]:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+def warning_values(pred: Any, t_s: float, x_m: float, v_mps: float, carriageway: int
+                   ) -> tuple[float, float, float]:
+    """(distance_m, time_to_front_s, front_speed_kmh) of a prediction, seen from the vehicle now.
+
+    Distance: what the vehicle drives until it meets the predicted front, or the present gap if it
+    will not meet it; time: until the meeting, inf if never; front speed in the driving direction.
+    """
+    gap, d_hat, t_hat, _ = meeting_point(pred.x_ref_m, pred.t_ref_s, pred.c_mps, t_s, x_m, v_mps,
+                                         carriageway)
+    distance = gap if d_hat is None else d_hat
+    time_s = math.inf if t_hat is None else t_hat
+    return distance, time_s, mps_to_kmh(direction_sign(carriageway) * pred.c_mps)
+
+
+class ObuNode:
+    """One OBU on one CAN bus. ``bus`` may be None (replay, tests): frames go to ``outbox``."""
+
+    def __init__(self, core: Any, bus: Any, radio: Radio, config: ObuConfig, *,
+                 decoder: VehicleInputDecoder | None = None, out_encoder: ObuOutputEncoder | None = None,
+                 events: IO[str] | None = None, can_log: Any = None,
+                 wall_stale_timeout_s: float | None = None,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
+        db = None
+        if decoder is None or out_encoder is None:
+            db = load_dbc(config.dbc_path)
+        self.core = core
+        self.bus = bus
+        self.radio = radio
+        self.config = config
+        self.decoder = decoder if decoder is not None else VehicleInputDecoder.from_config(config, db)
+        self.out = out_encoder if out_encoder is not None else ObuOutputEncoder(db)
+        self.events = events
+        self.can_log = can_log
+        self.wall_stale_timeout_s = (config.stale_timeout_s if wall_stale_timeout_s is None
+                                     else wall_stale_timeout_s)  # 0 disables the wall-clock check
+        self._monotonic = monotonic
+        self._status_period_ms = round(config.status_period_s * 1000.0)
+        self._next_status_ms: int | None = None
+        self._last_frame_mono = monotonic()
+        self._last_status_mono = self._last_frame_mono
+        self.stale = False
+        self.time_stale = False
+        self.last_sample: VehicleSample | None = None
+        self.outbox: list[tuple[int, bytes]] = []  # every frame written, when bus is None
+        self.frames_in = 0
+        self.frames_out = 0
+        self.send_errors = 0
+        self.steps = 0
+        self.event_lines = 0
+        self._pending: list[Any] = []
+
+    # ------------------------------------------------------------------ frames in
+    def handle_frame(self, msg: Any) -> VehicleSample | None:
+        """One received python-can Message; runs a whole step when it completes a sample."""
+        self.frames_in += 1
+        if self.can_log is not None:
+            self.can_log.on_message_received(msg)
+        sample = self.decoder.feed(msg.arbitration_id, msg.data, msg.is_extended_id,
+                                   is_remote=msg.is_remote_frame, is_error=msg.is_error_frame)
+        if sample is not None:
+            self._last_frame_mono = self._monotonic()
+            self.step(sample)
+        return sample
+
+    def step(self, sample: VehicleSample) -> None:
+        """All phases of one step, for a free-running node (no lockstep barrier)."""
+        cycle = self.ingest(sample)
+        if cycle:
+            self.run_cycle(sample.t_s)
+        self.deliver(sample.t_s, self.radio.poll())
+        self.finish(sample.t_s)
+
+    # ------------------------------------------------------------------ phases
+    def ingest(self, sample: VehicleSample) -> bool:
+        """Stale transitions and the sample into the core; returns whether a cycle is due."""
+        self.last_sample = sample
+        self.steps += 1
+        t = sample.t_s
+        if self.time_stale:
+            self.time_stale = False
+            log.info("GNSS time frames are back at t=%.3f s", t)
+        self._set_stale(t, sample.stale)
+        if math.isfinite(sample.v_mps) and math.isfinite(sample.x_m):
+            self._pending.extend(self.core.on_sample(t, sample.v_mps, sample.x_m, sample.carriageway))
+        return bool(self.core.cycle_due(t))
+
+    def run_cycle(self, t_s: float) -> bytes:
+        """Communication cycle: predict and build the packet, publish it, write the warnings."""
+        packet, events = self.core.on_cycle(t_s)
+        self._pending.extend(events)
+        s = self.last_sample
+        if packet and s is not None and math.isfinite(s.x_m):
+            self.radio.publish(packet, t_s, s.x_m, s.carriageway)
+        if not self.stale and s is not None and math.isfinite(s.x_m) and math.isfinite(s.v_mps):
+            for front, pred in sorted(self.core.predictions.items()):
+                distance, time_s, front_kmh = warning_values(pred, t_s, s.x_m, s.v_mps, s.carriageway)
+                self._send(self.out.jam_warning(int(front), distance, time_s, front_kmh, pred.n), t_s)
+        return packet
+
+    def deliver(self, t_s: float, payloads: list[bytes]) -> None:
+        """Packets received for this step, in the order given (lockstep: ascending sender id)."""
+        for p in payloads:
+            self._pending.extend(self.core.on_packet(t_s, p))
+
+    def finish(self, t_s: float) -> None:
+        """Status frame when due (GNSS time) and the step's event lines."""
+        t_ms = round(t_s * 1000.0)
+        if self._next_status_ms is None or t_ms >= self._next_status_ms:
+            self.send_status(t_s)
+            self._next_status_ms = (t_ms // self._status_period_ms + 1) * self._status_period_ms
+        self.flush_events()
+
+    # ------------------------------------------------------------------ wall clock
+    def check_wall_clock(self) -> None:
+        """Called by the loop after each receive timeout: no GnssTime for too long -> time stale."""
+        now = self._monotonic()
+        if self.wall_stale_timeout_s <= 0:
+            return
+        if not self.time_stale and now - self._last_frame_mono > self.wall_stale_timeout_s:
+            self.time_stale = True
+            t = self.last_sample.t_s if self.last_sample is not None else 0.0
+            log.warning("no GNSS time frame for %.2f s (wall clock): input stale",
+                        now - self._last_frame_mono)
+            self._set_stale(t, True)
+            self.send_status(t)
+            self.flush_events()
+        elif self.time_stale and now - self._last_status_mono >= self.config.status_period_s:
+            self.send_status(self.last_sample.t_s if self.last_sample is not None else 0.0)
+
+    # ------------------------------------------------------------------ helpers
+    def _set_stale(self, t_s: float, stale: bool) -> None:
+        stale = stale or self.time_stale
+        if stale != self.stale:
+            self.stale = stale
+            s = self.last_sample
+            if stale:
+                log.warning("input stale at t=%.3f s (speed stale %s, position stale %s, time stale %s)", t_s,
+                            s.speed_stale if s else None, s.position_stale if s else None, self.time_stale)
+            else:
+                log.info("input valid again at t=%.3f s", t_s)
+            self._pending.extend(self.core.set_stale(t_s, stale))
+
+    def send_status(self, t_s: float) -> None:
+        s = self.last_sample
+        rejected = self.decoder.rejected_total
+        frame = self.out.obu_status(
+            speed_stale=True if s is None else s.speed_stale,
+            position_stale=True if s is None else s.position_stale,
+            time_stale=self.time_stale, input_errors=rejected > 0,
+            stored_messages=int(self.core.stored_count), rejected_frames=rejected)
+        self._last_status_mono = self._monotonic()
+        self._send(frame, t_s)
+
+    def _send(self, frame: tuple[int, bytes], t_s: float) -> None:
+        self.frames_out += 1
+        if self.bus is None:
+            self.outbox.append(frame)
+            return
+        from obu.canio import make_message  # the shell import stays out of replay-only use
+
+        msg = make_message(frame[0], frame[1], time.time())
+        try:
+            self.bus.send(msg)
+        except Exception as exc:  # a full socket buffer must not kill the unit; count it
+            self.send_errors += 1
+            log.warning("could not send frame 0x%X at t=%.3f s: %s", frame[0], t_s, exc)
+            return
+        if self.can_log is not None:
+            self.can_log.on_message_received(msg)
+
+    def flush_events(self) -> None:
+        if not self._pending:
+            return
+        if self.events is not None:
+            self.events.write("".join(e.to_json() + "\n" for e in self._pending))
+            self.events.flush()
+        self.event_lines += len(self._pending)
+        self._pending.clear()
+
+    def take_events(self) -> list[Any]:
+        """The events not yet written (for callers without an event file)."""
+        out, self._pending = self._pending, []
+        return out
+
+    # ------------------------------------------------------------------ loop
+    def run(self, should_stop: Callable[[], bool], poll_timeout_s: float = 0.05) -> None:
+        """Receive until ``should_stop()``; the wall-clock stale check runs between frames."""
+        from can import CanOperationError
+
+        while not should_stop():
+            try:
+                msg = self.bus.recv(timeout=poll_timeout_s)
+            except CanOperationError as exc:  # an unreadable datagram: counted, not fatal
+                self.decoder.rejected["unreadable"] += 1
+                log.warning("unreadable frame: %s", exc)
+                continue
+            if msg is not None:
+                self.handle_frame(msg)
+            self.check_wall_clock()
+        self.flush_events()
+
+
+# ---------------------------------------------------------------------- CLI
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--station-id", type=int, required=True, help="this OBU's station id")
+    p.add_argument("--can-interface", choices=("virtual", "udp_multicast", "socketcan"),
+                   help="python-can interface (default: [can] interface of the config)")
+    p.add_argument("--can-channel", required=True,
+                   help="udp_multicast: IPv4 group such as 239.77.0.1; socketcan: can0; virtual: a name")
+    p.add_argument("--can-port", type=int, help="udp_multicast port (one per vehicle)")
+    p.add_argument("--events", required=True, help="event log (JSON lines), appended")
+    p.add_argument("--config", help="OBU config TOML (default config/obu.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (repeatable)")
+    p.add_argument("--can-log", help="record the bus (frames in and out) to this candump .log")
+    p.add_argument("--car-dbc", action="append", default=[],
+                   help="extra DBC with the car's speed message ([can] speed_message/speed_signal)")
+    p.add_argument("--radio", choices=("none",), default="none", help="IVC radio (default none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the core's simulated packet loss")
+    p.add_argument("--wall-stale-timeout-s", type=float,
+                   help="no GnssTime frame for this long (wall clock) -> stale; 0 disables "
+                        "(default: [can] stale_timeout_s)")
+
+
+def make_radio(args: argparse.Namespace, config: ObuConfig) -> Radio:
+    """The radio named by ``--radio``; the zenoh engineer adds ``zenoh`` here."""
+    return NullRadio()
+
+
+def main_run(args: argparse.Namespace) -> int:
+    from obu.canframes import CanLayoutError
+    from obu.canio import BusOpenError, open_bus, open_recorder
+    from obu.core import ObuCore
+
+    try:
+        config = load_obu_config(args.config, args.set)
+        db = load_dbc(config.dbc_path, *args.car_dbc)
+        decoder = VehicleInputDecoder.from_config(config, db)
+        out = ObuOutputEncoder(db)
+        core = ObuCore(args.station_id, config, seed=args.seed)
+    except (ConfigError, CanLayoutError, ValueError) as exc:
+        log.error("%s", exc)
+        return 2
+    interface = args.can_interface or config.can_interface
+    try:
+        bus = open_bus(interface, args.can_channel, port=args.can_port)
+    except BusOpenError as exc:
+        log.error("%s", exc)
+        return 2
+    stop = {"flag": False}
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    radio = make_radio(args, config)
+    recorder = open_recorder(args.can_log) if args.can_log else None
+    Path(args.events).parent.mkdir(parents=True, exist_ok=True)
+    node = None
+    try:
+        with open(args.events, "a", encoding="utf-8") as events:
+            node = ObuNode(core, bus, radio, config, decoder=decoder, out_encoder=out, events=events,
+                           can_log=recorder, wall_stale_timeout_s=args.wall_stale_timeout_s)
+            log.info("OBU %d on %s %s port %s", args.station_id, interface, args.can_channel, args.can_port)
+            node.run(lambda: stop["flag"])
+    finally:
+        radio.close()
+        bus.shutdown()
+        if recorder is not None:
+            recorder.stop()
+        if node is not None:
+            log.info("OBU %d stopped: %d frames in, %d out, %d steps, %d events, rejected %s",
+                     args.station_id, node.frames_in, node.frames_out, node.steps, node.event_lines,
+                     dict(node.decoder.rejected))
+    return 0
+
+
+if __name__ == "__main__":
+    from obu.__main__ import main
+
+    sys.exit(main(["run", *sys.argv[1:]]))

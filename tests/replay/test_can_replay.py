@@ -1,0 +1,109 @@
+"""Replay of the recorded jam-profile log (tests/data/jam_profile.log) against its expected events.
+
+The log and the events were recorded by ``python -m tests.replay.jam_profile`` from a live node on
+a virtual bus. Like openpilot's process_replay, the comparison names the fields it ignores and
+the tolerance it allows; re-record both files when the core changes on purpose.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from obu.canframes import ObuOutputDecoder, ObuStatusFrame, load_dbc
+from obu.canio import read_log
+from obu.config import load_obu_config
+from obu.replay import replay_log
+from tests.replay.jam_profile import EVENTS_PATH, LOG_PATH, STATION_ID
+
+ROOT = Path(__file__).resolve().parent.parent.parent
+IGNORED_FIELDS: frozenset[str] = frozenset()  # nothing is ignored: a replay is exact
+FLOAT_TOL = 1e-9
+
+
+def _lines(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def _same(expected: dict, actual: dict) -> bool:
+    if set(expected) != set(actual):
+        return False
+    for k, v in expected.items():
+        if k in IGNORED_FIELDS:
+            continue
+        w = actual[k]
+        if isinstance(v, float) and isinstance(w, float):
+            if abs(v - w) > FLOAT_TOL:
+                return False
+        elif v != w:
+            return False
+    return True
+
+
+def test_replay_gives_the_recorded_events():
+    out = io.StringIO()
+    node = replay_log(LOG_PATH, load_obu_config(), station_id=STATION_ID, events=out)
+    expected = _lines(EVENTS_PATH.read_text(encoding="utf-8"))
+    actual = _lines(out.getvalue())
+    assert len(actual) == len(expected)
+    bad = [(e, a) for e, a in zip(expected, actual, strict=True) if not _same(e, a)]
+    assert bad == []
+    # the jam was crossed: one upstream and one downstream detection
+    assert [(e["front"], e["t_s"]) for e in actual if e["kind"] == "detection"] == [(1, 63.0), (2, 139.5)]
+    assert node.decoder.rejected_total == 0
+    # the replay writes the same status frames the live OBU wrote into the log
+    dec = ObuOutputDecoder(load_dbc())
+    recorded = [dec.feed(m.arbitration_id, bytes(m.data)) for m in read_log(LOG_PATH)
+                if m.arbitration_id in dec.ids]
+    dec2 = ObuOutputDecoder(load_dbc())
+    replayed = [dec2.feed(i, d) for i, d in node.outbox]
+    assert replayed == recorded and all(isinstance(f, ObuStatusFrame) for f in recorded)
+    assert len(recorded) == 202
+
+
+def test_replay_cli_writes_the_same_events(tmp_path):
+    out = tmp_path / "ev.jsonl"
+    r = subprocess.run([sys.executable, "-m", "obu", "replay", str(LOG_PATH), "--station-id", str(STATION_ID),
+                        "--events", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert out.read_text(encoding="utf-8") == EVENTS_PATH.read_text(encoding="utf-8")
+
+
+def test_replay_cli_bad_input_is_a_clear_error(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "obu", "replay", str(tmp_path / "missing.log")], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no such CAN log" in r.stderr
+
+
+def test_replay_survives_a_garbled_log(tmp_path):
+    # a corrupted line and a junk line in the middle: skipped and counted, the rest is replayed
+    lines = LOG_PATH.read_text().splitlines()
+    garbled = tmp_path / "garbled.log"
+    garbled.write_text("\n".join([*lines[:300], "(12.0) vcan0 102#ZZZZ", "junk", *lines[300:]]) + "\n")
+    out = io.StringIO()
+    node = replay_log(garbled, load_obu_config(), station_id=STATION_ID, events=out)
+    assert node.decoder.rejected["log_line"] == 2
+    assert node.steps == 403  # every step of the profile (0..201 s at 0.5 s)
+    assert [e["front"] for e in _lines(out.getvalue()) if e["kind"] == "detection"] == [1, 2]
+
+
+def test_cantools_decodes_the_recorded_log():
+    with LOG_PATH.open("rb") as f:
+        r = subprocess.run([sys.executable, "-m", "cantools", "decode", str(ROOT / "config" / "vehicle.dbc")],
+                           stdin=f, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "VehicleSpeed: 120.0 km/h" in r.stdout
+    assert "GnssTime: 63000 ms" in r.stdout
+    assert r.stdout.count("ObuStatus(") == 202
+    assert "Unknown" not in r.stdout
+
+
+@pytest.mark.parametrize("name", ["jam_profile.log"])
+def test_recorded_log_is_plain_candump(name):
+    first = (LOG_PATH.parent / name).read_text().splitlines()[0]
+    assert first.startswith("(0.000000) vcan0 100#")
