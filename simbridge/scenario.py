@@ -202,7 +202,7 @@ def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenari
         v0_max_mps=kmh_to_mps(v0_max),
         time_gap_s=_num(d, "drivers", "time_gap_s", 1.5, lo=0.0, hi=10.0, lo_open=True),
         s0_m=_num(d, "drivers", "s0_m", 2.0, lo=0.0, hi=50.0),
-        a_mps2=_num(d, "drivers", "a_mps2", 1.4, lo=0.0, hi=10.0, lo_open=True),
+        a_mps2=_num(d, "drivers", "a_mps2", 1.0, lo=0.0, hi=10.0, lo_open=True),
         b_mps2=_num(d, "drivers", "b_mps2", 2.0, lo=0.0, hi=10.0, lo_open=True),
         delta=_num(d, "drivers", "delta", 4.0, lo=0.0, hi=20.0, lo_open=True),
         length_m=_num(d, "drivers", "length_m", 5.0, lo=0.0, hi=30.0, lo_open=True),

@@ -31,7 +31,7 @@ class DriverConfig:
     v0_max_mps: float = 170.0 / 3.6
     time_gap_s: float = 1.5
     s0_m: float = 2.0
-    a_mps2: float = 1.4
+    a_mps2: float = 1.0
     b_mps2: float = 2.0
     delta: float = 4.0
     length_m: float = 5.0
@@ -54,7 +54,7 @@ class BlockageConfig:
     x_m: float = 4500.0
     lanes: tuple[int, ...] = (0, 1)
     start_s: float = 180.0
-    duration_s: float = 60.0
+    duration_s: float = 90.0
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.start_s + self.duration_s

@@ -1,0 +1,171 @@
+"""Trajectory recorder: all vehicles at a configured interval into ``trajectories.parquet``.
+
+Record format (the contract, one row per vehicle and sample time):
+
+    t_s float64, vid int64, carriageway int8, lane int8, x_m float64, v_mps float64,
+    a_mps2 float32, equipped bool
+
+Crash safety: rows are buffered and every ``rows_per_chunk`` rows written as one complete
+Parquet file ``trajectories.parts/part-NNNNN.parquet`` (written to a temporary name, then renamed).
+``close()`` merges the parts into ``trajectories.parquet`` (each part one row group) and removes
+them. If a run aborts before ``close()``, everything flushed so far stays readable:
+``read_trajectories`` falls back to the parts. ``run.json`` beside holds the scenario tree, the
+seed and the versions.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from simbridge import __version__
+from simbridge.traffic.road import Snapshot
+
+log = logging.getLogger(__name__)
+
+TRAJECTORIES = "trajectories.parquet"
+PARTS_DIR = "trajectories.parts"
+SCHEMA = pa.schema([
+    ("t_s", pa.float64()),
+    ("vid", pa.int64()),
+    ("carriageway", pa.int8()),
+    ("lane", pa.int8()),
+    ("x_m", pa.float64()),
+    ("v_mps", pa.float64()),
+    ("a_mps2", pa.float32()),
+    ("equipped", pa.bool_()),
+])
+_NP_TYPES = {"t_s": np.float64, "vid": np.int64, "carriageway": np.int8, "lane": np.int8,
+             "x_m": np.float64, "v_mps": np.float64, "a_mps2": np.float32, "equipped": np.bool_}
+
+
+class TrajectoryRecorder:
+    """Collects snapshots and writes them crash-safely; use as a context manager.
+
+    ``maybe_record(snap)`` records only at times on the grid ``k * interval_s`` (to within a
+    millionth of a step), so it can be called after every engine step.
+    """
+
+    def __init__(self, run_dir: str | Path, interval_s: float = 1.0, rows_per_chunk: int = 250_000) -> None:
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.interval_s = float(interval_s)
+        self.rows_per_chunk = int(rows_per_chunk)
+        self.path = self.run_dir / TRAJECTORIES
+        self._parts = self.run_dir / PARTS_DIR
+        if self._parts.exists():
+            shutil.rmtree(self._parts)  # leftovers of an earlier aborted run in this folder
+        self._parts.mkdir()
+        if self.path.exists():
+            self.path.unlink()
+        self._buf: list[dict[str, np.ndarray]] = []
+        self._buf_rows = 0
+        self._n_parts = 0
+        self.rows_written = 0
+        self.closed = False
+
+    def __enter__(self) -> TrajectoryRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def due(self, t_s: float) -> bool:
+        k = round(t_s / self.interval_s)
+        return abs(k * self.interval_s - t_s) < 1e-6
+
+    def maybe_record(self, snap: Snapshot) -> bool:
+        if self.due(snap.t_s):
+            self.record(snap)
+            return True
+        return False
+
+    def record(self, snap: Snapshot) -> None:
+        if self.closed:
+            raise RuntimeError("recorder is closed")
+        n = len(snap)
+        if n == 0:
+            return
+        self._buf.append({
+            "t_s": np.full(n, snap.t_s), "vid": snap.vid, "carriageway": snap.carriageway,
+            "lane": snap.lane, "x_m": snap.x_m, "v_mps": snap.v_mps, "a_mps2": snap.a_mps2,
+            "equipped": snap.equipped,
+        })
+        self._buf_rows += n
+        if self._buf_rows >= self.rows_per_chunk:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the buffered rows as one complete part file (atomic rename)."""
+        if not self._buf:
+            return
+        cols = {name: np.concatenate([b[name] for b in self._buf]).astype(_NP_TYPES[name], copy=False)
+                for name in SCHEMA.names}
+        table = pa.Table.from_pydict(cols, schema=SCHEMA)
+        final = self._parts / f"part-{self._n_parts:05d}.parquet"
+        tmp = final.with_suffix(".tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, final)
+        self._n_parts += 1
+        self.rows_written += table.num_rows
+        self._buf = []
+        self._buf_rows = 0
+
+    def close(self) -> Path:
+        """Flush, merge the parts into ``trajectories.parquet``, remove the parts."""
+        if self.closed:
+            return self.path
+        self.flush()
+        tmp = self.path.with_suffix(".parquet.tmp")
+        with pq.ParquetWriter(tmp, SCHEMA) as writer:
+            for part in sorted(self._parts.glob("part-*.parquet")):
+                writer.write_table(pq.read_table(part, schema=SCHEMA))
+        os.replace(tmp, self.path)
+        shutil.rmtree(self._parts)
+        self.closed = True
+        log.info("wrote %d trajectory rows to %s", self.rows_written, self.path)
+        return self.path
+
+
+def read_trajectories(run_dir: str | Path) -> pa.Table:
+    """The trajectory table of a run folder; recovers the flushed parts of an aborted run."""
+    d = Path(run_dir)
+    path = d / TRAJECTORIES
+    if path.exists():
+        return pq.read_table(path, schema=SCHEMA)
+    parts = sorted((d / PARTS_DIR).glob("part-*.parquet"))
+    if parts:
+        log.warning("%s missing: reading %d flushed parts of an unfinished run", path, len(parts))
+        return pa.concat_tables([pq.read_table(p, schema=SCHEMA) for p in parts])
+    raise FileNotFoundError(f"{d}: no {TRAJECTORIES} (and no {PARTS_DIR}/)")
+
+
+def trajectory_arrays(table: pa.Table) -> dict[str, np.ndarray]:
+    """Columns of a trajectory table as numpy arrays."""
+    return {name: table.column(name).to_numpy() for name in table.column_names}
+
+
+def write_run_json(run_dir: str | Path, scenario: Any, extra: dict[str, Any] | None = None) -> Path:
+    """``run.json``: resolved scenario tree, seed, versions (no wall-clock data: runs compare equal)."""
+    info: dict[str, Any] = {
+        "scenario": getattr(scenario, "raw", {}),
+        "scenario_name": getattr(scenario, "name", None),
+        "scenario_path": getattr(scenario, "path", None),
+        "seed": getattr(scenario, "seed", None),
+        "versions": {"simbridge": __version__, "numpy": np.__version__, "pyarrow": pa.__version__,
+                     "python": platform.python_version()},
+    }
+    info.update(extra or {})
+    p = Path(run_dir) / "run.json"
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
+    return p
