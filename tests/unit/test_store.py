@@ -1,0 +1,169 @@
+"""Message store: each IVC rule in isolation (direction, expiry, passed, dedup, capacity)."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from obu.config import ObuConfig
+from obu.events import Dropped
+from obu.model import Carriageway, FrontType, JamFrontMessage
+from obu.store import MessageStore
+
+CFG = ObuConfig()
+OWN = 5
+
+
+def m(origin: int, seq: int, x: float = 1000.0, t: float = 0.0, cw: int = 0,
+      front: FrontType = FrontType.UPSTREAM) -> JamFrontMessage:
+    return JamFrontMessage(origin, seq, front, cw, x, t)
+
+
+def receive(store: MessageStore, t: float, msgs: list[JamFrontMessage], own_x: float = 0.0, own_cw: int = 0):
+    return store.receive(t, [x.key for x in msgs], msgs.__getitem__, own_x, own_cw)
+
+
+def new_store(capacity: int = CFG.capacity) -> MessageStore:
+    return MessageStore(OWN, capacity, CFG.max_age_s)
+
+
+def test_direction_rule_only_opposite_carriageway() -> None:
+    assert MessageStore.accepts_sender(Carriageway.BACKWARD, Carriageway.FORWARD)
+    assert MessageStore.accepts_sender(Carriageway.FORWARD, Carriageway.BACKWARD)
+    assert not MessageStore.accepts_sender(Carriageway.FORWARD, Carriageway.FORWARD)
+    assert not MessageStore.accepts_sender(Carriageway.BACKWARD, Carriageway.BACKWARD)
+
+
+def test_dedup_by_identity_and_cheap_known_packets() -> None:
+    s = new_store()
+    added, dropped = receive(s, 1.0, [m(1, 0), m(1, 1)])
+    assert [x.key for x in added] == [(1, 0), (1, 1)] and dropped == []
+    built: list[int] = []
+    msgs = [m(1, 0, x=9.0), m(1, 1), m(2, 0)]
+
+    def message_at(i: int) -> JamFrontMessage:
+        built.append(i)
+        return msgs[i]
+
+    added, _ = s.receive(2.0, [x.key for x in msgs], message_at, 0.0, 0)
+    assert [x.key for x in added] == [(2, 0)]
+    assert built == [2]  # known identities are never built
+    assert s.get((1, 0)).x_m == 1000.0  # the first copy stays
+    assert s.counters["duplicate"] == 2
+    # the same identity twice in one packet
+    added, _ = receive(s, 3.0, [m(3, 0), m(3, 0)])
+    assert len(added) == 1 and s.counters["duplicate"] == 3
+    assert len(s) == 4
+
+
+def test_expiry_after_max_age_on_arrival_and_in_prune() -> None:
+    assert CFG.max_age_s == 600.0
+    s = new_store()
+    # arrival: age 600.0 is kept, 600.5 is refused
+    added, _ = receive(s, 600.5, [m(1, 0, t=0.5), m(1, 1, t=0.0)])
+    assert [x.key for x in added] == [(1, 0)]
+    assert s.counters["expired"] == 1
+    assert s.prune(600.5, None, 0) == []  # age 600 exactly: kept
+    assert s.prune(600.75, None, 0) == [Dropped(600.75, "expired", 1, 0)]
+    assert len(s) == 0 and s.counters["expired"] == 2
+
+
+def test_own_messages_expire_too() -> None:
+    s = new_store()
+    s.add_own(0.0, m(OWN, 0, t=0.0))
+    assert s.prune(600.0, 0.0, 0) == []
+    assert s.prune(600.001, 0.0, 0) == [Dropped(600.001, "expired", OWN, 0)]
+
+
+@pytest.mark.parametrize("own_cw, own_x, msg_x, passed", [
+    (0, 1000.0, 999.0, True),     # forward carriageway: smaller x is behind
+    (0, 1000.0, 1000.0, False),   # at the position: not yet passed
+    (0, 1000.0, 1001.0, False),
+    (1, 1000.0, 1001.0, True),    # backward carriageway: larger x is behind
+    (1, 1000.0, 999.0, False),
+])
+def test_passed_position_rule(own_cw: int, own_x: float, msg_x: float, passed: bool) -> None:
+    s = new_store()
+    added, _ = receive(s, 1.0, [m(1, 0, x=msg_x, cw=own_cw)], own_x=own_x, own_cw=own_cw)
+    assert (added == []) == passed
+    assert s.counters["passed"] == int(passed)
+    # in prune: store it while ahead, then drive past it
+    s2 = new_store()
+    receive(s2, 1.0, [m(1, 0, x=msg_x, cw=own_cw)], own_x=msg_x, own_cw=own_cw)
+    assert len(s2) == 1
+    dropped = s2.prune(2.0, own_x, own_cw)
+    assert dropped == ([Dropped(2.0, "passed", 1, 0)] if passed else [])
+
+
+def test_passed_rule_spares_other_carriageway_and_own_messages() -> None:
+    s = new_store()
+    # about the other carriageway: the vehicle is a transmitter, position does not matter
+    added, _ = receive(s, 1.0, [m(1, 0, x=10.0, cw=1)], own_x=5000.0, own_cw=0)
+    assert len(added) == 1
+    s.add_own(1.0, m(OWN, 0, x=10.0, cw=0))
+    assert s.prune(2.0, 5000.0, 0) == []
+    assert len(s) == 2
+
+
+def test_capacity_evicts_received_oldest_first_then_own() -> None:
+    s = new_store(capacity=3)
+    s.add_own(0.0, m(OWN, 0, t=0.0))
+    receive(s, 10.0, [m(1, 0, t=5.0), m(2, 0, t=3.0)])
+    assert len(s) == 3
+    # a newer received message evicts the oldest received one (t=3), never the older own one
+    added, dropped = receive(s, 11.0, [m(3, 0, t=8.0)])
+    assert [x.key for x in added] == [(3, 0)]
+    assert dropped == [Dropped(11.0, "capacity", 2, 0)]
+    # an older received message than all stored received ones is refused without an event
+    added, dropped = receive(s, 12.0, [m(4, 0, t=1.0)])
+    assert added == [] and dropped == []
+    assert s.counters["capacity"] == 2
+    assert sorted(k for k in [(OWN, 0), (1, 0), (3, 0)] if k in s) == [(1, 0), (3, 0), (OWN, 0)]
+    # own messages go last: a new own one evicts received ones first
+    dropped = s.add_own(13.0, m(OWN, 1, t=13.0))
+    assert dropped == [Dropped(13.0, "capacity", 1, 0)]
+    s.add_own(14.0, m(OWN, 2, t=14.0))
+    assert {x.key for x in s.messages()} == {(OWN, 0), (OWN, 1), (OWN, 2)}
+    dropped = s.add_own(15.0, m(OWN, 3, t=15.0))  # only own ones left: the oldest own goes
+    assert dropped == [Dropped(15.0, "capacity", OWN, 0)]
+
+
+def test_capacity_ties_broken_by_identity() -> None:
+    s = new_store(capacity=2)
+    receive(s, 1.0, [m(2, 0, t=1.0), m(1, 0, t=1.0), m(3, 0, t=1.0)])
+    assert [x.key for x in s.messages()] == [(2, 0), (3, 0)]  # (1, 0) is the smallest identity
+
+
+def test_insertion_order_and_version() -> None:
+    s = new_store()
+    v0 = s.version
+    receive(s, 1.0, [m(2, 0), m(1, 0)])
+    s.add_own(1.0, m(OWN, 0))
+    assert [x.key for x in s.messages()] == [(2, 0), (1, 0), (OWN, 0)]
+    v1 = s.version
+    assert v1 > v0
+    receive(s, 2.0, [m(2, 0)])  # only duplicates: unchanged
+    assert s.version == v1
+
+
+def test_capacity_must_be_positive() -> None:
+    with pytest.raises(ValueError):
+        MessageStore(1, 0, 600.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 6), st.integers(0, 4), st.floats(0.0, 100.0)), max_size=60,
+                unique_by=lambda item: (item[0], item[1])),
+       st.integers(1, 10))
+def test_property_bounded_unique_and_keeps_the_top_ranked(items, capacity: int) -> None:
+    # evict-the-minimum on every overflow keeps exactly the top `capacity` messages by rank
+    # (own first, then newest, then largest identity); origin 5 is the own station here
+    s = new_store(capacity=capacity)
+    for origin, seq, t in items:
+        receive(s, 100.0, [m(origin, seq, t=t)])
+        assert len(s) <= capacity
+    keys = [x.key for x in s.messages()]
+    assert len(keys) == len(set(keys))
+    ranked = sorted(((o == OWN, t, o, q) for o, q, t in items), reverse=True)[:capacity]
+    assert sorted(keys) == sorted((o, q) for _, _, o, q in ranked)
