@@ -37,7 +37,8 @@ Process lifetime
 A host starts, connects to the router (a zenoh session in router mode inside simbridge) and sends
 ``Hello``. simbridge keeps a few warm hosts; when an equipped vehicle enters it sends ``Assign``
 (station, CAN channel, event-log path, OBU config tree, seed) and waits for ``Ready``; when the
-vehicle leaves it sends ``Release`` (the host closes the log and is free again, or exits).
+vehicle leaves it sends ``Release`` (the host closes the station's bus and log and is free for
+the next vehicle) or ``Shutdown`` (the host exits).
 
 All messages are msgpack arrays ``[PROTOCOL_VERSION, kind, *fields]``; ``decode`` validates the
 shape and types and raises ``ProtocolError`` on anything else.
@@ -179,6 +180,7 @@ _CHECKS: dict[str, Any] = {
     "int": _is_int,
     "str": lambda v: isinstance(v, str),
     "bool": lambda v: isinstance(v, bool),
+    "float": lambda v: isinstance(v, float | int) and not isinstance(v, bool),
     "dict": lambda v: isinstance(v, dict),
     "pairs": lambda v: isinstance(v, list) and all(
         isinstance(p, list) and len(p) == 2 and _is_int(p[0]) and isinstance(p[1], str) for p in v),
@@ -234,6 +236,8 @@ def decode(data: bytes) -> Message:
             values[i] = tuple(tuple(p) for p in v)
         elif typ == "ints":
             values[i] = tuple(v)
+        elif typ == "float":
+            values[i] = float(v)
     return cls(*values)
 
 
@@ -253,7 +257,7 @@ class Assign(Message):
     """bridge -> host: from now on you are ``station`` on this CAN channel."""
 
     KIND: ClassVar[str] = "assign"
-    TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "dict", "int")
+    TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "dict", "int", "float")
     station: int
     can_interface: str
     can_channel: str
@@ -261,6 +265,9 @@ class Assign(Message):
     events_path: str
     obu_tree: dict  # OBU config tree (as in config/obu.toml), validated by the host
     seed: int
+    # where the vehicle enters: the radio subscribes there before Ready, so that a packet of the
+    # very first step cannot be missed (NaN: unknown, subscribe at the first sample)
+    x_hint_m: float
 
 
 @dataclass(frozen=True, slots=True)

@@ -166,10 +166,14 @@ class ObuNode:
                 self._send(self.out.jam_warning(int(front), distance, time_s, front_kmh, pred.n), t_s)
         return packet
 
-    def deliver(self, t_s: float, payloads: list[bytes]) -> None:
-        """Packets received for this step, in the order given (lockstep: ascending sender id)."""
+    def deliver(self, t_s: float, payloads: list[Any]) -> None:
+        """Packets received for this step, in the order given (lockstep: ascending sender id).
+        A packet already decoded (a fleet host decodes each once) goes to ``on_packet_decoded``."""
         for p in payloads:
-            self._pending.extend(self.core.on_packet(t_s, p))
+            if isinstance(p, bytes | bytearray | memoryview):
+                self._pending.extend(self.core.on_packet(t_s, p))
+            else:
+                self._pending.extend(self.core.on_packet_decoded(t_s, p))
 
     def finish(self, t_s: float) -> None:
         """Status frame when due (GNSS time) and the step's event lines."""
@@ -271,28 +275,41 @@ class ObuNode:
 
 # ---------------------------------------------------------------------- CLI
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--station-id", type=int, required=True, help="this OBU's station id")
+    # station id, channel and event log are assigned by simbridge in co-simulation (--cosim-run)
+    p.add_argument("--station-id", type=int, help="this OBU's station id")
     p.add_argument("--can-interface", choices=("virtual", "udp_multicast", "socketcan"),
                    help="python-can interface (default: [can] interface of the config)")
-    p.add_argument("--can-channel", required=True,
+    p.add_argument("--can-channel",
                    help="udp_multicast: IPv4 group such as 239.77.0.1; socketcan: can0; virtual: a name")
     p.add_argument("--can-port", type=int, help="udp_multicast port (one per vehicle)")
-    p.add_argument("--events", required=True, help="event log (JSON lines), appended")
+    p.add_argument("--events", help="event log (JSON lines), appended")
     p.add_argument("--config", help="OBU config TOML (default config/obu.toml)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value (repeatable)")
     p.add_argument("--can-log", help="record the bus (frames in and out) to this candump .log")
     p.add_argument("--car-dbc", action="append", default=[],
                    help="extra DBC with the car's speed message ([can] speed_message/speed_signal)")
-    p.add_argument("--radio", choices=("none",), default="none", help="IVC radio (default none)")
+    p.add_argument("--radio", choices=("none", "zenoh"), default="none", help="IVC radio (default none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the core's simulated packet loss")
     p.add_argument("--wall-stale-timeout-s", type=float,
                    help="no GnssTime frame for this long (wall clock) -> stale; 0 disables "
                         "(default: [can] stale_timeout_s)")
 
 
+    from obu.fleet import add_cosim_arguments
+
+    add_cosim_arguments(p)
+
+
 def make_radio(args: argparse.Namespace, config: ObuConfig) -> Radio:
-    """The radio named by ``--radio``; the zenoh engineer adds ``zenoh`` here."""
+    """The radio named by ``--radio``: none, or zenoh (a client of the router at --zenoh-endpoint)."""
+    if args.radio == "zenoh":
+        from obu.radio import RadioError, open_free_running_radio
+
+        try:
+            return open_free_running_radio(args.zenoh_endpoint, args.road, args.station_id, config.range_m)
+        except RadioError as exc:
+            raise SystemExit(f"obu run --radio zenoh: {exc}") from exc
     return NullRadio()
 
 
@@ -301,6 +318,15 @@ def main_run(args: argparse.Namespace) -> int:
     from obu.canio import BusOpenError, open_bus, open_recorder
     from obu.core import ObuCore
 
+    if args.cosim_run:  # lockstep under simbridge: station, bus and log come over the protocol
+        from obu.fleet import main_cosim_run
+
+        return main_cosim_run(args)
+    missing = [f"--{n.replace('_', '-')}" for n in ("station_id", "can_channel", "events")
+               if getattr(args, n) is None]
+    if missing:
+        log.error("obu run needs %s (or --cosim-run under simbridge)", ", ".join(missing))
+        return 2
     try:
         config = load_obu_config(args.config, args.set)
         db = load_dbc(config.dbc_path, *args.car_dbc)

@@ -95,21 +95,33 @@ def open_client(endpoint: str) -> zenoh.Session:
 class ZenohRadio:
     """One station's radio: publishes its packet on its cell key, listens to the cells in range.
 
-    Received samples are buffered in a ``CycleCollector``; ``wait_for`` blocks (with a timeout)
-    until the packets of the given senders are in, ``take`` releases them in ascending sender id.
-    The radio never decodes or filters a payload: the core applies the range rule.
+    It satisfies ``obu.node.Radio`` (``publish``, ``poll``, ``close``). Received samples are
+    buffered in a ``CycleCollector``; in lockstep ``wait_for`` blocks (with a timeout) until the
+    packets of the given senders are in and ``take`` releases them in ascending sender id. The
+    radio never decodes or filters a payload: the core applies the range rule.
+
+    ``subscribe=False`` makes a publish-only radio (a fleet host has one subscription for all
+    its stations); the cell planner still follows the position. ``position`` (free-running use):
+    a callable giving the own position, followed on every ``poll``.
     """
 
     def __init__(self, session: zenoh.Session, road: str, station: int, range_m: float,
-                 margin_m: float) -> None:
+                 margin_m: float, *, subscribe: bool = True,
+                 position: Callable[[], float | None] | None = None, follow_publish: bool = False,
+                 owns_session: bool = False) -> None:
         self.session = session
         self.road = road
         self.station = int(station)
         self.planner = cp.CellPlanner(range_m=range_m, margin_m=margin_m)
+        self._subscribe = subscribe
+        self._position = position
+        self._follow_publish = follow_publish
+        self._owns_session = owns_session
         self._subs: dict[int, zenoh.Subscriber] = {}
         self._collector = cp.CycleCollector()
         self._cond = threading.Condition()
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self.last_key = ""  # the key of the last publish ("" after take_key)
         self.published = 0
         self.received = 0
 
@@ -139,6 +151,8 @@ class ZenohRadio:
     def move(self, x_m: float) -> None:
         """Follow the own position: subscribe to new cells first, then drop the old ones."""
         add, drop = self.planner.update(x_m)
+        if not self._subscribe:
+            return
         for cell in sorted(add):
             self._subs[cell] = self.session.declare_subscriber(
                 cp.ivc_cell_selector(self.road, cell), self._on_sample)
@@ -147,20 +161,38 @@ class ZenohRadio:
             if sub is not None:
                 sub.undeclare()
 
-    def publish(self, carriageway: int, x_m: float, payload: bytes) -> str:
-        """Broadcast one packet from position ``x_m``; returns the key used."""
-        key = cp.ivc_key(self.road, carriageway, cp.ivc_cell(x_m, self.planner.cell_m), self.station)
+    def key_for(self, x_m: float, carriageway: int) -> str:
+        return cp.ivc_key(self.road, carriageway, cp.ivc_cell(x_m, self.planner.cell_m), self.station)
+
+    def publish(self, payload: bytes, t_s: float, x_m: float, carriageway: int) -> None:
+        """Broadcast one packet from position ``x_m`` (``last_key`` says on which key)."""
+        if self._follow_publish:
+            self.move(x_m)
+        key = self.key_for(x_m, carriageway)
         pub = self._publishers.get(key)
         if pub is None:
-            if len(self._publishers) > 8:  # keys change as the vehicle moves; keep a few
-                for old in list(self._publishers.values()):
+            if len(self._publishers) >= 4:  # keys change as the vehicle moves; keep a few
+                for old in self._publishers.values():
                     old.undeclare()
                 self._publishers.clear()
             pub = self._publishers[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK)
         pub.put(payload)
+        self.last_key = key
         self.published += 1
+
+    def take_key(self) -> str:
+        """The key published on since the last call ("" if none)."""
+        key, self.last_key = self.last_key, ""
         return key
+
+    def poll(self) -> list[bytes]:
+        """Free-running use: follow the position, return what arrived (ascending sender id)."""
+        if self._position is not None:
+            x = self._position()
+            if x is not None:
+                self.move(x)
+        return [p for _, _, p in self.take()]
 
     def wait_for(self, senders: set[int], timeout_s: float,
                  abort: Callable[[], bool] | None = None) -> set[int]:
@@ -185,3 +217,23 @@ class ZenohRadio:
             pub.undeclare()
         self._subs.clear()
         self._publishers.clear()
+        if self._owns_session and not self.session.is_closed():
+            self.session.close()
+
+
+# free-running: the position is followed only at each publish (once a cycle), so the margin
+# must exceed a cycle's travel (2 s at 60 m/s = 120 m)
+FREE_RUNNING_MARGIN_M = 150.0
+
+
+def open_free_running_radio(endpoint: str | None, road: str, station: int | None,
+                            range_m: float) -> ZenohRadio:
+    """The radio of a free-running ``obu run --radio zenoh`` (no lockstep): its own client session,
+    subscriptions following the own position, ``poll`` returns what arrived since the last step."""
+    if not endpoint:
+        raise RadioError("needs --zenoh-endpoint tcp/127.0.0.1:PORT")
+    if station is None:
+        raise RadioError("needs --station-id")
+    session = open_client(check_endpoint(endpoint))
+    return ZenohRadio(session, road, station, range_m, FREE_RUNNING_MARGIN_M, follow_publish=True,
+                      owns_session=True)

@@ -79,7 +79,7 @@ def test_messages_roundtrip():
     msgs = [
         cp.Hello("h1", 123, 1),
         cp.Assign(7, "udp_multicast", "239.0.0.1", 30001, "/tmp/x/obu-7.jsonl",
-                  {"ivc": {"range_m": 250.0}}, 9),
+                  {"ivc": {"range_m": 250.0}}, 9, 1234.5),
         cp.Ready("h1", 7, True, ""),
         cp.Release(7),
         cp.StepAck("h1", 2000, ((7, "ivc/paper/0/3/7"), (9, ""))),

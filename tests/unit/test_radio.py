@@ -51,11 +51,11 @@ def test_packets_reach_receivers_whose_cells_hold_the_sender(sessions):
     c.move(3000.0)  # cells 10..13
     # subscriptions are declared before the publisher's put only by causality in lockstep; here we
     # round-trip a packet first so the router surely knows them
-    key = a.publish(0, 1000.0, b"from-a")
-    assert key == "ivc/r/0/4/1"
+    a.publish(b"from-a", 0.0, 1000.0, 0)
+    assert a.take_key() == "ivc/r/0/4/1" and a.take_key() == ""
     assert b.wait_for({1}, timeout_s=5.0) == set()
     assert c.wait_for({1}, timeout_s=0.3) == {1}  # far away: never delivered
-    b.publish(1, 1200.0, b"from-b")
+    b.publish(b"from-b", 0.0, 1200.0, 1)
     assert a.wait_for({2}, timeout_s=5.0) == set()
     assert b.take() == [(1, "ivc/r/0/4/1", b"from-a")]
     assert a.take() == [(2, "ivc/r/1/4/2", b"from-b")]
@@ -67,7 +67,7 @@ def test_packets_reach_receivers_whose_cells_hold_the_sender(sessions):
 def test_station_does_not_hear_itself_and_bad_keys_are_counted(sessions):
     a = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0)
     a.move(100.0)
-    a.publish(0, 100.0, b"self")
+    a.publish(b"self", 0.0, 100.0, 0)
     sessions[1].put("ivc/r/0/0/x", b"bad key")
     sessions[1].put("ivc/r/0/0/7", b"\x00garbage payload")  # the core will reject the payload
     assert a.wait_for({7}, timeout_s=5.0) == set()
@@ -81,8 +81,8 @@ def test_take_orders_by_sender_id(sessions):
     rx.move(500.0)
     tx1 = radio.ZenohRadio(sessions[1], "r", 9, range_m=250.0, margin_m=50.0)
     tx2 = radio.ZenohRadio(sessions[2], "r", 4, range_m=250.0, margin_m=50.0)
-    tx1.publish(0, 400.0, b"nine")
-    tx2.publish(1, 600.0, b"four")
+    tx1.publish(b"nine", 0.0, 400.0, 0)
+    tx2.publish(b"four", 0.0, 600.0, 1)
     assert rx.wait_for({4, 9}, timeout_s=5.0) == set()
     assert [s for s, _, _ in rx.take()] == [4, 9]
     for x in (rx, tx1, tx2):
@@ -96,9 +96,9 @@ def test_moving_resubscribes(sessions):
     assert cp.ivc_cell(2000.0, 250.0) not in rx.cells
     rx.move(2000.0)
     assert 8 in rx.cells and 0 not in rx.cells
-    tx.publish(0, 2100.0, b"p")
+    tx.publish(b"p", 0.0, 2100.0, 0)
     assert rx.wait_for({2}, timeout_s=5.0) == set()
-    tx.publish(0, 10.0, b"old cell")  # cell 0 was dropped
+    tx.publish(b"old cell", 0.0, 10.0, 0)  # cell 0 was dropped
     assert rx.wait_for({99}, timeout_s=0.3) == {99}
     assert [p for _, _, p in rx.take()] == [b"p"]
     rx.close()
@@ -109,3 +109,19 @@ def test_wait_for_can_be_aborted(sessions):
     rx = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0)
     assert rx.wait_for({5}, timeout_s=30.0, abort=lambda: True) == {5}
     rx.close()
+
+
+def test_free_running_poll_follows_position(sessions):
+    pos = {"x": 0.0}
+    rx = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0, position=lambda: pos["x"])
+    tx = radio.ZenohRadio(sessions[1], "r", 2, range_m=250.0, margin_m=50.0, subscribe=False)
+    assert rx.poll() == [] and 0 in rx.cells
+    pos["x"] = 5000.0
+    assert rx.poll() == [] and 20 in rx.cells
+    tx.publish(b"near", 0.0, 5100.0, 1)
+    assert rx.wait_for({2}, timeout_s=5.0) == set()
+    assert rx.poll() == [b"near"]
+    tx.move(5100.0)
+    assert tx.cells and not tx._subs  # publish-only radio: plans cells, declares no subscriber
+    rx.close()
+    tx.close()
