@@ -3,16 +3,22 @@
 The rule (documented here because later issues use it as ground truth):
 
 1. Per vehicle, the samples (sorted by time) are classified with a speed hysteresis: "in the jam"
-   once ``v < v_in_kmh`` (default 40 km/h), "free" once ``v > v_out_kmh`` (default 50 km/h); between
+   once ``v < v_in_kmh`` (default 30 km/h), "free" once ``v > v_out_kmh`` (default 40 km/h); between
    the two thresholds the previous state is kept. A vehicle's state is unknown until its first
    sample outside the band, so a vehicle inserted into a queue contributes no upstream point.
-2. A change free -> jam is an UPSTREAM front point, jam -> free a DOWNSTREAM front point. Its
-   (t, x) is interpolated linearly between the two samples around the crossing of the threshold
-   that caused the change (``v_in_kmh`` resp. ``v_out_kmh``).
+2. A change free -> jam is an UPSTREAM front point, jam -> free a DOWNSTREAM front point. Both
+   lie on the ``v_in_kmh`` iso-speed line: the upstream point is where the speed falls through
+   ``v_in_kmh``, the downstream point where it last rose through ``v_in_kmh`` before the exit was
+   confirmed at ``v_out_kmh``; (t, x) interpolated linearly between the two samples around it.
 3. Per front type, a straight line ``x(t) = x0 + c (t - t0)`` (``t0`` = mean time of the points)
    is fitted by robust least squares: iteratively reweighted least squares with Huber weights
    (k = 1.345 times the MAD scale, scale at least 1 m), so a few points of other events (a lone
    braking manoeuvre, the queue at the blockage itself) do not bend the line.
+
+Why 30/40 km/h: in the paper scenario's cluster vehicles stop; its outflow sheds slow waves at
+30-50 km/h just downstream. With 40/50 km/h the downstream points wander into those waves (the
+fitted line lies about 250 m downstream of the cluster's edge, RMS 56 m), with 30/40 km/h they
+sit on the edge (RMS 28 m); the fitted speeds differ by less than 0.1 km/h.
 
 ``c_mps`` is the speed in the road coordinate x; on carriageway 0 a front moving upstream has
 ``c_mps < 0``, on carriageway 1 ``c_mps > 0``. ``c_driving_mps`` is the speed in driving direction
@@ -97,7 +103,7 @@ def _columns(traj: Any) -> dict[str, np.ndarray]:
     return {name: traj.column(name).to_numpy() for name in ("t_s", "vid", "carriageway", "x_m", "v_mps")}
 
 
-def front_points(traj: Any, carriageway: int, v_in_kmh: float = 40.0, v_out_kmh: float = 50.0) -> FrontPoints:
+def front_points(traj: Any, carriageway: int, v_in_kmh: float = 30.0, v_out_kmh: float = 40.0) -> FrontPoints:
     """Step 1 and 2 of the rule: the front crossings of every vehicle of ``carriageway``.
 
     ``traj``: a trajectory table (pyarrow, see simbridge/recorder.py) or a dict of numpy arrays with
@@ -123,14 +129,20 @@ def front_points(traj: Any, carriageway: int, v_in_kmh: float = 40.0, v_out_kmh:
     prev[1:] = state[:-1]
     prev[first] = 0
     out: dict[str, dict[FrontType, np.ndarray]] = {"t": {}, "x": {}, "vid": {}, "ep": {}}
-    for front, frm, to, thr in ((FrontType.UPSTREAM, 2, 1, v_in), (FrontType.DOWNSTREAM, 1, 2, v_out)):
+    # index of the last sample at or before each sample with v < v_in (per vehicle: the state
+    # is "jam" just before a downstream change, so that sample belongs to the same vehicle)
+    last_below = np.maximum.accumulate(np.where(v < v_in, np.arange(n), -1)) if n else np.zeros(0, int)
+    for front, frm, to in ((FrontType.UPSTREAM, 2, 1), (FrontType.DOWNSTREAM, 1, 2)):
         k = np.flatnonzero((prev == frm) & (state == to))
-        # the sample before k is on the other side of thr (else the change would have come earlier)
-        dv = v[k] - v[k - 1]
-        w = np.where(np.abs(dv) > 1e-12, (thr - v[k - 1]) / np.where(np.abs(dv) > 1e-12, dv, 1.0), 1.0)
-        w = np.clip(w, 0.0, 1.0)
-        out["t"][front] = t[k - 1] + w * (t[k] - t[k - 1])
-        out["x"][front] = x[k - 1] + w * (x[k] - x[k - 1])
+        # both fronts sit on the v_in iso-speed line: upstream where v falls through v_in (between
+        # k-1 and k), downstream where it last rose through v_in before the exit was confirmed
+        lo = k - 1 if front == FrontType.UPSTREAM else last_below[k - 1]
+        hi = lo + 1
+        dv = v[hi] - v[lo]
+        safe = np.abs(dv) > 1e-12
+        w = np.clip(np.where(safe, (v_in - v[lo]) / np.where(safe, dv, 1.0), 1.0), 0.0, 1.0)
+        out["t"][front] = t[lo] + w * (t[hi] - t[lo])
+        out["x"][front] = x[lo] + w * (x[hi] - x[lo])
         out["vid"][front] = vid[k]
         # running count of earlier crossings of this type by the same vehicle
         vk = vid[k]
@@ -175,7 +187,7 @@ def fit_front_line(t_s: np.ndarray, x_m: np.ndarray, front: FrontType = FrontTyp
                      residuals_m=r, weights=w, rms_m=rms)
 
 
-def estimate_fronts(traj: Any, carriageway: int, *, v_in_kmh: float = 40.0, v_out_kmh: float = 50.0,
+def estimate_fronts(traj: Any, carriageway: int, *, v_in_kmh: float = 30.0, v_out_kmh: float = 40.0,
                     t_range_s: tuple[float, float] | None = None,
                     x_range_m: tuple[float, float] | None = None,
                     first_episode_only: bool = True) -> Fronts:

@@ -91,6 +91,11 @@ class TrafficEngine:
     def n_vehicles(self) -> int:
         return int(self._vid.size)
 
+    @property
+    def vehicles_entered(self) -> int:
+        """Vehicles inserted so far (the next vid)."""
+        return self._next_vid
+
     def snapshot(self) -> Snapshot:
         """The state after the last step (cheap: a handful of small array operations)."""
         return Snapshot(
