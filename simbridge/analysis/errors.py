@@ -45,6 +45,7 @@ class PredictionRecord:
     x_ref_m: float
     c_mps: float
     n_messages: int = 0
+    keys: tuple[tuple[int, int], ...] = ()
 
     def x_at(self, t_s: float) -> float:
         return self.x_ref_m + self.c_mps * (t_s - self.t_ref_s)

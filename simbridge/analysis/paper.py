@@ -24,7 +24,7 @@ from simbridge.analysis.errors import (
     prediction_errors,
 )
 from simbridge.analysis.holdings import Holdings, reconstruct
-from simbridge.analysis.propagation import Track, position_at, tracks_from_columns
+from simbridge.analysis.propagation import Track, position_at, position_clamped, tracks_from_columns
 
 JAM_FRONTS = (int(FrontType.UPSTREAM), int(FrontType.DOWNSTREAM))
 FRONT_NAMES = {int(FrontType.UPSTREAM): "upstream", int(FrontType.DOWNSTREAM): "downstream",
@@ -38,7 +38,8 @@ def detections_of(logs: dict[int, list], fronts: Sequence[int] = JAM_FRONTS) -> 
 
 def predictions_of(logs: dict[int, list]) -> list[PredictionRecord]:
     return [PredictionRecord(vid, int(e.front), int(e.carriageway), float(e.t_s), float(e.x_m),
-                             float(e.t_ref_s), float(e.x_ref_m), float(e.c_mps), int(e.n))
+                             float(e.t_ref_s), float(e.x_ref_m), float(e.c_mps), int(e.n),
+                             tuple(tuple(k) for k in e.keys))
             for vid, evs in logs.items() for e in evs if e.kind == "prediction"]
 
 
@@ -106,7 +107,7 @@ def analyse_paper(traj: dict[str, np.ndarray], logs: dict[int, list], *, max_age
         tr = tracks.get(vid)
         return position_at(tr, t) if tr is not None else float("nan")
 
-    hold = reconstruct(logs, cw_of, max_age_s=max_age_s, x_of=x_of)
+    hold = reconstruct(logs, cw_of, max_age_s=max_age_s, x_of=lambda v, t: position_clamped(tracks.get(v), t))
     dets = detections_of(logs)
     preds = predictions_of(logs)
     errs = prediction_errors(preds, dets, max_t_s=max_t_s)

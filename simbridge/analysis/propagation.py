@@ -137,6 +137,14 @@ def tracks_from_columns(t_s: np.ndarray, vid: np.ndarray, x_m: np.ndarray,
     return out
 
 
+def position_clamped(track: Track | None, t_s: float) -> float:
+    """Interpolated position, held constant beyond the recorded span (for the store's passed rule,
+    which needs the position also between a vehicle's last record and its last sample)."""
+    if track is None or track.t_s.size == 0:
+        return math.nan
+    return float(np.interp(t_s, track.t_s, track.x_m))
+
+
 def position_at(track: Track, t_s: float) -> float:
     """Linearly interpolated position; NaN outside the recorded time span."""
     if track.t_s.size == 0 or t_s < track.t_s[0] - 1e-9 or t_s > track.t_s[-1] + 1e-9:
@@ -322,16 +330,21 @@ def analyse_propagation(traj: dict[str, np.ndarray], logs: dict[int, list], *, r
     mix = [(n_kept[cw] / len(kept), law) for cw, law in components if n_kept[cw]]
     cdf = mixture_cdf(mix)
 
-    def x_of(vid: int, t: float) -> float:
-        tr = tracks.get(vid)
-        return position_at(tr, t) if tr is not None else math.nan
+    hold = reconstruct(logs, cw_of, max_age_s=max_age_s, x_of=lambda v, t: position_clamped(tracks.get(v), t))
+    by_key: dict[tuple[int, int], list] = {}
+    for h in hold.holds:
+        by_key.setdefault(h.key, []).append(h)
 
-    hold = reconstruct(logs, cw_of, max_age_s=max_age_s, x_of=x_of)
-    holds = hold.holds_of()
-    taus = np.array([first_availability(g, holds.get(g.key, []), tracks, r_u_m=r_u_m, range_m=range_m,
-                                        horizon_s=horizon) for g in kept])
+    def taus_for(rule: str) -> np.ndarray:
+        return np.array([first_availability(g, holders(g, by_key.get(g.key, []), cw_of, rule), tracks,
+                                            r_u_m=r_u_m, range_m=range_m, horizon_s=horizon) for g in kept])
+
+    taus = taus_for(RULE_DIRECT)
+    taus_any = taus_for(RULE_ANY)
     finite = taus[np.isfinite(taus)]
+    fin_any = taus_any[np.isfinite(taus_any)]
     return {
+        "taus_any_s": taus_any,
         "taus_s": taus,
         "cdf": cdf,
         "mixture": mix,
@@ -353,9 +366,36 @@ def analyse_propagation(traj: dict[str, np.ndarray], logs: dict[int, list], *, r
                                                t.equipped_density_per_m * 1000.0}
                              for cw, t in traffic.items()},
             "holdings_reconstruction_mismatches": hold.mismatches,
+            "rule": RULE_DIRECT,
+            "any_holder": {"rule": RULE_ANY, "ks": ks_distance(taus_any, cdf, horizon_s=horizon),
+                           "tau95_measured_s": empirical_quantile(taus_any, Q95),
+                           "tau_mean_measured_s": float(fin_any.mean()) if fin_any.size else math.nan,
+                           "n_censored_at_horizon": int(taus_any.size - fin_any.size),
+                           "fraction_faster_than_direct": float(np.mean(taus_any < taus))},
             "r_u_m": r_u_m, "range_m": range_m,
         },
     }
+
+
+RULE_DIRECT = "direct"  # the origin, and opposite-carriageway vehicles that got it from the origin itself
+RULE_ANY = "any"  # every vehicle that stored the message, also via relays
+
+
+def holders(gen: Generation, holds: Sequence, carriageway_of: dict[int, int],
+            rule: str) -> list[tuple[int, float]]:
+    """(vid, t_store) of the holders that count under ``rule`` (``holds``: holdings.Hold records).
+
+    ``direct`` is the mechanism of eq. 7: one transversal hop, the transmitter carries the message
+    to r_u. ``any`` also counts relays (transmitter -> origin-carriageway vehicle -> another
+    transmitter further upstream ...), which eq. 7 neglects and which make tau shorter.
+    """
+    if rule == RULE_ANY:
+        return [(h.vid, h.t_s) for h in holds]
+    if rule != RULE_DIRECT:
+        raise ValueError(f"unknown holder rule {rule!r}")
+    origin = gen.key[0]
+    return [(h.vid, h.t_s) for h in holds
+            if h.sender is None or (h.sender == origin and carriageway_of.get(h.vid) != gen.carriageway)]
 
 
 def _count(items: Iterable[int]) -> dict[int, int]:

@@ -1,0 +1,266 @@
+"""``simbridge run SCENARIO.toml --out DIR``: run a scenario in one mode, then evaluate the run folder.
+
+The scenario's ``[experiment]`` section says what to evaluate (``kind``):
+
+- ``"paper"`` (default): the jam-front scenario of paper section 4: ``summary.json`` (first warning
+  distance, final prediction errors, message counts) and the figures ``fig3_spacetime_messages.png``,
+  ``fig5_prediction_snapshots_{upstream,downstream}.png``, ``fig6_prediction_errors.png``;
+- ``"propagation"``: the message propagation of paper section 3, one run per equipment rate in
+  ``alphas`` (sub-folders ``alpha-<a>/``), each long enough for ``min_messages`` observable dummy
+  messages when ``auto_duration`` is true; ``summary.json`` with KS distance, tau_0.95 and mean tau
+  per alpha, figures ``fig4_tau_cdf.png`` and ``fig4_tau95_sensitivity.png``;
+- ``"none"``: only the run folder.
+
+Modes: ``inprocess`` (``simbridge/inprocess.py``), ``process`` and ``fleet`` (``simbridge/cosim.py``).
+The default is ``[experiment] mode``, else ``process`` when the co-simulation is available.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+from obu.config import ConfigError
+
+log = logging.getLogger(__name__)
+
+MODES = ("inprocess", "process", "fleet")
+KINDS = ("paper", "propagation", "none")
+
+# [experiment] keys and their defaults
+EXPERIMENT_DEFAULTS: dict[str, Any] = {
+    "kind": "paper",
+    "mode": None,
+    # paper
+    "considered_vid": None,
+    "final_t_s": 30.0,
+    "max_t_s": 600.0,
+    # propagation
+    "r_u_m": 1000.0,
+    "alphas": None,  # None: the scenario's [equipment] alpha only
+    "min_messages": 300,
+    "auto_duration": True,
+    "warmup_s": 600.0,
+    "horizon_q": 0.995,
+    "v_tr_estimate_kmh": 85.0,  # only to size the run; the law uses the measured v_tr
+    "ks_target": 0.08,
+}
+
+
+def experiment_settings(scenario: Any) -> dict[str, Any]:
+    """``[experiment]`` merged over the defaults; unknown keys and bad values are ConfigErrors."""
+    raw = scenario.section("experiment")
+    unknown = sorted(set(raw) - set(EXPERIMENT_DEFAULTS))
+    if unknown:
+        raise ConfigError(f"[experiment] unknown keys {unknown}; known: {sorted(EXPERIMENT_DEFAULTS)}")
+    exp = dict(EXPERIMENT_DEFAULTS, **raw)
+    if exp["kind"] not in KINDS:
+        raise ConfigError(f"[experiment] kind = {exp['kind']!r}: use one of {', '.join(KINDS)}")
+    if exp["mode"] is not None and exp["mode"] not in MODES:
+        raise ConfigError(f"[experiment] mode = {exp['mode']!r}: use one of {', '.join(MODES)}")
+    for key in ("final_t_s", "max_t_s", "r_u_m", "warmup_s", "v_tr_estimate_kmh", "ks_target"):
+        v = exp[key]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            raise ConfigError(f"[experiment] {key} = {v!r} is not a non-negative number")
+    if not 0.5 < float(exp["horizon_q"]) < 1.0:
+        raise ConfigError(f"[experiment] horizon_q = {exp['horizon_q']!r} outside (0.5, 1)")
+    if exp["alphas"] is not None:
+        a = exp["alphas"]
+        if not isinstance(a, list) or not a or any(
+                isinstance(x, bool) or not isinstance(x, int | float) or not 0 < x <= 1 for x in a):
+            raise ConfigError(f"[experiment] alphas = {a!r} is not a list of numbers in (0, 1]")
+    return exp
+
+
+def default_mode() -> str:
+    try:
+        from simbridge import cosim
+    except ImportError:
+        return "inprocess"
+    return "process" if hasattr(cosim, "run_process") else "inprocess"
+
+
+def run_mode(mode: str, scenario: Any, out_dir: Path, *, progress: bool = True) -> Any:
+    """Run one scenario in ``mode``; returns the mode's RunResult."""
+    if mode == "inprocess":
+        from simbridge.inprocess import run_inprocess
+
+        return run_inprocess(scenario, out_dir, progress=progress)
+    if mode not in ("process", "fleet"):
+        raise ConfigError(f"mode {mode!r}: use one of {', '.join(MODES)}")
+    try:
+        from simbridge import cosim
+    except ImportError as exc:
+        raise ConfigError(f"mode {mode!r} needs simbridge/cosim.py, which is not available: {exc}") from exc
+    func = getattr(cosim, f"run_{mode}", None)
+    if func is None:
+        raise ConfigError(f"simbridge.cosim has no run_{mode}()")
+    return func(scenario, out_dir, progress=progress)
+
+
+def _result_info(result: Any, mode: str) -> dict[str, Any]:
+    wall = float(getattr(result, "wall_s", math.nan))
+    sim = float(getattr(result, "sim_s", math.nan))
+    return {"mode": mode, "wall_s": wall, "sim_s": sim,
+            "rtf": sim / wall if wall and math.isfinite(wall) and wall > 0 else None}
+
+
+# --- paper scenario ---------------------------------------------------------------------------
+
+
+def evaluate_paper(out_dir: Path, scenario: Any, exp: dict[str, Any], core_counters: dict | None = None,
+                   *, figures: bool = True) -> dict[str, Any]:
+    """summary.json and figures of a jam-front run folder."""
+    from simbridge.analysis.paper import analyse_paper
+    from simbridge.analysis.runfolder import load_run, write_json
+
+    run = load_run(out_dir)
+    cfg = scenario.obu_config()
+    res = analyse_paper(run.traj, run.logs, max_age_s=cfg.max_age_s, considered_vid=exp["considered_vid"],
+                        final_t_s=float(exp["final_t_s"]), max_t_s=float(exp["max_t_s"]),
+                        core_counters=core_counters or run.run_info.get("counters"))
+    summary = dict(res.summary)
+    summary["unreadable_event_lines"] = sum(run.bad_lines.values())
+    if figures:
+        from simbridge.analysis import figures as fg
+        from simbridge.analysis.paper import FRONT_NAMES
+
+        paths = [fg.spacetime_messages(res, out_dir / "fig3_spacetime_messages.png")]
+        for front in (1, 2):
+            paths.append(fg.prediction_snapshots(
+                res, out_dir / f"fig5_prediction_snapshots_{FRONT_NAMES[front]}.png", front))
+        paths.append(fg.error_panels(res, out_dir / "fig6_prediction_errors.png"))
+        summary["figures"] = [p.name for p in paths]
+    write_json(out_dir / "summary.json", summary)
+    return summary
+
+
+# --- propagation ------------------------------------------------------------------------------
+
+
+def propagation_duration_s(scenario: Any, alpha: float, exp: dict[str, Any]) -> float:
+    """Run length for ``min_messages`` observable dummy messages at ``alpha`` (x 1.25 for the
+    Poisson spread), plus the warm-up and the analytic horizon at the estimated traffic."""
+    from simbridge.analysis.propagation import analytic_quantile
+
+    t = scenario.traffic
+    lanes = t.road.lanes
+    inflow = list(t.inflow_veh_h_lane)[: t.road.carriageways]
+    rate_per_s = sum(q * lanes for q in inflow) * alpha / 3600.0
+    if rate_per_s <= 0:
+        raise ConfigError("propagation: no inflow, no messages")
+    v = float(exp["v_tr_estimate_kmh"]) / 3.6
+    rho = min(inflow) * lanes / 3600.0 / v
+    cfg = scenario.obu_config()
+    horizon = analytic_quantile(float(exp["horizon_q"]), r_u_m=float(exp["r_u_m"]), range_m=cfg.range_m,
+                                v_tr_mps=v, lambda_tr_per_m=alpha * rho)
+    d = float(exp["warmup_s"]) + 1.25 * int(exp["min_messages"]) / rate_per_s + 1.2 * horizon
+    step = scenario.record_interval_s * max(1, round(10.0 / scenario.record_interval_s))
+    return math.ceil(d / step) * step
+
+
+def run_propagation(scenario_path: str, overrides: list[str], out_dir: Path, mode: str, exp: dict[str, Any],
+                    *, progress: bool = True, figures: bool = True) -> dict[str, Any]:
+    from simbridge.analysis.propagation import analyse_propagation
+    from simbridge.analysis.runfolder import load_run, write_json
+    from simbridge.scenario import load_scenario
+
+    base = load_scenario(scenario_path, overrides)
+    cfg = base.obu_config()
+    if cfg.dummy_at_x_m is None:
+        raise ConfigError("propagation experiment needs [obu.detector] dummy_at_x_m")
+    alphas = exp["alphas"] or [base.alpha]
+    results = []
+    per_alpha: dict[str, Any] = {}
+    for a in alphas:
+        extra = [f"equipment.alpha={a}"]
+        if exp["auto_duration"]:
+            extra.append(f"traffic.duration_s={propagation_duration_s(base, float(a), exp)}")
+        sc = load_scenario(scenario_path, [*overrides, *extra])
+        sub = out_dir / f"alpha-{a:g}"
+        log.info("propagation: alpha = %g, %.0f s simulated, mode %s -> %s", a, sc.traffic.duration_s,
+                 mode, sub)
+        result = run_mode(mode, sc, sub, progress=progress)
+        run = load_run(sub)
+        r = analyse_propagation(run.traj, run.logs, r_u_m=float(exp["r_u_m"]), range_m=cfg.range_m,
+                                alpha=float(a), road_length_m=sc.road.length_m,
+                                warmup_s=float(exp["warmup_s"]), max_age_s=cfg.max_age_s,
+                                horizon_q=float(exp["horizon_q"]))
+        r["summary"]["run"] = _result_info(result, mode)
+        r["summary"]["duration_s"] = sc.traffic.duration_s
+        r["summary"]["ks_within_target"] = r["summary"]["ks"] <= float(exp["ks_target"])
+        write_json(sub / "summary.json", r["summary"])
+        results.append(r)
+        per_alpha[f"{a:g}"] = r["summary"]
+    summary = {
+        "experiment": "propagation", "r_u_m": float(exp["r_u_m"]), "range_m": cfg.range_m,
+        "cycle_s": cfg.cycle_s, "dummy_at_x_m": cfg.dummy_at_x_m, "ks_target": float(exp["ks_target"]),
+        "all_ks_within_target": all(s["ks_within_target"] for s in per_alpha.values()),
+        "min_messages": int(exp["min_messages"]),
+        "all_n_at_least_min_messages": all(s["n"] >= int(exp["min_messages"]) for s in per_alpha.values()),
+        "alphas": per_alpha,
+        "rule": ("tau = first time t >= t_store at which a vehicle that stored the message is within R of "
+                 "the point r_u upstream (origin carriageway) of the generation point, minus the generation "
+                 "time; positions from the trajectories (linear interpolation). Only messages generated "
+                 "after warmup_s and at least horizon_s (analytic horizon_q quantile) before the end are "
+                 "used; those not available within horizon_s count as tau > horizon_s."),
+    }
+    if figures:
+        from simbridge.analysis import figures as fg
+
+        summary["figures"] = [fg.propagation_cdfs(results, out_dir / "fig4_tau_cdf.png").name,
+                              fg.tau95_sensitivity(out_dir / "fig4_tau95_sensitivity.png").name]
+    write_json(out_dir / "summary.json", summary)
+    return summary
+
+
+# --- command line -----------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file (config/scenarios/*.toml)")
+    p.add_argument("--out", required=True, type=Path, help="run folder to write")
+    p.add_argument("--mode", choices=MODES, help="run mode (default: [experiment] mode, else process)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="scenario override, e.g. --set obu.ivc.range_m=300 --set experiment.r_u_m=1500")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="summary.json only")
+
+
+def main_run(args: argparse.Namespace) -> int:
+    from simbridge.scenario import load_scenario
+
+    t0 = time.perf_counter()
+    try:
+        scenario = load_scenario(args.scenario, args.set)
+        exp = experiment_settings(scenario)
+        mode = args.mode or exp["mode"] or default_mode()
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        progress = not args.no_progress
+        if exp["kind"] == "propagation":
+            summary = run_propagation(args.scenario, args.set, out, mode, exp, progress=progress,
+                                      figures=not args.no_figures)
+            for a, s in summary["alphas"].items():
+                log.info("alpha %s: n = %d, KS = %.3f, tau95 measured %.1f s / predicted %.1f s", a, s["n"],
+                         s["ks"], s["tau95_measured_s"], s["tau95_predicted_s"])
+        else:
+            result = run_mode(mode, scenario, out, progress=progress)
+            if exp["kind"] == "paper":
+                summary = evaluate_paper(out, scenario, exp, getattr(result, "counters", None),
+                                         figures=not args.no_figures)
+                summary["run"] = _result_info(result, mode)
+                from simbridge.analysis.runfolder import write_json
+
+                write_json(out / "summary.json", summary)
+                fw = summary["first_warning"]["distance_m"]
+                log.info("first warning distance: median %s m over %d vehicles", fw.get("median"), fw["n"])
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        log.error("%s", exc)
+        return 2
+    log.info("done in %.1f s: %s", time.perf_counter() - t0, args.out)
+    return 0
