@@ -44,6 +44,22 @@ from simbridge.traffic.road import Snapshot, StepResult, TrafficConfig, road_x_m
 _EMPTY_I = np.zeros(0, dtype=np.int64)
 
 
+def ballistic_update(s_m: np.ndarray, v_mps: np.ndarray, a_mps2: np.ndarray, dt_s: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """MovSim's ballistic update with no negative speed: returns (s_new, v_new).
+
+    ``s += v dt + a dt^2 / 2`` and ``v += a dt``; a vehicle whose speed would become negative
+    stops inside the step after ``-v^2 / (2 a)`` and has speed 0.
+    """
+    v_new = v_mps + a_mps2 * dt_s
+    ds = v_mps * dt_s + 0.5 * a_mps2 * dt_s * dt_s
+    stops = v_new < 0.0
+    if stops.any():
+        ds = np.where(stops, -v_mps * v_mps / (2.0 * np.where(stops, a_mps2, -1.0)), ds)
+        v_new = np.where(stops, 0.0, v_new)
+    return s_m + ds, v_new
+
+
 class TrafficEngine:
     """The traffic world; see the module docstring for the update rule."""
 
@@ -95,6 +111,11 @@ class TrafficEngine:
     def vehicles_entered(self) -> int:
         """Vehicles inserted so far (the next vid)."""
         return self._next_vid
+
+    @property
+    def v0_mps(self) -> np.ndarray:
+        """Desired speeds of the vehicles on the road, sorted by vid (read-only view)."""
+        return self._v0
 
     def snapshot(self) -> Snapshot:
         """The state after the last step (cheap: a handful of small array operations)."""
@@ -215,13 +236,7 @@ class TrafficEngine:
         acc[st["order"][st["is_veh"]]] = acc_s[st["is_veh"]]
 
         # phase 3: ballistic positions from the complete old state
-        v_new = self._v + acc * dt
-        stops = v_new < 0.0
-        ds = self._v * dt + 0.5 * acc * dt * dt
-        if stops.any():
-            ds = np.where(stops, -self._v * self._v / (2.0 * np.where(stops, acc, -1.0)), ds)
-            v_new = np.where(stops, 0.0, v_new)
-        s_new = self._s + ds
+        s_new, v_new = ballistic_update(self._s, self._v, acc, dt)
 
         # phase 4: free outflow
         gone = s_new > self._length_m
