@@ -1,0 +1,641 @@
+"""Multi-process co-simulation (shell): the traffic engine against real OBU processes.
+
+``run_process``: one ``obu run --cosim-run`` process per equipped vehicle (a warm pool of
+pre-started processes is assigned stations over the control channel, so a vehicle entering does
+not wait for ~0.5 s of Python start-up). ``run_fleet``: ``obu fleet`` processes hosting many
+OBUs each, with one ivc subscription per process. Both write the run folder of docs/DESIGN.md
+and, in lockstep, the same event logs as ``run_inprocess`` for the same scenario and seed.
+
+The radio is zenoh: simbridge opens a zenoh session in router mode listening on one loopback
+port (there is no zenohd to install); every OBU host is a client of it. The CAN buses are
+python-can ``udp_multicast`` channels (``simbridge/canbus.py``), one per vehicle. The lockstep
+protocol is documented in ``obu/cosim_protocol.py``; this module is its bridge side:
+
+    per step: engine.step -> leave: Release -> enter: Assign + wait Ready -> CAN frames
+              -> wait StepAck of every station -> (cycle) CycleClose -> wait CloseAck
+              -> (real time) sleep until the step's wall-clock deadline, report the lag
+
+Faults are logged, counted and listed in ``cosim.json``; none of them hangs the run: a host that
+dies is noticed within a poll interval (its stations are dropped, or restarted with
+``restart_killed``), every wait has a timeout. OBU hosts exit when simbridge dies (parent death
+signal and a parent-pid check, see ``obu/fleet.py``).
+
+The ``[cosim]`` scenario section (all optional) is ``CosimSettings``; see docs/cosim.md.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import queue
+import random
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import IO, Any
+
+import zenoh
+
+from obu import cosim_protocol as cp
+from obu.config import ConfigError, default_obu_tree
+from obu.radio import Router
+from simbridge.inprocess import RunResult
+
+log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------------------------
+# settings
+
+
+@dataclass(frozen=True)
+class CosimSettings:
+    """The ``[cosim]`` section of a scenario."""
+
+    mode: str = "lockstep"          # lockstep | realtime (the lockstep loop paced to the wall clock)
+    realtime_factor: float = 1.0    # simulated s per wall s in realtime mode (1 = real time)
+    router_port: int = 0            # zenoh router port on 127.0.0.1; 0: a free port
+    can_base_port: int = 0          # first udp_multicast port; 0: random in 20000..40000
+    warm_pool: int = 3              # process mode: idle pre-started OBU processes kept ready
+    recycle_hosts: bool = True      # process mode: a process whose vehicle left takes the next one
+    restart_killed: bool = False    # an OBU process that dies is replaced (its log is appended)
+    fleet_hosts: int = 1            # fleet mode: number of ``obu fleet`` processes
+    step_timeout_s: float = 10.0    # wait for the step acks, then count a fault and go on
+    close_timeout_s: float = 10.0   # host side: wait for a cycle's packets
+    ready_timeout_s: float = 30.0   # wait for a host to start / open a station
+    idle_timeout_s: float = 60.0    # a host exits after this long without hearing simbridge
+    margin_m: float = 100.0         # ivc subscription margin (> one step's travel)
+    road: str = "road"              # road name in the ivc key space
+    record_can: bool = False        # candump log of every vehicle bus into DIR/can/
+
+    @classmethod
+    def from_tree(cls, tree: dict[str, Any] | None) -> CosimSettings:
+        tree = dict(tree or {})
+        known = {f.name: f for f in fields(cls)}
+        for key in tree:
+            if key not in known:
+                raise ConfigError(f"[cosim] unknown key {key!r} (known: {', '.join(sorted(known))})")
+        defaults = cls()
+        values: dict[str, Any] = {}
+        for name in known:
+            default = getattr(defaults, name)
+            v = tree.get(name, default)
+            if isinstance(default, bool):
+                if not isinstance(v, bool):
+                    raise ConfigError(f"[cosim] {name} = {v!r} is not true/false")
+            elif isinstance(default, int):
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise ConfigError(f"[cosim] {name} = {v!r} is not an integer")
+            elif isinstance(default, float):
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise ConfigError(f"[cosim] {name} = {v!r} is not a number")
+                v = float(v)
+            elif not isinstance(v, str):
+                raise ConfigError(f"[cosim] {name} = {v!r} is not a string")
+            values[name] = v
+        s = cls(**values)
+        if s.mode not in ("lockstep", "realtime"):
+            raise ConfigError(f"[cosim] mode = {s.mode!r}: use lockstep or realtime")
+        if s.realtime_factor <= 0:
+            raise ConfigError(f"[cosim] realtime_factor = {s.realtime_factor} must be > 0")
+        for name in ("router_port", "can_base_port"):
+            port = getattr(s, name)
+            if port != 0 and not 1024 <= port <= 65535:
+                raise ConfigError(f"[cosim] {name} = {port} outside 1024..65535 (0: automatic)")
+        if s.warm_pool < 0 or s.warm_pool > 64:
+            raise ConfigError(f"[cosim] warm_pool = {s.warm_pool} outside 0..64")
+        if not 1 <= s.fleet_hosts <= 64:
+            raise ConfigError(f"[cosim] fleet_hosts = {s.fleet_hosts} outside 1..64")
+        for name in ("step_timeout_s", "close_timeout_s", "ready_timeout_s", "idle_timeout_s"):
+            if getattr(s, name) <= 0:
+                raise ConfigError(f"[cosim] {name} must be > 0")
+        if s.margin_m < 0:
+            raise ConfigError("[cosim] margin_m must be >= 0")
+        try:
+            cp.ivc_road_selector(s.road)
+        except cp.ProtocolError as exc:
+            raise ConfigError(f"[cosim] road: {exc}") from exc
+        return s
+
+
+def full_obu_tree(scenario: Any) -> dict[str, Any]:
+    """config/obu.toml merged with the scenario's [obu] section (what Scenario.obu_config validates)."""
+    def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+        out = dict(base)
+        for k, v in over.items():
+            out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        return out
+
+    over = scenario.raw.get("obu", {}) if isinstance(getattr(scenario, "raw", None), dict) else {}
+    return merge(default_obu_tree(), over if isinstance(over, dict) else {})
+
+
+# ---------------------------------------------------------------------------------------------
+# real-time pacing (pure given the clock)
+
+
+class RateKeeper:
+    """Paces a loop to ``period_s`` of wall time per iteration and measures the lag.
+
+    ``keep()`` sleeps until the next deadline (``start + k * period``) and returns how late the
+    loop already was (0 if on time). A late loop does not try to catch up by skipping sleeps
+    beyond the deadline grid: the lag is reported instead (as openpilot's Ratekeeper does).
+    """
+
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if period_s <= 0:
+            raise ValueError("period_s must be > 0")
+        self.period_s = period_s
+        self._clock = clock
+        self._sleep = sleep
+        self._start: float | None = None
+        self.k = 0
+        self.max_lag_s = 0.0
+        self.sum_lag_s = 0.0
+        self.late = 0
+
+    def keep(self) -> float:
+        now = self._clock()
+        if self._start is None:
+            self._start = now
+        self.k += 1
+        deadline = self._start + self.k * self.period_s
+        lag = now - deadline
+        if lag < 0:
+            self._sleep(-lag)
+            lag = 0.0
+        else:
+            self.late += 1
+        self.max_lag_s = max(self.max_lag_s, lag)
+        self.sum_lag_s += lag
+        return lag
+
+    def summary(self) -> dict[str, float]:
+        return {"periods": self.k, "late": self.late, "max_lag_s": self.max_lag_s,
+                "mean_lag_s": self.sum_lag_s / self.k if self.k else 0.0}
+
+
+# ---------------------------------------------------------------------------------------------
+# hosts
+
+
+@dataclass
+class _Host:
+    host_id: str
+    proc: subprocess.Popen
+    capacity: int
+    pub: Any
+    log_file: IO[bytes]
+    started_mono: float
+    hello: bool = False
+    stations: set[int] = field(default_factory=set)
+    dead: bool = False
+    leaving: bool = False  # told to shut down
+
+
+class CosimError(RuntimeError):
+    """The co-simulation cannot run (no router, no host starts, ...)."""
+
+
+class _Bridge:
+    def __init__(self, scenario: Any, out_dir: str | Path, *, fleet: bool, progress: bool) -> None:
+        self.scenario = scenario
+        self.out = Path(out_dir)
+        self.fleet = fleet
+        self.progress = progress
+        raw = getattr(scenario, "raw", None)
+        self.settings = CosimSettings.from_tree(raw.get("cosim") if isinstance(raw, dict) else None)
+        self.mode = "fleet" if fleet else "process"
+        self.run_id = uuid.uuid4().hex[:12]
+        self.obu_tree = full_obu_tree(scenario)
+        self.seed = int(scenario.seed)
+        self.hosts: dict[str, _Host] = {}
+        self.station_host: dict[int, str] = {}   # active station -> host id
+        self.pending_ready: dict[int, str] = {}
+        self.ready: dict[int, tuple[bool, str]] = {}
+        self.acks: dict[int, dict[int, str]] = {}
+        self.close_acks: dict[int, set[str]] = {}
+        self.inbox: queue.SimpleQueue[cp.Message] = queue.SimpleQueue()
+        self.faults: list[dict[str, Any]] = []
+        self.restart: set[int] = set()            # vids whose OBU died and is to be restarted
+        self.no_obu: set[int] = set()              # vids whose OBU could not be (re)started
+        self.counters: dict[str, int] = {
+            "steps": 0, "obus_started": 0, "obus_stopped": 0, "obus_killed": 0, "obus_restarted": 0,
+            "hosts_started": 0, "frames_sent": 0, "encode_errors": 0, "cycles": 0, "packets_published": 0,
+            "step_ack_timeouts": 0, "close_ack_timeouts": 0, "packets_missing": 0, "bad_keys": 0,
+            "bad_messages": 0, "ready_failures": 0,
+        }
+        self._n_hosts = 0
+        self.python = sys.executable
+
+    # ------------------------------------------------------------------ zenoh side
+    def _on_up(self, sample: zenoh.Sample) -> None:
+        try:
+            self.inbox.put(cp.decode(sample.payload.to_bytes()))
+        except cp.ProtocolError as exc:
+            self.counters["bad_messages"] += 1
+            log.warning("dropped a bad message on %s: %s", sample.key_expr, exc)
+
+    def _send(self, host: _Host, msg: cp.Message) -> None:
+        host.pub.put(msg.encode())
+
+    def _pump(self, timeout_s: float) -> bool:
+        """Handle one message from the hosts; False if none came within the timeout."""
+        try:
+            msg = self.inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return False
+        self._handle(msg)
+        return True
+
+    def _handle(self, msg: cp.Message) -> None:
+        host = self.hosts.get(getattr(msg, "host", ""))
+        if isinstance(msg, cp.StepAck):
+            got = self.acks.get(msg.t_ms)
+            if got is not None:
+                for station, key in msg.stations:
+                    got[station] = key
+        elif isinstance(msg, cp.CloseAck):
+            got_c = self.close_acks.get(msg.t_ms)
+            if got_c is not None:
+                got_c.add(msg.host)
+            if msg.missing:
+                self.counters["packets_missing"] += len(msg.missing)
+                self._fault("packets_missing", t_ms=msg.t_ms, host=msg.host,
+                            pairs=[list(p) for p in msg.missing[:20]], n=len(msg.missing))
+            self.counters["bad_keys"] = max(self.counters["bad_keys"], msg.bad_keys)
+        elif isinstance(msg, cp.Ready):
+            self.ready[msg.station] = (msg.ok, msg.error)
+        elif isinstance(msg, cp.Hello):
+            if host is not None:
+                host.hello = True
+                log.debug("host %s up (pid %d) after %.2f s", msg.host, msg.pid,
+                          time.monotonic() - host.started_mono)
+        elif isinstance(msg, cp.Bye):
+            if host is not None:
+                host.leaving = True
+        else:
+            self.counters["bad_messages"] += 1
+
+    def _fault(self, kind: str, **info: Any) -> None:
+        entry = {"kind": kind, **info}
+        self.faults.append(entry)
+        log.warning("fault: %s", json.dumps(entry, sort_keys=True))
+
+    # ------------------------------------------------------------------ host processes
+    def _spawn(self) -> _Host:
+        self._n_hosts += 1
+        host_id = f"h{self._n_hosts}"
+        s = self.settings
+        common = ["--zenoh-endpoint", self.router.endpoint, "--cosim-run", self.run_id,
+                  "--host-id", host_id, "--road", s.road, "--margin-m", str(s.margin_m),
+                  "--close-timeout-s", str(s.close_timeout_s), "--idle-timeout-s", str(s.idle_timeout_s),
+                  "--parent-pid", str(os.getpid())]
+        if self.fleet:
+            cmd = [self.python, "-m", "obu", "--log-level", "WARNING", "fleet", *common]
+            capacity = 100_000
+        else:
+            cmd = [self.python, "-m", "obu", "--log-level", "WARNING", "run", *common]
+            capacity = 1
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        log_file = (logs / f"host-{host_id}.log").open("ab")
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=env, cwd=str(Path(__file__).resolve().parent.parent))
+        pub = self.session.declare_publisher(cp.down_key(self.run_id, host_id),
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+        host = _Host(host_id, proc, capacity, pub, log_file, time.monotonic())
+        self.hosts[host_id] = host
+        self.counters["hosts_started"] += 1
+        return host
+
+    def _alive(self, host: _Host) -> bool:
+        return not host.dead and host.proc.poll() is None
+
+    def _idle_hosts(self) -> list[_Host]:
+        return [h for h in self.hosts.values()
+                if not h.dead and not h.leaving and not h.stations and h.proc.poll() is None]
+
+    def _top_up_pool(self) -> None:
+        if self.fleet:
+            return
+        idle = len(self._idle_hosts())
+        for _ in range(max(0, self.settings.warm_pool - idle)):
+            self._spawn()
+
+    def _acquire(self) -> _Host | None:
+        """A host with room for one more station, started/waited for if need be."""
+        deadline = time.monotonic() + self.settings.ready_timeout_s
+        while True:
+            busy = set(self.pending_ready.values())
+            if self.fleet:
+                cands = [h for h in self.hosts.values() if h.hello and self._alive(h) and not h.leaving]
+                if cands:
+                    return min(cands, key=lambda h: (len(h.stations), h.host_id))
+            else:
+                for h in sorted(self._idle_hosts(), key=lambda h: int(h.host_id[1:])):
+                    if h.hello and h.host_id not in busy:
+                        return h
+                if not [h for h in self._idle_hosts() if h.host_id not in busy]:
+                    self._spawn()
+            if time.monotonic() > deadline:
+                return None
+            self._pump(0.05)
+            self._reap()
+
+    def _reap(self) -> None:
+        """Notice hosts that died; their stations are killed (and maybe restarted)."""
+        for host in self.hosts.values():
+            if host.dead or host.proc.poll() is None:
+                continue
+            host.dead = True
+            if host.leaving and not host.stations:
+                continue
+            self._fault("host_died", host=host.host_id, returncode=host.proc.returncode,
+                        stations=sorted(host.stations), t_s=self.t_s)
+            for station in sorted(host.stations):
+                self.station_host.pop(station, None)
+                self.counters["obus_killed"] += 1
+                if self.settings.restart_killed:
+                    self.restart.add(station)
+                else:
+                    self.no_obu.add(station)
+            host.stations.clear()
+            for station, hid in list(self.pending_ready.items()):
+                if hid == host.host_id:
+                    self.pending_ready.pop(station)
+                    self.ready[station] = (False, "host died")
+
+    # ------------------------------------------------------------------ stations
+    def _assign(self, vid: int, x_m: float) -> None:
+        host = self._acquire()
+        if host is None:
+            self._fault("no_host", vid=vid, t_s=self.t_s)
+            self.no_obu.add(vid)
+            return
+        ep = self.bank.open(vid)
+        events = self.out / "events" / f"obu-{vid}.jsonl"
+        self._send(host, cp.Assign(vid, ep.interface, ep.channel, int(ep.port or 0), str(events),
+                                   self.obu_tree, self.seed, float(x_m)))
+        self.pending_ready[vid] = host.host_id
+        host.stations.add(vid)
+
+    def _wait_ready(self) -> None:
+        deadline = time.monotonic() + self.settings.ready_timeout_s
+        while self.pending_ready:
+            for vid in [v for v in self.pending_ready if v in self.ready]:
+                hid = self.pending_ready.pop(vid)
+                ok, error = self.ready.pop(vid)
+                if ok:
+                    self.station_host[vid] = hid
+                else:
+                    self.counters["ready_failures"] += 1
+                    self._fault("station_failed", vid=vid, host=hid, error=error, t_s=self.t_s)
+                    self.hosts[hid].stations.discard(vid)
+                    self.no_obu.add(vid)
+            if not self.pending_ready:
+                break
+            if time.monotonic() > deadline:
+                for vid, hid in list(self.pending_ready.items()):
+                    self._fault("ready_timeout", vid=vid, host=hid, t_s=self.t_s)
+                    self.hosts[hid].stations.discard(vid)
+                    self.no_obu.add(vid)
+                self.pending_ready.clear()
+                break
+            self._pump(0.05)
+            self._reap()
+
+    def _release(self, vid: int) -> None:
+        hid = self.station_host.pop(vid, None)
+        self.bank.close(vid)
+        if hid is None:
+            return
+        host = self.hosts[hid]
+        host.stations.discard(vid)
+        self.counters["obus_stopped"] += 1
+        if self.fleet or self.settings.recycle_hosts:
+            self._send(host, cp.Release(vid))
+        else:
+            self._send(host, cp.Shutdown("vehicle left"))
+            host.leaving = True
+
+    # ------------------------------------------------------------------ barriers
+    def _wait_steps(self, t_ms: int, expected: set[int]) -> dict[int, str]:
+        got = self.acks.setdefault(t_ms, {})
+        deadline = time.monotonic() + self.settings.step_timeout_s
+        last_reap = time.monotonic()
+        while True:
+            waiting = {v for v in expected if v not in got and v in self.station_host}
+            if not waiting:
+                break
+            if time.monotonic() > deadline:
+                self.counters["step_ack_timeouts"] += 1
+                self._fault("step_ack_timeout", t_ms=t_ms, stations=sorted(waiting))
+                break
+            if not self._pump(0.02) or time.monotonic() - last_reap > 0.2:
+                self._reap()
+                last_reap = time.monotonic()
+        self.acks.pop(t_ms, None)
+        return {v: k for v, k in got.items() if v in expected}
+
+    def _close_cycle(self, t_ms: int, publishers: list[tuple[int, str]]) -> None:
+        hosts = [h for h in self.hosts.values() if h.stations and self._alive(h)]
+        if not hosts:
+            return
+        got = self.close_acks.setdefault(t_ms, set())
+        close = cp.CycleClose(t_ms, tuple(sorted(publishers)))
+        for h in hosts:
+            self._send(h, close)
+        # the hosts wait up to close_timeout_s for packets themselves; allow for that
+        deadline = time.monotonic() + self.settings.step_timeout_s + self.settings.close_timeout_s
+        last_reap = time.monotonic()
+        while True:
+            waiting = [h for h in hosts if h.host_id not in got and self._alive(h) and h.stations]
+            if not waiting:
+                break
+            if time.monotonic() > deadline:
+                self.counters["close_ack_timeouts"] += 1
+                self._fault("close_ack_timeout", t_ms=t_ms, hosts=[h.host_id for h in waiting])
+                break
+            if not self._pump(0.02) or time.monotonic() - last_reap > 0.2:
+                self._reap()
+                last_reap = time.monotonic()
+        self.close_acks.pop(t_ms, None)
+
+    # ------------------------------------------------------------------ the run
+    def run(self) -> RunResult:
+        from simbridge.canbus import VehicleBusBank
+        from simbridge.recorder import TrajectoryRecorder, write_run_json
+        from simbridge.traffic.engine import TrafficEngine
+
+        s = self.settings
+        wall0 = time.perf_counter()
+        events_dir = self.out / "events"
+        events_dir.mkdir(parents=True, exist_ok=True)
+        for old in events_dir.glob("obu-*.jsonl"):
+            old.unlink()  # a fresh run: never append to a previous run's logs
+        base_port = s.can_base_port or random.SystemRandom().randrange(20000, 40000)
+        self.t_s = 0.0
+        self.router = Router(s.router_port)
+        self.session = self.router.session
+        sub = self.session.declare_subscriber(cp.up_selector(self.run_id), self._on_up)
+        self.bank = VehicleBusBank("udp_multicast", base_port=base_port,
+                                   record_dir=(self.out / "can") if s.record_can else None)
+        engine = TrafficEngine.from_scenario(self.scenario)
+        n_steps = round(float(self.scenario.traffic.duration_s) / engine.dt_s)
+        traj = TrajectoryRecorder(self.out, self.scenario.record_interval_s)
+        keeper = RateKeeper(engine.dt_s / s.realtime_factor) if s.mode == "realtime" else None
+        bar = _Progress(n_steps, f"{self.mode} run") if self.progress else None
+        log.info("co-simulation %s (%s): router %s, CAN base port %d, %d steps", self.mode, s.mode,
+                 self.router.endpoint, base_port, n_steps)
+        try:
+            if self.fleet:
+                for _ in range(s.fleet_hosts):
+                    self._spawn()
+            else:
+                self._top_up_pool()
+            for k in range(n_steps):
+                engine.step()
+                snap = engine.snapshot()
+                traj.maybe_record(snap)
+                self.t_s = round(snap.t_s * 1000.0) / 1000.0
+                self._step(snap)
+                if keeper is not None:
+                    lag = keeper.keep()
+                    if lag > engine.dt_s:
+                        log.warning("real time: %.3f s behind at t=%.2f s", lag, self.t_s)
+                if bar is not None and (k % 50 == 0 or k == n_steps - 1):
+                    bar.update(k + 1)
+        finally:
+            if bar is not None:
+                bar.close()
+            self._shutdown()
+            sub.undeclare()
+            self.bank.close_all()
+            self.router.close()
+            traj_path = traj.close()
+        wall = time.perf_counter() - wall0
+        counters = dict(self.counters)
+        counters["frames_sent"] = self.bank.frames_sent
+        info = {"mode": self.mode, "settings": asdict(s), "run_id": self.run_id, "can_base_port": base_port,
+                "router_endpoint": self.router.endpoint, "counters": counters, "faults": self.faults,
+                "wall_s": wall, "sim_s": engine.t_s, "rtf": engine.t_s / wall if wall > 0 else None,
+                "realtime": keeper.summary() if keeper is not None else None}
+        (self.out / "cosim.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+        run_json = write_run_json(self.out, self.scenario, extra={"mode": self.mode})
+        if keeper is not None:
+            log.info("real time x%g: %s", s.realtime_factor, keeper.summary())
+        result = RunResult(out_dir=self.out, paths={"run_json": run_json, "trajectories": traj_path,
+                                                    "events": events_dir, "cosim": self.out / "cosim.json"},
+                           counters=counters, wall_s=wall, sim_s=engine.t_s, mode=self.mode)
+        return result
+
+    def _step(self, snap: Any) -> None:
+        eq = snap.equipped
+        vids = [int(v) for v in snap.vid[eq]]
+        xs = snap.x_m[eq]
+        vs = snap.v_mps[eq]
+        cws = snap.carriageway[eq]
+        present = dict(zip(vids, range(len(vids)), strict=True))
+        self._reap()
+        # vehicles that left: their OBUs stop (before this step's frames)
+        for vid in sorted(set(self.station_host) | self.no_obu | self.restart):
+            if vid not in present:
+                self._release(vid)
+                self.no_obu.discard(vid)
+                self.restart.discard(vid)
+        # vehicles that entered (and killed OBUs to restart): assign, then wait until all are ready
+        entering = [v for v in vids if v not in self.station_host and v not in self.no_obu]
+        for vid in entering:
+            if vid in self.restart:
+                self.restart.discard(vid)
+                self.counters["obus_restarted"] += 1
+            else:
+                self.counters["obus_started"] += 1
+            self._assign(vid, float(xs[present[vid]]))
+        if entering:
+            self._wait_ready()
+            self._top_up_pool()
+        # this step's frames, GnssTime last, to every OBU
+        t_ms = round(self.t_s * 1000.0)
+        self.acks[t_ms] = {}  # before the first frame: an ack may come back at once
+        expected: set[int] = set()
+        for vid in vids:
+            if vid not in self.station_host:
+                continue
+            i = present[vid]
+            try:
+                self.bank.send_vehicle(vid, self.t_s, float(vs[i]), float(xs[i]), int(cws[i]))
+            except ValueError as exc:  # a value CAN cannot carry: the bus sees no frame this step
+                self.counters["encode_errors"] += 1
+                log.warning("vehicle %d at t=%.3f: %s", vid, self.t_s, exc)
+                continue
+            expected.add(vid)
+        self.counters["steps"] += 1
+        if not expected:
+            self.acks.pop(t_ms, None)
+            return
+        acks = self._wait_steps(t_ms, expected)
+        publishers = [(v, key) for v, key in acks.items() if key]
+        if publishers:
+            self.counters["cycles"] += 1
+            self.counters["packets_published"] += len(publishers)
+            self._close_cycle(t_ms, publishers)
+
+    def _shutdown(self) -> None:
+        hosts = [h for h in self.hosts.values() if h.proc.poll() is None]
+        for h in hosts:
+            if h.hello:
+                with contextlib.suppress(Exception):
+                    self._send(h, cp.Shutdown("run complete"))
+            else:  # still starting: it may not listen yet, so a message could be lost
+                h.proc.terminate()
+            h.leaving = True
+        deadline = time.monotonic() + 10.0
+        for h in hosts:
+            try:
+                h.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("host %s did not exit; killing it", h.host_id)
+                h.proc.kill()
+                h.proc.wait(timeout=5)
+        for h in self.hosts.values():
+            with contextlib.suppress(Exception):
+                h.pub.undeclare()
+            h.log_file.close()
+
+
+class _Progress:
+    def __init__(self, total: int, label: str) -> None:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._p = Progress(TextColumn(f"[bold]{label}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
+                           TimeRemainingColumn())
+        self._task = self._p.add_task(label, total=total)
+        self._p.start()
+
+    def update(self, done: int) -> None:
+        self._p.update(self._task, completed=done)
+
+    def close(self) -> None:
+        self._p.stop()
+
+
+def run_process(scenario: Any, out_dir: str | Path, *, progress: bool = True) -> RunResult:
+    """One OBU process per equipped vehicle (warm pool), zenoh radio, lockstep or real time."""
+    return _Bridge(scenario, out_dir, fleet=False, progress=progress).run()
+
+
+def run_fleet(scenario: Any, out_dir: str | Path, *, progress: bool = True) -> RunResult:
+    """``[cosim] fleet_hosts`` ``obu fleet`` processes host all OBUs (for high equipment rates)."""
+    return _Bridge(scenario, out_dir, fleet=True, progress=progress).run()
