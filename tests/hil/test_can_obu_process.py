@@ -1,0 +1,259 @@
+"""HIL: a real ``obu run`` process on udp_multicast, driven by this harness over a real bus.
+
+The harness runs inside a private network namespace (``unshare -n``, loopback up, a 224.0.0.0/4
+route on lo) when that works here, else on the host with hop_limit=0; either way nothing leaves
+the machine. It is this module's ``__main__``: ``python -m tests.hil.test_can_obu_process
+SCENARIO BASE_PORT DIR`` prints one JSON object as its last line, which the tests assert on.
+
+Timing assertions use GNSS time, read from the OBU's own ``--can-log`` (frames in and out in the
+order the OBU handled them), never the wall clock.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent.parent
+STATION = 7
+OTHER = 99  # the scripted vehicle on the opposite carriageway
+V_FREE_MPS = 120.0 / 3.6
+X_START_M = 1000.0
+PRE_STEPS = 240  # 120 s of free flow before the jam profile: OBU start-up, EMA settled
+STEP_PAUSE_S = 0.002
+
+
+def netns_available() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    r = subprocess.run(["unshare", "-n", "sh", "-c", "ip link set lo up && ip route add 224.0.0.0/4 dev lo"],
+                       capture_output=True, timeout=20)
+    return r.returncode == 0
+
+
+def run_harness(scenario: str, tmp_path: Path) -> dict[str, Any]:
+    base_port = random.randint(40000, 59000)  # other engineers run tests at the same time
+    cmd = [sys.executable, "-m", "tests.hil.test_can_obu_process", scenario, str(base_port), str(tmp_path)]
+    if netns_available():
+        cmd = ["unshare", "-n", "sh", "-c",
+               'ip link set lo up && ip route add 224.0.0.0/4 dev lo && exec "$@"', "sh", *cmd]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, f"harness failed:\n{r.stdout[-3000:]}\n{r.stderr[-5000:]}"
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------------- harness (in the namespace)
+def _timeline() -> list[tuple[float, float, float, int]]:
+    from tests.replay.jam_profile import jam_profile
+
+    pre = [(0.5 * k, V_FREE_MPS, X_START_M + V_FREE_MPS * 0.5 * k, 0) for k in range(PRE_STEPS)]
+    t0 = 0.5 * PRE_STEPS
+    return pre + list(jam_profile(t0_s=t0, x0_m=X_START_M + V_FREE_MPS * t0))
+
+
+def _frames_by_gnss_time(log_path: Path) -> list[tuple[float, str, Any]]:
+    """(GNSS time of the step, message name, decoded frame) for every OBU frame in the OBU's log."""
+    from obu.canframes import ObuOutputDecoder, VehicleInputDecoder
+    from obu.canio import LogFrames
+
+    vin, out = VehicleInputDecoder(), ObuOutputDecoder()
+    t = -1.0
+    rows = []
+    for m in LogFrames(log_path):
+        if m.arbitration_id in out.ids:
+            f = out.feed(m.arbitration_id, bytes(m.data))
+            if f is not None:
+                rows.append((t, type(f).__name__, f))
+        else:
+            s = vin.feed(m.arbitration_id, bytes(m.data))
+            if s is not None:
+                t = s.t_s
+    return rows
+
+
+def harness(scenario: str, base_port: int, out_dir: Path) -> dict[str, Any]:
+    import can
+
+    from obu.canframes import JamWarningFrame, ObuOutputDecoder, ObuStatusFrame, VehicleFrameEncoder
+    from obu.canio import drain, open_bus, udp_endpoint
+    from obu.model import FrontType, JamFrontMessage
+    from obu.packet import VERSION, Packet, encode_packet
+
+    group, port = udp_endpoint(0, base_port)
+    events_path, obu_log = out_dir / "events.jsonl", out_dir / "obu.log"
+    bus = open_bus("udp_multicast", group, port=port)
+    enc, dec = VehicleFrameEncoder(), ObuOutputDecoder()
+    router = other = None
+    cmd = [sys.executable, "-m", "obu", "run", "--station-id", str(STATION),
+           "--can-interface", "udp_multicast", "--can-channel", group, "--can-port", str(port),
+           "--events", str(events_path), "--can-log", str(obu_log)]
+    timeline = _timeline()
+    t_jam_s = 0.5 * PRE_STEPS + 63.0  # where the profile's braking is detected (tests/data replay)
+    x_jam_m = next(x for t, _, x, _ in timeline if t == t_jam_s)
+    if scenario == "jam":
+        from obu.radio import Router, open_free_running_radio
+
+        router = Router()
+        cmd += ["--radio", "zenoh", "--zenoh-endpoint", router.endpoint]
+    received: list[tuple[float, Any]] = []
+    obu = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    result: dict[str, Any] = {"scenario": scenario}
+    try:
+        if router is not None:
+            other = open_free_running_radio(router.endpoint, "road", OTHER, 250.0)
+        msg = JamFrontMessage(origin_id=42, seq=0, front=FrontType.UPSTREAM, carriageway=0, x_m=x_jam_m,
+                              t_s=5.0)
+        started = False
+        pause_done = False
+        stale_seen_after_s = None
+        for k, (t, v, x, c) in enumerate(timeline):
+            frames = enc.encode_step(t, v, x, c)
+            if scenario == "stale" and 0.5 * PRE_STEPS + 80.0 < t <= 0.5 * PRE_STEPS + 100.0:
+                frames = frames[1:]  # the speed frame is missing for 20 s of GNSS time
+            for arbitration_id, data in frames:
+                bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+            if other is not None and 20.0 <= t <= 60.0 and round(t * 2) % 4 == 0:
+                # the opposite vehicle passes by and relays the front message every cycle
+                other.publish(encode_packet(Packet(VERSION, OTHER, 1, x + 60.0, t, (msg,))), t, x + 60.0, 1)
+            # our own frames come back too (multicast loop); the decoder ignores them
+            got = [f for f in (dec.feed(m.arbitration_id, bytes(m.data)) for m in drain(bus))
+                   if f is not None]
+            received += [(t, f) for f in got]
+            started = started or bool(got)
+            if not started:
+                if k >= PRE_STEPS - 1:
+                    raise RuntimeError("the OBU never answered during the pre-roll")
+                if obu.poll() is not None:
+                    raise RuntimeError(f"obu run exited early: {obu.stderr.read()[-3000:]}")
+                time.sleep(0.05)  # until the OBU answers, pre-roll steps go slowly
+            if scenario == "stale" and not pause_done and t >= 0.5 * PRE_STEPS + 30.0:
+                # the vehicle stops sending anything for three stale timeouts (wall clock)
+                pause_done = True
+                t_pause = time.monotonic()
+                while time.monotonic() - t_pause < 3.0:
+                    for m in drain(bus):
+                        f = dec.feed(m.arbitration_id, bytes(m.data))
+                        if f is not None:
+                            received.append((t, f))
+                            if isinstance(f, ObuStatusFrame) and f.time_stale and stale_seen_after_s is None:
+                                stale_seen_after_s = time.monotonic() - t_pause
+                    time.sleep(0.01)
+                result["pause_time_stale_statuses"] = sum(
+                    1 for tt, f in received if tt == t and isinstance(f, ObuStatusFrame) and f.time_stale)
+                result["time_stale_seen_after_s"] = stale_seen_after_s  # information only
+            time.sleep(STEP_PAUSE_S)
+        time.sleep(0.3)
+        received += [(timeline[-1][0], f) for f in (dec.feed(m.arbitration_id, bytes(m.data))
+                                                   for m in drain(bus)) if f is not None]
+    finally:
+        obu.send_signal(signal.SIGTERM)
+        try:
+            _, err = obu.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            obu.kill()
+            _, err = obu.communicate()
+        if other is not None:
+            other.close()
+        if router is not None:
+            router.close()
+        bus.shutdown()
+    result["returncode"] = obu.returncode
+    result["stderr_tail"] = err[-2000:]
+    result["t0_s"] = 0.5 * PRE_STEPS
+    result["x_jam_m"] = x_jam_m
+    result["t_jam_s"] = t_jam_s
+    result["bus_rejected"] = dict(dec.rejected)
+    result["bus_warnings"] = [[f.front, f.distance_m, f.time_to_front_s, f.front_speed_kmh, f.messages_used]
+                              for _, f in received if isinstance(f, JamWarningFrame)]
+    result["bus_statuses"] = [[f.speed_stale, f.position_stale, f.time_stale, f.input_errors,
+                               f.stored_messages, f.rejected_frames]
+                              for _, f in received if isinstance(f, ObuStatusFrame)]
+    result["events"] = [json.loads(line) for line in events_path.read_text().splitlines()] \
+        if events_path.exists() else []
+    rows = _frames_by_gnss_time(obu_log) if obu_log.exists() else []
+    result["log_warnings"] = [[t, f.front, f.distance_m, f.time_to_front_s, f.messages_used]
+                              for t, name, f in rows if name == "JamWarningFrame"]
+    result["log_statuses"] = [[t, f.speed_stale, f.position_stale, f.time_stale]
+                              for t, name, f in rows if name == "ObuStatusFrame"]
+    return result
+
+
+# ---------------------------------------------------------------------- tests
+def _detections(res: dict[str, Any]) -> list[tuple[int, float]]:
+    return [(e["front"], e["t_s"]) for e in res["events"] if e["kind"] == "detection"]
+
+
+@pytest.mark.hil
+def test_obu_process_detects_the_jam_and_warns_on_the_bus(tmp_path):
+    res = run_harness("jam", tmp_path)
+    assert res["returncode"] == 0, res["stderr_tail"]
+    t0 = res["t0_s"]
+    det = _detections(res)
+    # the OBU crosses the jam: upstream front when braking, downstream front when accelerating
+    assert [f for f, _ in det] == [1, 2]
+    assert abs(det[0][1] - (t0 + 63.0)) <= 1.0 and abs(det[1][1] - (t0 + 139.5)) <= 1.0
+    # JamWarning frames on the bus: upstream front from the relayed message, one message used
+    warnings = res["bus_warnings"]
+    assert warnings, res
+    assert all(w[0] == 1 and w[4] == 1 and w[3] == 0.0 for w in warnings)
+    # in the OBU's log: warnings at communication cycles (even seconds) before it reaches the front;
+    # the distance shrinks with the own travel (120 km/h: 66.7 m per cycle)
+    lw = [w for w in res["log_warnings"] if w[0] < res["t_jam_s"]]
+    assert len(lw) >= 5 and all(round(w[0] * 1000) % 2000 == 0 for w in lw)
+    first = lw[0]
+    x_own = 1000.0 + (120.0 / 3.6) * first[0]
+    assert first[2] == pytest.approx(res["x_jam_m"] - x_own, abs=1.0)
+    assert first[3] == pytest.approx((res["x_jam_m"] - x_own) / (120.0 / 3.6), abs=0.6)
+    dists = [w[2] for w in lw]
+    assert all(a > b for a, b in itertools.pairwise(dists))
+    # a detection event was logged after the warnings began (the warning came first)
+    assert lw[0][0] < det[0][1]
+    kinds = {e["kind"] for e in res["events"]}
+    assert {"received", "prediction", "detection", "sent"} <= kinds
+    assert res["bus_rejected"] == {}
+
+
+@pytest.mark.hil
+def test_obu_process_stale_input_reported_and_recovered(tmp_path):
+    res = run_harness("stale", tmp_path)
+    assert res["returncode"] == 0, res["stderr_tail"]
+    t0 = res["t0_s"]
+    # 1) all frames stop (wall clock): the status frame reports TimeStale during the pause
+    assert res["pause_time_stale_statuses"] >= 1
+    statuses = res["bus_statuses"]
+    assert any(s[2] for s in statuses) and not statuses[-1][2]
+    # 2) speed frames missing in (t0+80, t0+100] GNSS time: SpeedStale within the timeout
+    speed_stale_t = [s[0] for s in res["log_statuses"] if s[1]]
+    assert speed_stale_t, res["log_statuses"]
+    last_good = t0 + 80.0
+    assert last_good < min(speed_stale_t) <= last_good + 1.0 + 1.0  # timeout + one status period
+    assert max(speed_stale_t) <= t0 + 101.0
+    assert not any(s[1] for s in res["log_statuses"] if s[0] >= t0 + 102.0)
+    # fault events: wall-clock outage and speed outage, each followed by recovery
+    faults = [e["stale"] for e in res["events"] if e["kind"] == "fault"]
+    assert faults == [True, False, True, False]
+    # detection resumes after both outages: the downstream front is still detected
+    det = _detections(res)
+    assert [f for f, _ in det] == [1, 2]
+    assert det[1][1] > t0 + 101.0
+
+
+if __name__ == "__main__":
+    import logging
+
+    logging.basicConfig(level=logging.WARNING)
+    scenario_, port_, dir_ = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    out = harness(scenario_, port_, dir_)
+    sys.stdout.write(json.dumps(out) + "\n")
