@@ -35,7 +35,7 @@ from obu.packet import (
     PacketView,
     decode_packet_view,
     encode_header,
-    encode_messages,
+    key_id,
 )
 from obu.predictor import PREDICTED_FRONTS, predict
 from obu.store import MessageStore
@@ -232,8 +232,8 @@ class ObuCore:
     def _encode(self, t: float) -> bytes:
         version = self._store.version
         if self._block[0] != version:
-            msgs = self._store.messages()[-MAX_MESSAGES:]  # only matters if capacity > MAX_MESSAGES
-            self._block = (version, encode_messages(msgs), len(msgs))
+            block, n = self._store.encoded_block(MAX_MESSAGES)  # limit only if capacity > MAX_MESSAGES
+            self._block = (version, block, n)
         header = encode_header(VERSION, self.station_id, self.carriageway, self.x_m, t, self._block[2])
         return header + self._block[1]
 
@@ -275,22 +275,24 @@ class ObuCore:
             c["lost"] += 1
             return []
         if isinstance(p, PacketView):
-            keys = p.keys
+            ids = p.ids
             message_at = p.message
+            record_at = p.record
         else:
-            keys = tuple((m.origin_id, m.seq) for m in p.messages)
+            ids = tuple(key_id(m.origin_id, m.seq) for m in p.messages)
             message_at = p.messages.__getitem__
+            record_at = None
         if not self._store.accepts_sender(p.sender_carriageway, own_cw):
             c["wrong_direction_packets"] += 1
-            self._store.counters["wrong_direction"] += len(keys)
+            self._store.counters["wrong_direction"] += len(ids)
             return []
         c["packets_accepted"] += 1
         t = _t_ms(t_s) / 1000.0
-        added, dropped = self._store.receive(t, keys, message_at, own_x, own_cw)
+        added, dropped = self._store.receive(t, ids, message_at, record_at, own_x, own_cw)
         for m in added:
             if m.carriageway == own_cw and m.front != FrontType.DUMMY:
                 self._new_fronts.add(m.front)
-        events: list[Event] = [Received(t, p.sender_id, p.sender_x_m, len(keys), len(added))]
+        events: list[Event] = [Received(t, p.sender_id, p.sender_x_m, len(ids), len(added))]
         events.extend(dropped)
         return events
 

@@ -45,6 +45,7 @@ MAX_T_S = 1e10  # sanity bound on times (about 300 years of simulated time)
 MAX_U32 = 0xFFFFFFFF
 _FRONT_VALUES = frozenset(int(f) for f in FrontType)
 _FRONT_BY_VALUE = {int(f): f for f in FrontType}
+_FRONT_BYTES = bytes(sorted(_FRONT_VALUES))
 
 
 class PacketError(ValueError):
@@ -67,6 +68,28 @@ class Packet:
 def _messages_struct(n: int) -> struct.Struct:
     # one C call packs/unpacks a whole message block; cached per message count
     return struct.Struct("<" + _MESSAGE_FORMAT * n)
+
+
+@lru_cache(maxsize=512)
+def _xts_struct(n: int) -> struct.Struct:
+    # only the float columns (x_m, t_s) of a message block
+    return struct.Struct("<" + "10xdd" * n)
+
+
+@lru_cache(maxsize=512)
+def _ids_struct(n: int) -> struct.Struct:
+    # the first 8 bytes of each record (origin_id, seq) read as one little-endian u64: the id
+    return struct.Struct("<" + "Q18x" * n)
+
+
+def key_id(origin_id: int, seq: int) -> int:
+    """A message identity (origin_id, seq) as one int: origin_id | seq << 32 (= record bytes 0..7)."""
+    return origin_id | (seq << 32)
+
+
+def id_key(ident: int) -> tuple[int, int]:
+    """Inverse of ``key_id``."""
+    return (ident & MAX_U32, ident >> 32)
 
 
 def _check_float(name: str, value: float, lo: float, hi: float) -> None:
@@ -171,35 +194,30 @@ def decode_packet_view(data: bytes) -> PacketView:
     if size > expected:
         raise PacketError(f"{size - expected} trailing bytes after {n} messages")
     if n == 0:
-        return PacketView(version, sender_id, scw, sx, st, (), ())
-    flat = _messages_struct(n).unpack_from(data, HEADER_BYTES)
-    fronts = flat[2::6]
-    cws = flat[3::6]
-    xs = flat[4::6]
-    ts = flat[5::6]
-    if not _FRONT_VALUES.issuperset(fronts):
+        return PacketView(version, sender_id, scw, sx, st, (), (), b"")
+    block = bytes(data[HEADER_BYTES:])
+    # one-byte fields checked as byte strings (C speed): delete the valid values, nothing may remain
+    fronts = block[8::MESSAGE_BYTES]
+    if fronts.translate(None, _FRONT_BYTES):
         i = next(i for i, f in enumerate(fronts) if f not in _FRONT_VALUES)
         raise PacketError(f"message {i}: unknown front type {fronts[i]}")
-    if max(cws) > 1:
+    cws = block[9::MESSAGE_BYTES]
+    if cws.translate(None, b"\x00\x01"):
         i = next(i for i, c in enumerate(cws) if c > 1)
         raise PacketError(f"message {i}: carriageway {cws[i]} is not 0 or 1")
-    # whole-column checks: fsum of bounded finite values is finite, any NaN/inf makes it not
-    # finite (or raises OverflowError for inf - inf mixes), so min/max are only used on clean data
-    try:
-        xs_ok = math.isfinite(math.fsum(xs)) and min(xs) >= -MAX_ABS_X_M and max(xs) <= MAX_ABS_X_M
-        ts_ok = math.isfinite(math.fsum(ts)) and min(ts) >= 0.0 and max(ts) <= MAX_T_S
-    except (OverflowError, ValueError):
-        xs_ok = ts_ok = False
-    if not xs_ok:
+    xts = _xts_struct(n).unpack(block)  # x0, t0, x1, t1, ...
+    xs = xts[0::2]
+    ts = xts[1::2]
+    # the sum of in-range values cannot overflow (n <= MAX_MESSAGES), so a finite sum means
+    # every value is finite, and then min/max decide the ranges; otherwise find the culprit
+    if not (math.isfinite(sum(xts)) and min(xs) >= -MAX_ABS_X_M and max(xs) <= MAX_ABS_X_M
+            and min(ts) >= 0.0 and max(ts) <= MAX_T_S):
         i = _bad_float_index(xs, -MAX_ABS_X_M, MAX_ABS_X_M)
         if i >= 0:
             raise PacketError(f"message {i}: x_m = {xs[i]!r} out of range")
-    if not ts_ok:
         i = _bad_float_index(ts, 0.0, MAX_T_S)
-        if i >= 0:
-            raise PacketError(f"message {i}: t_s = {ts[i]!r} out of range")
-    return PacketView(version, sender_id, scw, sx, st, tuple(zip(flat[0::6], flat[1::6], strict=True)),
-                      flat)
+        raise PacketError(f"message {i}: t_s = {ts[i]!r} out of range")
+    return PacketView(version, sender_id, scw, sx, st, _ids_struct(n).unpack(block), xts, block)
 
 
 def decode_packet(data: bytes) -> Packet:
@@ -211,8 +229,10 @@ def decode_packet(data: bytes) -> Packet:
 class PacketView:
     """A validated packet whose messages are kept as columns, built lazily (the fast path).
 
-    ``keys`` are the message identities in packet order; ``message(i)`` builds one
-    JamFrontMessage. A receiver that already knows most messages builds only the new ones.
+    ``ids`` are the message identities (``key_id``) in packet order; ``message(i)`` builds one
+    JamFrontMessage and ``record(i)`` gives its 26 encoded bytes. A receiver that already
+    knows most messages builds only the new ones. Immutable: a fleet host decodes a packet
+    once and hands the same view to every receiving core.
     """
 
     version: int
@@ -220,14 +240,27 @@ class PacketView:
     sender_carriageway: int
     sender_x_m: float
     sender_t_s: float
-    keys: tuple[tuple[int, int], ...]
-    _flat: tuple[int | float, ...]
+    ids: tuple[int, ...]
+    _xts: tuple[float, ...]  # x0, t0, x1, t1, ...
+    _block: bytes
+
+    @property
+    def keys(self) -> tuple[tuple[int, int], ...]:
+        """The identities as (origin_id, seq) pairs."""
+        return tuple(id_key(i) for i in self.ids)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def record(self, i: int) -> bytes:
+        return self._block[MESSAGE_BYTES * i:MESSAGE_BYTES * (i + 1)]
 
     def message(self, i: int) -> JamFrontMessage:
-        b = 6 * i
-        f = self._flat
-        return JamFrontMessage(f[b], f[b + 1], _FRONT_BY_VALUE[f[b + 2]], f[b + 3], f[b + 4], f[b + 5])
+        ident = self.ids[i]
+        b = MESSAGE_BYTES * i
+        return JamFrontMessage(ident & MAX_U32, ident >> 32, _FRONT_BY_VALUE[self._block[b + 8]],
+                               self._block[b + 9], self._xts[2 * i], self._xts[2 * i + 1])
 
     def to_packet(self) -> Packet:
         return Packet(self.version, self.sender_id, self.sender_carriageway, self.sender_x_m,
-                      self.sender_t_s, tuple(self.message(i) for i in range(len(self.keys))))
+                      self.sender_t_s, tuple(self.message(i) for i in range(len(self.ids))))

@@ -22,16 +22,21 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from obu.events import Dropped
-from obu.model import JamFrontMessage, direction_sign
+from obu.model import JamFrontMessage
+from obu.packet import encode_messages, key_id
 
 COUNTER_NAMES = ("stored_own", "stored_received", "duplicate", "wrong_direction", "expired", "passed",
                  "capacity")
 
 
 class MessageStore:
-    """Messages keyed by identity (a dict: O(1) dedup), with the drop rules above."""
+    """Messages keyed by identity (a dict on ``key_id``: O(1) dedup), with the drop rules above.
 
-    __slots__ = ("_capacity", "_max_age_s", "_msgs", "_own_id", "counters", "version")
+    Each message is kept with its 26 encoded packet bytes, so the packet's message block is
+    one ``b"".join`` and a message is never re-encoded.
+    """
+
+    __slots__ = ("_capacity", "_max_age_s", "_msgs", "_own_id", "_recs", "counters", "version")
 
     def __init__(self, own_id: int, capacity: int, max_age_s: float) -> None:
         if capacity < 1:
@@ -39,22 +44,34 @@ class MessageStore:
         self._own_id = own_id
         self._capacity = capacity
         self._max_age_s = max_age_s
-        self._msgs: dict[tuple[int, int], JamFrontMessage] = {}
+        self._msgs: dict[int, JamFrontMessage] = {}
+        self._recs: dict[int, bytes] = {}  # same keys, same order as _msgs
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
-        self.version = 0  # incremented on every change (the core caches the encoded messages)
+        self.version = 0  # incremented on every change
 
     def __len__(self) -> int:
         return len(self._msgs)
 
-    def __contains__(self, key: tuple[int, int]) -> bool:
-        return key in self._msgs
+    def __contains__(self, key: tuple[int, int] | int) -> bool:
+        return (key if isinstance(key, int) else key_id(*key)) in self._msgs
 
     def messages(self) -> list[JamFrontMessage]:
         """Stored messages in insertion order."""
         return list(self._msgs.values())
 
+    def encoded_block(self, limit: int | None = None) -> tuple[bytes, int]:
+        """(the packet message block of the stored messages in insertion order, their number).
+
+        With ``limit``, only the ``limit`` most recently stored messages.
+        """
+        recs = list(self._recs.values()) if limit is not None and len(self._recs) > limit else None
+        if recs is not None:
+            recs = recs[-limit:]  # type: ignore[operator]
+            return b"".join(recs), len(recs)
+        return b"".join(self._recs.values()), len(self._recs)
+
     def get(self, key: tuple[int, int]) -> JamFrontMessage | None:
-        return self._msgs.get(key)
+        return self._msgs.get(key_id(*key))
 
     @staticmethod
     def accepts_sender(sender_carriageway: int, own_carriageway: int) -> bool:
@@ -67,45 +84,52 @@ class MessageStore:
     def _is_passed(self, m: JamFrontMessage, own_x_m: float | None, own_carriageway: int) -> bool:
         if own_x_m is None or m.origin_id == self._own_id or m.carriageway != own_carriageway:
             return False
-        sign = direction_sign(own_carriageway)
-        return sign * m.x_m < sign * own_x_m
+        return (m.x_m < own_x_m) if own_carriageway == 0 else (m.x_m > own_x_m)
 
     def add_own(self, t_s: float, msg: JamFrontMessage) -> list[Dropped]:
         """Store an own detection; returns the messages evicted to make room."""
-        if msg.key in self._msgs:
+        ident = key_id(msg.origin_id, msg.seq)
+        if ident in self._msgs:
             self.counters["duplicate"] += 1
             return []
-        self._msgs[msg.key] = msg
+        self._msgs[ident] = msg
+        self._recs[ident] = encode_messages((msg,))
         self.counters["stored_own"] += 1
         self.version += 1
-        return self._enforce_capacity(t_s, new_keys=())
+        return self._enforce_capacity(t_s, new_ids=())
 
-    def receive(self, t_s: float, keys: Sequence[tuple[int, int]],
-                message_at: Callable[[int], JamFrontMessage], own_x_m: float | None,
+    def receive(self, t_s: float, ids: Sequence[int], message_at: Callable[[int], JamFrontMessage],
+                record_at: Callable[[int], bytes] | None, own_x_m: float | None,
                 own_carriageway: int) -> tuple[list[JamFrontMessage], list[Dropped]]:
         """Store the unknown messages of an accepted packet.
 
-        ``keys`` are the packet's identities, ``message_at(i)`` builds message i (only called
-        for unknown identities, so a packet of known messages costs one dict lookup each).
+        ``ids`` are the packet's identities (``key_id``), ``message_at(i)`` builds message i and
+        ``record_at(i)`` gives its encoded bytes (None: encode here); both are only called for
+        unknown identities, so a packet of known messages costs one dict lookup each.
         Returns the newly stored messages and the Dropped events of evicted stored messages.
         """
         msgs = self._msgs
-        new_idx = [i for i, k in enumerate(keys) if k not in msgs]
-        self.counters["duplicate"] += len(keys) - len(new_idx)
-        if not new_idx:
+        if all(map(msgs.__contains__, ids)):  # the steady state: everything known (C loop)
+            self.counters["duplicate"] += len(ids)
             return [], []
+        new_idx = [i for i, k in enumerate(ids) if k not in msgs]
+        self.counters["duplicate"] += len(ids) - len(new_idx)
         added: list[JamFrontMessage] = []
         max_age = self._max_age_s
+        recs = self._recs
         for i in new_idx:
-            m = message_at(i)
-            if m.key in msgs:  # the same identity twice in one packet
+            ident = ids[i]
+            if ident in msgs:  # the same identity twice in one packet
                 self.counters["duplicate"] += 1
-            elif t_s - m.t_s > max_age:
+                continue
+            m = message_at(i)
+            if t_s - m.t_s > max_age:
                 self.counters["expired"] += 1
             elif self._is_passed(m, own_x_m, own_carriageway):
                 self.counters["passed"] += 1
             else:
-                msgs[m.key] = m
+                msgs[ident] = m
+                recs[ident] = record_at(i) if record_at is not None else encode_messages((m,))
                 added.append(m)
         if not added:
             return [], []
@@ -113,22 +137,26 @@ class MessageStore:
         if len(msgs) <= self._capacity:
             self.counters["stored_received"] += len(added)
             return added, []
-        dropped = self._enforce_capacity(t_s, {m.key for m in added})
-        added = [m for m in added if m.key in msgs]
+        dropped = self._enforce_capacity(t_s, {key_id(m.origin_id, m.seq) for m in added})
+        added = [m for m in added if key_id(m.origin_id, m.seq) in msgs]
         self.counters["stored_received"] += len(added)
         return added, dropped
 
-    def _enforce_capacity(self, t_s: float, new_keys: Sequence[tuple[int, int]] | set[tuple[int, int]]
-                          ) -> list[Dropped]:
+    def _remove(self, ident: int) -> None:
+        del self._msgs[ident]
+        del self._recs[ident]
+
+    def _enforce_capacity(self, t_s: float, new_ids: Sequence[int] | set[int]) -> list[Dropped]:
         excess = len(self._msgs) - self._capacity
         if excess <= 0:
             return []
         victims = sorted(self._msgs.values(), key=self._evict_rank)[:excess]
         dropped: list[Dropped] = []
         for m in victims:
-            del self._msgs[m.key]
+            ident = key_id(m.origin_id, m.seq)
+            self._remove(ident)
             self.counters["capacity"] += 1
-            if m.key not in new_keys:  # refused on arrival: counted only, no event
+            if ident not in new_ids:  # refused on arrival: counted only, no event
                 dropped.append(Dropped(t_s, "capacity", m.origin_id, m.seq))
         self.version += 1
         return dropped
@@ -137,14 +165,14 @@ class MessageStore:
         """Drop expired messages (all) and passed received ones; return their Dropped events."""
         max_age = self._max_age_s
         dropped: list[Dropped] = []
-        for key, m in list(self._msgs.items()):
+        for ident, m in list(self._msgs.items()):
             if t_s - m.t_s > max_age:
                 reason = "expired"
             elif self._is_passed(m, own_x_m, own_carriageway):
                 reason = "passed"
             else:
                 continue
-            del self._msgs[key]
+            self._remove(ident)
             self.counters[reason] += 1
             dropped.append(Dropped(t_s, reason, m.origin_id, m.seq))
         if dropped:

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from obu.config import ObuConfig
 from obu.events import Dropped
 from obu.model import Carriageway, FrontType, JamFrontMessage
+from obu.packet import VERSION, Packet, decode_packet_view, encode_messages, encode_packet, key_id
 from obu.store import MessageStore
 
 CFG = ObuConfig()
@@ -21,7 +22,7 @@ def m(origin: int, seq: int, x: float = 1000.0, t: float = 0.0, cw: int = 0,
 
 
 def receive(store: MessageStore, t: float, msgs: list[JamFrontMessage], own_x: float = 0.0, own_cw: int = 0):
-    return store.receive(t, [x.key for x in msgs], msgs.__getitem__, own_x, own_cw)
+    return store.receive(t, [key_id(*x.key) for x in msgs], msgs.__getitem__, None, own_x, own_cw)
 
 
 def new_store(capacity: int = CFG.capacity) -> MessageStore:
@@ -46,7 +47,7 @@ def test_dedup_by_identity_and_cheap_known_packets() -> None:
         built.append(i)
         return msgs[i]
 
-    added, _ = s.receive(2.0, [x.key for x in msgs], message_at, 0.0, 0)
+    added, _ = s.receive(2.0, [key_id(*x.key) for x in msgs], message_at, None, 0.0, 0)
     assert [x.key for x in added] == [(2, 0)]
     assert built == [2]  # known identities are never built
     assert s.get((1, 0)).x_m == 1000.0  # the first copy stays
@@ -133,6 +134,22 @@ def test_capacity_ties_broken_by_identity() -> None:
     s = new_store(capacity=2)
     receive(s, 1.0, [m(2, 0, t=1.0), m(1, 0, t=1.0), m(3, 0, t=1.0)])
     assert [x.key for x in s.messages()] == [(2, 0), (3, 0)]  # (1, 0) is the smallest identity
+
+
+def test_encoded_block_is_the_packet_block_in_insertion_order() -> None:
+    s = new_store()
+    a, b, c = m(2, 0, x=1.5, t=2.5), m(1, 7, cw=1), m(OWN, 0, t=3.0)
+    receive(s, 1.0, [a, b])
+    s.add_own(1.0, c)
+    assert s.encoded_block() == (encode_messages((a, b, c)), 3)
+    assert s.encoded_block(limit=2) == (encode_messages((b, c)), 2)
+    assert (2, 0) in s and key_id(2, 0) in s and (2, 1) not in s
+    # records taken from a decoded packet are the same bytes
+    view = decode_packet_view(encode_packet(Packet(VERSION, 9, 1, 0.0, 0.0, (a, b))))
+    s2 = new_store()
+    s2.receive(1.0, view.ids, view.message, view.record, 0.0, 0)
+    assert s2.encoded_block() == (encode_messages((a, b)), 2)
+    assert s2.messages() == [a, b]
 
 
 def test_insertion_order_and_version() -> None:
