@@ -157,7 +157,7 @@ def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenari
                 raise ConfigError(f"[{section}] must be a table")
             continue
         if section not in _KNOWN:
-            known = ", ".join(sorted(_KNOWN | _FOREIGN))
+            known = ", ".join(sorted(set(_KNOWN) | _FOREIGN))
             raise ConfigError(f"unknown section [{section}] (known: {known})")
         if not isinstance(value, dict):
             raise ConfigError(f"[{section}] must be a table")

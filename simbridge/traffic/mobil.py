@@ -10,7 +10,10 @@ Decision of vehicle c for a target lane (one lane to the left, ``+1``, or right,
 - safety: the net gaps to the new leader and to the new follower n are positive, and the new
   follower's IDM acceleration behind c is ``>= -b_safe`` (so is c's own behind its new leader);
 - incentive: ``a_c' - a_c + p (a_n' - a_n + a_o' - a_o) > a_th - bias`` for a change to the right
-  and ``> a_th + bias`` to the left (o is c's old follower; primes are after the change).
+  and ``a_c' - a_c + p (a_n' - a_n) > a_th + bias`` to the left (o is c's old follower, n the new
+  one; primes are after the change). Leaving the old follower's gain out of the left-change rule
+  keeps slow cars from pulling out to the left to let a faster follower pass on the right, which
+  the symmetric rule does with simultaneous decisions (leader and follower then both move left).
 
 If both directions qualify, the larger incentive wins. The engine re-checks safety on the
 configuration after all simultaneous changes (two vehicles may pick the same gap).
@@ -81,7 +84,10 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
 
         safe = (gap_nl > 0.0) & (gap_nf > 0.0) & (a_c_new >= -mobil.b_safe_mps2)
         safe &= ~nf_vehicle | (a_n_new >= -mobil.b_safe_mps2)
-        score = a_c_new - acc_mps2 + mobil.politeness * (gain_n + gain_o) + bias
+        # a change to the left is never made for the old follower's sake (overtaking is on the
+        # left: a slow car must not pull out to let a faster follower pass on the right)
+        polite = gain_n + gain_o if step_lane < 0 else gain_n
+        score = a_c_new - acc_mps2 + mobil.politeness * polite + bias
         want = ok & safe & (score > mobil.threshold_mps2) & (score > best_gain)
         best_gain = np.where(want, score, best_gain)
         new_lane = np.where(want, tgt, new_lane)

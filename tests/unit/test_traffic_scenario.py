@@ -1,0 +1,85 @@
+"""Scenario loader: values, overrides, the [obu] merge and every kind of broken input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from obu.config import ConfigError
+from simbridge.scenario import SCENARIO_DIR, load_scenario
+
+PAPER = SCENARIO_DIR / "paper.toml"
+
+
+def test_paper_scenario_values() -> None:
+    sc = load_scenario(PAPER)
+    assert sc.name == "paper"
+    assert sc.road.length_m == 5000.0 and sc.road.lanes == 2 and sc.road.carriageways == 2
+    assert sc.traffic.inflow_veh_h_lane == (1800.0, 1800.0)
+    assert sc.drivers.v0_mean_mps == pytest.approx(120.0 / 3.6)
+    assert sc.drivers.v0_sd_mps == pytest.approx(18.0 / 3.6)
+    assert sc.alpha == 0.03
+    assert sc.blockage is not None and sc.blockage.carriageway == 0
+    assert 900.0 <= sc.traffic.duration_s <= 1200.0
+    assert (0.5 / sc.traffic.dt_s) == round(0.5 / sc.traffic.dt_s)
+    assert sc.raw["road"]["length_m"] == 5000.0
+
+
+def test_propagation_scenario_values() -> None:
+    sc = load_scenario("propagation")
+    assert sc.road.length_m == 10000.0
+    assert sc.traffic.inflow_veh_h_lane == (1240.0, 1240.0)
+    assert sc.blockage is None
+
+
+def test_overrides_and_obu_section(tmp_path: Path) -> None:
+    sc = load_scenario(PAPER, ["traffic.inflow_veh_h_lane=[1500, 1200]", "blockage.enabled=false",
+                               "obu.ivc.cycle_s=0.5", "drivers.v0_mean_kmh=100", "cosim.mode='fleet'"])
+    assert sc.traffic.inflow_veh_h_lane == (1500.0, 1200.0)
+    assert sc.blockage is None
+    assert sc.drivers.v0_mean_mps == pytest.approx(100.0 / 3.6)
+    cfg = sc.obu_config()
+    assert cfg.cycle_s == 0.5
+    assert cfg.range_m == 250.0  # the rest from config/obu.toml
+    assert sc.section("cosim") == {"mode": "fleet"}
+    assert sc.section("no_such_section") == {}
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(("text", "overrides", "needle"), [
+    ("[roads]\nlength_m = 5\n", [], "unknown section [roads]"),
+    ("[road]\nlenght_m = 5000.0\n", [], "unknown key 'lenght_m'"),
+    ("[road]\nlength_m = 'long'\n", [], "not a number"),
+    ("[road]\nlength_m = -5.0\n", [], "outside"),
+    ("[road]\nlanes = 2.5\n", [], "not a whole number"),
+    ("[traffic]\ndt_s = 0.0\n", [], "dt_s"),
+    ("[traffic]\ndt_s = 0.3\nduration_s = 900.0\n", [], "multiple"),
+    ("[traffic]\ninflow_veh_h_lane = [1800.0]\n", [], "one per"),
+    ("[drivers]\nv0_min_kmh = 150.0\nv0_max_kmh = 100.0\n", [], "above"),
+    ("[blockage]\nlanes = [0, 5]\nx_m = 1.0\nstart_s = 1.0\nduration_s = 1.0\n", [], "lanes"),
+    ("[blockage]\nlanes = [0]\n", [], "x_m is missing"),
+    ("[mobil]\nenabled = 'yes'\n", [], "true/false"),
+    ("[obu.ivc]\ncycle_sec = 2.0\n", [], "[obu]"),
+    ("[obu.ivc]\ncycle_s = 0.6\n", [], "multiple"),
+    ("road = 5\n", [], "must be a table"),
+    ("[road\n", [], "not valid TOML"),
+    ("", ["road.length_m"], "section.key=value"),
+    ("[road]\nlength_m = 5000.0\n", ["road.length_m.x=1"], "is a value"),
+    ("", ["equipment.alpha=1.5"], "outside"),
+])
+def test_broken_scenarios_give_a_clear_config_error(tmp_path: Path, text: str, overrides: list[str],
+                                                    needle: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_scenario(_write(tmp_path, text), overrides)
+    assert needle in str(info.value)
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no such file"):
+        load_scenario(tmp_path / "nope.toml")
