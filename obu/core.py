@@ -68,8 +68,9 @@ def _t_ms(t_s: float) -> int:
 
 
 def _valid_t(t_s: object) -> bool:
-    return (not isinstance(t_s, bool) and isinstance(t_s, float | int) and math.isfinite(t_s)
-            and 0.0 <= t_s <= MAX_T_S)
+    if isinstance(t_s, float):  # also numpy floats; NaN fails the comparison, inf the bound
+        return 0.0 <= t_s <= MAX_T_S
+    return isinstance(t_s, int) and not isinstance(t_s, bool) and 0 <= t_s <= MAX_T_S
 
 
 def _event_t(t_s: object) -> float:
@@ -278,17 +279,19 @@ class ObuCore:
             ids = p.ids
             message_at = p.message
             record_at = p.record
+            idset = p.idset() if len(ids) > 16 else None
         else:
+            idset = None
             ids = tuple(key_id(m.origin_id, m.seq) for m in p.messages)
             message_at = p.messages.__getitem__
             record_at = None
-        if not self._store.accepts_sender(p.sender_carriageway, own_cw):
+        if p.sender_carriageway == own_cw:  # MessageStore.accepts_sender, inlined (hot path)
             c["wrong_direction_packets"] += 1
             self._store.counters["wrong_direction"] += len(ids)
             return []
         c["packets_accepted"] += 1
         t = _t_ms(t_s) / 1000.0
-        added, dropped = self._store.receive(t, ids, message_at, record_at, own_x, own_cw)
+        added, dropped = self._store.receive(t, ids, message_at, record_at, own_x, own_cw, idset)
         for m in added:
             if m.carriageway == own_cw and m.front != FrontType.DUMMY:
                 self._new_fronts.add(m.front)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 from obu.model import FrontType, JamFrontMessage
@@ -243,6 +243,13 @@ class PacketView:
     ids: tuple[int, ...]
     _xts: tuple[float, ...]  # x0, t0, x1, t1, ...
     _block: bytes
+    _idset: list[frozenset[int]] = field(default_factory=list, compare=False, repr=False)
+
+    def idset(self) -> frozenset[int]:
+        """The identities as a frozenset, built once per view (shared by all receiving cores)."""
+        if not self._idset:
+            self._idset.append(frozenset(self.ids))
+        return self._idset[0]
 
     @property
     def keys(self) -> tuple[tuple[int, int], ...]:

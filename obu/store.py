@@ -36,7 +36,7 @@ class MessageStore:
     one ``b"".join`` and a message is never re-encoded.
     """
 
-    __slots__ = ("_capacity", "_max_age_s", "_msgs", "_own_id", "_recs", "counters", "version")
+    __slots__ = ("_capacity", "_ids", "_max_age_s", "_msgs", "_own_id", "_recs", "counters", "version")
 
     def __init__(self, own_id: int, capacity: int, max_age_s: float) -> None:
         if capacity < 1:
@@ -46,6 +46,7 @@ class MessageStore:
         self._max_age_s = max_age_s
         self._msgs: dict[int, JamFrontMessage] = {}
         self._recs: dict[int, bytes] = {}  # same keys, same order as _msgs
+        self._ids: set[int] = set()  # the same keys again: fast subset tests (set vs set, in C)
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
         self.version = 0  # incremented on every change
 
@@ -94,22 +95,26 @@ class MessageStore:
             return []
         self._msgs[ident] = msg
         self._recs[ident] = encode_messages((msg,))
+        self._ids.add(ident)
         self.counters["stored_own"] += 1
         self.version += 1
         return self._enforce_capacity(t_s, new_ids=())
 
     def receive(self, t_s: float, ids: Sequence[int], message_at: Callable[[int], JamFrontMessage],
                 record_at: Callable[[int], bytes] | None, own_x_m: float | None,
-                own_carriageway: int) -> tuple[list[JamFrontMessage], list[Dropped]]:
+                own_carriageway: int, idset: frozenset[int] | None = None
+                ) -> tuple[list[JamFrontMessage], list[Dropped]]:
         """Store the unknown messages of an accepted packet.
 
         ``ids`` are the packet's identities (``key_id``), ``message_at(i)`` builds message i and
         ``record_at(i)`` gives its encoded bytes (None: encode here); both are only called for
         unknown identities, so a packet of known messages costs one dict lookup each.
+        ``idset``: optionally the same identities as a frozenset (a faster all-known test).
         Returns the newly stored messages and the Dropped events of evicted stored messages.
         """
         msgs = self._msgs
-        if all(map(msgs.__contains__, ids)):  # the steady state: everything known (C loop)
+        # the steady state: everything known, tested in C
+        if idset.issubset(self._ids) if idset is not None else all(map(msgs.__contains__, ids)):
             self.counters["duplicate"] += len(ids)
             return [], []
         new_idx = [i for i, k in enumerate(ids) if k not in msgs]
@@ -130,6 +135,7 @@ class MessageStore:
             else:
                 msgs[ident] = m
                 recs[ident] = record_at(i) if record_at is not None else encode_messages((m,))
+                self._ids.add(ident)
                 added.append(m)
         if not added:
             return [], []
@@ -145,6 +151,7 @@ class MessageStore:
     def _remove(self, ident: int) -> None:
         del self._msgs[ident]
         del self._recs[ident]
+        self._ids.discard(ident)
 
     def _enforce_capacity(self, t_s: float, new_ids: Sequence[int] | set[int]) -> list[Dropped]:
         excess = len(self._msgs) - self._capacity
@@ -164,14 +171,19 @@ class MessageStore:
     def prune(self, t_s: float, own_x_m: float | None, own_carriageway: int) -> list[Dropped]:
         """Drop expired messages (all) and passed received ones; return their Dropped events."""
         max_age = self._max_age_s
+        own = self._own_id
+        cw = own_carriageway
+        if own_x_m is None:
+            victims = [(i, m) for i, m in self._msgs.items() if t_s - m.t_s > max_age]
+        elif cw == 0:  # one pass in a comprehension: this runs every cycle over every message
+            victims = [(i, m) for i, m in self._msgs.items() if t_s - m.t_s > max_age
+                       or (m.x_m < own_x_m and m.carriageway == cw and m.origin_id != own)]
+        else:
+            victims = [(i, m) for i, m in self._msgs.items() if t_s - m.t_s > max_age
+                       or (m.x_m > own_x_m and m.carriageway == cw and m.origin_id != own)]
         dropped: list[Dropped] = []
-        for ident, m in list(self._msgs.items()):
-            if t_s - m.t_s > max_age:
-                reason = "expired"
-            elif self._is_passed(m, own_x_m, own_carriageway):
-                reason = "passed"
-            else:
-                continue
+        for ident, m in victims:
+            reason = "expired" if t_s - m.t_s > max_age else "passed"
             self._remove(ident)
             self.counters[reason] += 1
             dropped.append(Dropped(t_s, reason, m.origin_id, m.seq))
