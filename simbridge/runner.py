@@ -125,6 +125,7 @@ def evaluate_paper(out_dir: Path, scenario: Any, exp: dict[str, Any], core_count
                         core_counters=core_counters or run.run_info.get("counters"))
     summary = dict(res.summary)
     summary["unreadable_event_lines"] = sum(run.bad_lines.values())
+    summary["tables"] = [p.name for p in write_paper_tables(out_dir, res)]
     if figures:
         from simbridge.analysis import figures as fg
         from simbridge.analysis.paper import FRONT_NAMES
@@ -137,6 +138,31 @@ def evaluate_paper(out_dir: Path, scenario: Any, exp: dict[str, Any], core_count
         summary["figures"] = [p.name for p in paths]
     write_json(out_dir / "summary.json", summary)
     return summary
+
+
+def write_paper_tables(out_dir: Path, res: Any) -> list[Path]:
+    """The numbers behind Fig. 3 and Fig. 6 as CSV files."""
+    import csv
+
+    p6 = out_dir / "fig6_prediction_errors.csv"
+    with p6.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["vid", "front", "t_pr_s", "t_fr_s", "e_m", "d_m", "t_remaining_s", "n_messages"])
+        for e in res.errors:
+            w.writerow([e.vid, e.front, e.t_pr_s, e.t_fr_s, e.e_m, e.d_m, e.t_remaining_s, e.n_messages])
+    p3 = out_dir / "fig3_messages.csv"
+    rx = {h.key: h for h in res.holdings.holds if h.vid == res.considered_vid and h.sender is not None}
+    jam = sorted((k for k, m in res.holdings.messages.items() if m.front in (1, 2)),
+                 key=lambda k: (res.holdings.messages[k].t_s, k))
+    with p3.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["number", "origin_id", "seq", "front", "carriageway", "t_gen_s", "x_gen_m",
+                    "considered_vid", "t_received_s", "sender_id"])
+        for i, k in enumerate(jam, start=1):
+            m, h = res.holdings.messages[k], rx.get(k)
+            w.writerow([i, k[0], k[1], m.front, m.carriageway, m.t_s, m.x_m, res.considered_vid,
+                        "" if h is None else h.t_s, "" if h is None else h.sender])
+    return [p3, p6]
 
 
 # --- propagation ------------------------------------------------------------------------------
@@ -194,6 +220,7 @@ def run_propagation(scenario_path: str, overrides: list[str], out_dir: Path, mod
         r["summary"]["duration_s"] = sc.traffic.duration_s
         r["summary"]["ks_within_target"] = r["summary"]["ks"] <= float(exp["ks_target"])
         write_json(sub / "summary.json", r["summary"])
+        _write_taus(sub / "tau_samples.csv", r)
         results.append(r)
         per_alpha[f"{a:g}"] = r["summary"]
     summary = {
@@ -216,6 +243,18 @@ def run_propagation(scenario_path: str, overrides: list[str], out_dir: Path, mod
                               fg.tau95_sensitivity(out_dir / "fig4_tau95_sensitivity.png").name]
     write_json(out_dir / "summary.json", summary)
     return summary
+
+
+def _write_taus(path: Path, r: dict[str, Any]) -> Path:
+    """The numbers behind Fig. 4 left: one row per observable message (inf: not within the horizon)."""
+    import csv
+
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["origin_id", "seq", "carriageway", "t_gen_s", "x_gen_m", "tau_direct_s", "tau_any_s"])
+        for g, t1, t2 in zip(r["kept"], r["taus_s"], r["taus_any_s"], strict=True):
+            w.writerow([g.key[0], g.key[1], g.carriageway, g.t_s, g.x_m, t1, t2])
+    return path
 
 
 # --- command line -----------------------------------------------------------------------------

@@ -344,6 +344,7 @@ def analyse_propagation(traj: dict[str, np.ndarray], logs: dict[int, list], *, r
     finite = taus[np.isfinite(taus)]
     fin_any = taus_any[np.isfinite(taus_any)]
     return {
+        "kept": kept,
         "taus_any_s": taus_any,
         "taus_s": taus,
         "cdf": cdf,

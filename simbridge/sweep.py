@@ -1,0 +1,220 @@
+"""``simbridge sweep SCENARIO.toml --grid KEY=V1,V2 [--grid ...] --out DIR``: threshold tuning.
+
+Every combination of the grid values is one run (``DIR/c<NNN>/``, a process pool of ``--jobs``
+workers, default 2: both cores). Per combination, over all equipped vehicles:
+
+- detections matched to the ground-truth fronts of ``simbridge/analysis/fronts.py`` (fitted over
+  all vehicles of the carriageway, over the time span of its points): hits, false alarms per
+  vehicle-hour, missed fronts, mean detection offset in time and space (``analysis/matching.py``);
+- the prediction error e for remaining time T in [0, 30), [30, 120) and [120, 300] s.
+
+Writes ``DIR/sweep.csv`` (also printed as a rich table) and ``DIR/sweep.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import logging
+import math
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from obu.config import ConfigError, parse_override
+from obu.model import FrontType
+
+log = logging.getLogger(__name__)
+
+T_BINS_S = ((0.0, 30.0), (30.0, 120.0), (120.0, 300.0))
+BIN_COLUMNS = ("e_abs_0_30_m", "e_abs_30_120_m", "e_abs_120_300_m")
+MATCH_TOL_S = 30.0
+
+
+def parse_grid(items: list[str]) -> dict[str, list[Any]]:
+    """``key=v1,v2`` (values read as TOML) -> {key: [v1, v2]}; a key twice is an error."""
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--grid {item!r} is not KEY=V1,V2,...")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        if key in grid:
+            raise ConfigError(f"--grid {key} given twice")
+        values = [parse_override(f"{key}={v}")[1] for v in raw.split(",") if v.strip()]
+        if not values:
+            raise ConfigError(f"--grid {key} has no values")
+        grid[key] = values
+    if not grid:
+        raise ConfigError("no --grid given")
+    return grid
+
+
+def combinations(grid: dict[str, list[Any]]) -> list[dict[str, Any]]:
+    keys = list(grid)
+    return [dict(zip(keys, vals, strict=True)) for vals in itertools.product(*(grid[k] for k in keys))]
+
+
+def evaluate_detection(traj: dict[str, np.ndarray], logs: dict[int, list], *, max_age_s: float,
+                       tol_s: float = MATCH_TOL_S) -> dict[str, Any]:
+    """Matching and binned prediction errors of one run (pure)."""
+    from simbridge.analysis import fronts as fr
+    from simbridge.analysis.errors import binned_errors, prediction_errors
+    from simbridge.analysis.matching import FrontLine, crossings, match, vehicle_hours
+    from simbridge.analysis.paper import detections_of, predictions_of
+    from simbridge.analysis.propagation import tracks_from_columns
+
+    eq = traj["equipped"]
+    tracks = tracks_from_columns(traj["t_s"][eq], traj["vid"][eq], traj["x_m"][eq], traj["carriageway"][eq])
+    lines: list[FrontLine] = []
+    for cw in sorted(set(np.unique(traj["carriageway"]).tolist())):
+        try:
+            est = fr.estimate_fronts(traj, int(cw))
+        except ValueError as exc:  # too few points on this carriageway: no front there
+            log.debug("carriageway %d: no ground-truth fronts (%s)", cw, exc)
+            continue
+        for line in (est.upstream, est.downstream):
+            if line is None or line.n_points < 2:
+                continue
+            t = np.array([float(line.t_s.min()), float(line.t_s.max())])
+            lines.append(FrontLine(int(line.front), int(cw), t, np.asarray(line.x_at(t), dtype=float),
+                                   front_id=len(lines)))
+    cross = [c for vid, tr in tracks.items() for line in lines for c in crossings(tr, line, vid)]
+    dets = detections_of(logs)
+    m = match(cross, dets, tol_s=tol_s)
+    row = m.summary(vehicle_hours(tracks))
+    errs = prediction_errors(predictions_of(logs), dets, max_t_s=max(b[1] for b in T_BINS_S))
+    bins = binned_errors(errs, T_BINS_S)
+    for col, b in zip(BIN_COLUMNS, bins.values(), strict=True):
+        row[col] = b.get("mean_abs_m")
+        row[col.replace("e_abs", "n")] = b["n"]
+    row["ground_truth_fronts"] = len(lines)
+    row["crossings"] = len(cross)
+    row["detections"] = len(dets)
+    row["detections_upstream"] = sum(1 for d in dets if d.front == FrontType.UPSTREAM)
+    row["detections_downstream"] = sum(1 for d in dets if d.front == FrontType.DOWNSTREAM)
+    return row
+
+
+def run_combination(job: tuple[int, str, list[str], dict[str, Any], str, str]) -> dict[str, Any]:
+    """One grid point: run and evaluate (a worker of the process pool)."""
+    idx, scenario_path, base_overrides, combo, mode, out = job
+    from simbridge.analysis.runfolder import load_run, write_json
+    from simbridge.runner import run_mode
+    from simbridge.scenario import load_scenario
+
+    overrides = [*base_overrides, *(f"{k}={_toml_value(v)}" for k, v in combo.items())]
+    sc = load_scenario(scenario_path, overrides)
+    sub = Path(out) / f"c{idx:03d}"
+    result = run_mode(mode, sc, sub, progress=False)
+    run = load_run(sub)
+    row = {"combination": idx, **combo, **evaluate_detection(run.traj, run.logs,
+                                                             max_age_s=sc.obu_config().max_age_s)}
+    row["wall_s"] = float(getattr(result, "wall_s", math.nan))
+    write_json(sub / "summary.json", row)
+    return row
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return repr(v)
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
+    cols: list[str] = []
+    for r in rows:
+        cols.extend(k for k in r if k not in cols)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
+                        for k, v in r.items()})
+    return path
+
+
+def print_table(rows: list[dict[str, Any]], keys: list[str]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    cols = [*keys, "hits", "missed", "false_alarms_per_vehicle_hour", "mean_offset_t_s", "mean_offset_x_m",
+            *BIN_COLUMNS]
+    t = Table(title="threshold sweep")
+    for c in cols:
+        t.add_column(c.split(".")[-1], justify="right")
+    for r in rows:
+        t.add_row(*(_fmt(r.get(c)) for c in cols))
+    Console().print(t)
+
+
+def _fmt(v: Any) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    return str(v)
+
+
+def sweep(scenario_path: str, grid: dict[str, list[Any]], out: Path, *, mode: str = "inprocess",
+          overrides: list[str] | None = None, jobs: int = 2, progress: bool = True,
+          figure: bool = True) -> list[dict[str, Any]]:
+    from simbridge.scenario import load_scenario
+
+    combos = combinations(grid)
+    for combo in combos:  # fail fast on a bad key or value, before any run starts
+        load_scenario(scenario_path, [*(overrides or []),
+                                      *(f"{k}={_toml_value(v)}" for k, v in combo.items())])
+    out.mkdir(parents=True, exist_ok=True)
+    job_list = [(i, scenario_path, list(overrides or []), c, mode, str(out)) for i, c in enumerate(combos)]
+    rows: list[dict[str, Any]] = []
+    if jobs <= 1:
+        rows = [run_combination(j) for j in _track(job_list, progress)]
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            rows = list(_track(pool.map(run_combination, job_list), progress, total=len(job_list)))
+    rows.sort(key=lambda r: r["combination"])
+    write_csv(out / "sweep.csv", rows)
+    if figure:
+        from simbridge.analysis.figures import sweep_figure
+
+        sweep_figure(rows, list(grid), out / "sweep.png")
+    return rows
+
+
+def _track(it, progress: bool, total: int | None = None):
+    if not progress:
+        yield from it
+        return
+    from rich.progress import track
+
+    yield from track(it, description="sweep", total=total)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
+                   help="scenario key and values, e.g. --grid obu.detector.dv_up_kmh=10,15,20 (repeatable)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--mode", default="inprocess", choices=("inprocess", "process", "fleet"))
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed scenario override")
+    p.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2: both cores)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def main_sweep(args: argparse.Namespace) -> int:
+    try:
+        grid = parse_grid(args.grid)
+        rows = sweep(args.scenario, grid, args.out, mode=args.mode, overrides=args.set, jobs=args.jobs,
+                     progress=not args.no_progress)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        log.error("%s", exc)
+        return 2
+    print_table(rows, list(grid))
+    log.info("wrote %s and %s", args.out / "sweep.csv", args.out / "sweep.png")
+    return 0

@@ -1,0 +1,138 @@
+"""Short in-process runs of each experiment; the numbers behind the figures are re-derived from the
+raw event lines and trajectories, not only the files' existence."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from obu.model import direction_sign
+from simbridge.__main__ import main as simbridge_main
+from simbridge.analysis.runfolder import read_trajectories
+
+PAPER_SHORT = ["traffic.duration_s=600", "equipment.alpha=0.1"]
+
+
+def _raw_events(run: Path) -> dict[int, list[dict]]:
+    out = {}
+    for p in sorted((run / "events").glob("obu-*.jsonl")):
+        out[int(p.stem.split("-")[1])] = [json.loads(line) for line in p.read_text().splitlines()]
+    return out
+
+
+def _x_at(traj, vid: int, t: float) -> float:
+    sel = traj["vid"] == vid
+    return float(np.interp(t, traj["t_s"][sel], traj["x_m"][sel]))
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("paper")
+    args = ["run", "config/scenarios/paper.toml", "--out", str(out), "--mode", "inprocess", "--no-progress"]
+    for s in PAPER_SHORT:
+        args += ["--set", s]
+    assert simbridge_main(args) == 0
+    return out
+
+
+def test_paper_summary_counts_match_the_event_lines(paper_run):
+    s = json.loads((paper_run / "summary.json").read_text())
+    ev = _raw_events(paper_run)
+    lines = [e for evs in ev.values() for e in evs]
+    m = s["messages"]
+    assert m["generated_total"] == sum(1 for e in lines if e["kind"] == "detection" and e["front"] in (1, 2))
+    assert m["generated_total"] > 0
+    assert m["packets_sent"] == sum(1 for e in lines if e["kind"] == "sent")
+    assert m["packets_received"] == sum(1 for e in lines if e["kind"] == "received")
+    assert m["messages_stored_from_others"] == sum(e["n_new"] for e in lines if e["kind"] == "received")
+    assert m["holdings_reconstruction_mismatches"] == 0
+    for f in s["figures"]:
+        assert (paper_run / f).stat().st_size > 10_000
+
+
+def test_fig6_errors_recomputed_from_raw_lines(paper_run):
+    ev = _raw_events(paper_run)
+    traj = read_trajectories(paper_run)
+    with (paper_run / "fig6_prediction_errors.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows, "no realised prediction in the short run"
+    for row in rows[:: max(1, len(rows) // 15)]:
+        vid, front, t_pr = int(row["vid"]), int(row["front"]), float(row["t_pr_s"])
+        mine = [e for e in ev[vid] if e.get("front") == front]
+        pred = next(e for e in mine if e["kind"] == "prediction" and e["t_s"] == t_pr)
+        det = min((e for e in mine if e["kind"] == "detection" and e["t_s"] > t_pr), key=lambda e: e["t_s"])
+        sign = direction_sign(pred["carriageway"])
+        x_pred = pred["x_ref_m"] + pred["c_mps"] * (det["t_s"] - pred["t_ref_s"])
+        assert float(row["t_fr_s"]) == det["t_s"]
+        assert float(row["e_m"]) == pytest.approx(sign * (det["x_m"] - x_pred), abs=1e-6)
+        assert float(row["d_m"]) == pytest.approx(sign * (det["x_m"] - pred["x_m"]), abs=1e-6)
+        assert float(row["t_remaining_s"]) == pytest.approx(det["t_s"] - t_pr)
+        # D is the distance driven: it agrees with the trajectory to the CAN quantum
+        d_traj = sign * (_x_at(traj, vid, det["t_s"]) - _x_at(traj, vid, t_pr))
+        assert float(row["d_m"]) == pytest.approx(d_traj, abs=2.0)
+
+
+def test_fig3_receptions_are_within_range_and_first_warning_distances(paper_run):
+    s = json.loads((paper_run / "summary.json").read_text())
+    traj = read_trajectories(paper_run)
+    cv = s["considered_vid"]
+    assert cv is not None
+    with (paper_run / "fig3_messages.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["t_received_s"]]
+    assert rows, "the considered vehicle received no jam message"
+    for r in rows:
+        t, sender = float(r["t_received_s"]), int(r["sender_id"])
+        assert t >= float(r["t_gen_s"])
+        gap = abs(_x_at(traj, sender, t) - _x_at(traj, cv, t))
+        assert gap <= 250.0 + 2.0  # the radio range, up to the CAN position quantum
+    fw = s["first_warning"]
+    assert fw["n_warned"] == len(fw["per_vehicle"]) > 0
+    for w in fw["per_vehicle"]:
+        sel = traj["vid"] == w["vid"]
+        sign = direction_sign(int(traj["carriageway"][sel][0]))
+        d = sign * (_x_at(traj, w["vid"], w["t_meet_s"]) - _x_at(traj, w["vid"], w["t_first_s"]))
+        assert w["distance_m"] == pytest.approx(d, abs=2.0)
+        assert w["t_first_s"] <= w["t_meet_s"]
+
+
+def test_propagation_short_run(tmp_path):
+    out = tmp_path / "prop"
+    sets = ["road.length_m=6000", "obu.detector.dummy_at_x_m=3000", "experiment.alphas=[0.1]",
+            "experiment.min_messages=25", "experiment.warmup_s=250"]
+    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
+            "--no-progress"]
+    for x in sets:
+        args += ["--set", x]
+    assert simbridge_main(args) == 0
+    s = json.loads((out / "summary.json").read_text())
+    a = s["alphas"]["0.1"]
+    assert a["n"] >= 25 and a["holdings_reconstruction_mismatches"] == 0
+    with (out / "alpha-0.1" / "tau_samples.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == a["n"]
+    taus = np.array([float(r["tau_direct_s"]) for r in rows])
+    taus_any = np.array([float(r["tau_any_s"]) for r in rows])
+    assert (taus_any <= taus + 1e-9).all()  # relays can only make a message available earlier
+    # every message observed was generated after the warm-up and before the horizon
+    t_gen = np.array([float(r["t_gen_s"]) for r in rows])
+    assert t_gen.min() >= 250.0 and t_gen.max() <= a["duration_s"] - a["horizon_s"]
+    # KS from the samples and the analytic law with the reported measured parameters
+    from simbridge.analysis import propagation as pr
+
+    assert len(a["transmitters"]) == 2
+    mix = [(np.mean([int(r["carriageway"]) == 1 - int(k) for r in rows]),
+            {"r_u_m": 1000.0, "range_m": 250.0, "v_tr_mps": t["v_tr_mps"],
+             "lambda_tr_per_m": 0.1 * t["rho_tr_per_km"] / 1000.0}) for k, t in a["transmitters"].items()]
+    ks = pr.ks_distance(taus, pr.mixture_cdf([m for m in mix if m[0] > 0]), horizon_s=a["horizon_s"])
+    assert a["ks"] == pytest.approx(ks, abs=1e-9)
+    # eq. 7 gives no direct transmitter earlier than (r_u - 2R) / v_fastest
+    v_max = float(read_trajectories(out / "alpha-0.1")["v_mps"].max())
+    fin = taus[np.isfinite(taus)]
+    assert fin.min() >= (1000.0 - 2 * 250.0) / v_max - 0.5
+    assert math.isfinite(a["tau95_predicted_s"]) and a["tau95_predicted_s"] > a["tau_min_predicted_s"]
+    assert (out / "fig4_tau_cdf.png").stat().st_size > 10_000
