@@ -6,10 +6,22 @@ import math
 from dataclasses import replace
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from obu.config import ObuConfig
 from obu.core import ObuCore, loss_uniform
-from obu.events import Detection, Dropped, Fault, Prediction, Received, Rejected, Sent, event_from_json
+from obu.events import (
+    Detection,
+    Dropped,
+    EventFormatError,
+    Fault,
+    Prediction,
+    Received,
+    Rejected,
+    Sent,
+    event_from_json,
+)
 from obu.model import FrontType, JamFrontMessage, kmh_to_mps
 from obu.packet import VERSION, Packet, decode_packet, encode_packet
 
@@ -278,3 +290,52 @@ def test_transversal_hopping_end_to_end_and_deterministic_logs() -> None:
     preds = [e for e in c if isinstance(e, Prediction)]
     assert preds and preds[0].keys == ((1, 0),) and preds[0].gap_m > 0
     assert all(line == event_from_json(line).to_json() for log in first for line in log)
+
+
+# ---------------------------------------------------------------- events
+ALL_EVENTS = [
+    Detection(10.5, 3, 0, 1, 0, 1050.0, 16.666666666666668, 17.48),
+    Detection(1.0, 3, 1, 3, 1, 5000.0, 20.0, None),
+    Sent(2.0, 4, 130),
+    Received(2.0, 7, 1234.5, 4, 1),
+    Rejected(0.0, "packet: bad magic b'XX'"),
+    Dropped(600.5, "expired", 3, 0),
+    Prediction(4.0, 1, 2980.0, 10.0, -5.0, 2, ((8, 0), (8, 1)), 1000.0, 25.0, 0, 1980.0, 1650.0, 66.0,
+               2650.0),
+    Prediction(4.0, 2, 100.0, 1.0, 0.0, 1, ((8, 2),), 1000.0, 25.0, 1, -900.0, None, None, None),
+    Fault(3.0, True),
+]
+
+
+@pytest.mark.parametrize("event", ALL_EVENTS, ids=lambda e: e.kind)
+def test_event_json_roundtrip_one_sorted_line(event) -> None:
+    line = event.to_json()
+    assert "\n" not in line and line.startswith('{"') and f'"kind":"{event.kind}"' in line
+    keys = [part.split('":')[0].lstrip('{"') for part in line[1:-1].split(',"')]
+    assert keys == sorted(keys)
+    assert event_from_json(line) == event
+
+
+def test_event_json_floats_are_repr_exact() -> None:
+    e = Received(0.1 + 0.2, 1, 1 / 3, 0, 0)
+    line = e.to_json()
+    assert '"t_s":0.30000000000000004' in line and f'"sender_x_m":{1 / 3!r}' in line
+    assert event_from_json(line).sender_x_m == 1 / 3
+
+
+@pytest.mark.parametrize("line", ["", "{}", '{"kind":"nope","t_s":1.0}', '{"kind":"sent","t_s":1.0}', "[1]",
+                                  '{"kind":"prediction","keys":5}'])
+def test_event_from_json_bad_lines(line: str) -> None:
+    with pytest.raises(EventFormatError):
+        event_from_json(line)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.binary(max_size=120))
+def test_property_core_survives_any_payload(data: bytes) -> None:
+    core = started(x=1000.0, cw=0)
+    core.on_packet(0.0, packet(2, 1, 1000.0, 0.0, (msg(7, 0, 5000.0, 0.0),)))
+    before = core.messages()
+    events = core.on_packet(0.5, data)
+    assert all(isinstance(e, Rejected | Received | Dropped) for e in events)
+    assert set(before) <= set(core.messages()) or core.counters["store_capacity"] > 0

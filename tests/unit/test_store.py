@@ -184,3 +184,32 @@ def test_property_bounded_unique_and_keeps_the_top_ranked(items, capacity: int) 
     assert len(keys) == len(set(keys))
     ranked = sorted(((o == OWN, t, o, q) for o, q, t in items), reverse=True)[:capacity]
     assert sorted(keys) == sorted((o, q) for _, _, o, q in ranked)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([1, 2, OWN]), st.integers(0, 20), st.floats(0.0, 2000.0),
+                          st.floats(0.0, 1000.0), st.integers(0, 1)),
+                max_size=40, unique_by=lambda item: (item[0], item[1])),
+       st.floats(0.0, 2000.0), st.integers(0, 1), st.floats(0.0, 1300.0))
+def test_property_prune_matches_the_rules(items, own_x: float, own_cw: int, t_now: float) -> None:
+    s = MessageStore(OWN, 1000, CFG.max_age_s)
+    for origin, seq, x, t, cw in items:
+        msg = m(origin, seq, x=x, t=t, cw=cw)
+        if origin == OWN:
+            s.add_own(t, msg)
+        else:  # stored while the vehicle was far behind everything
+            s.receive(t, [key_id(origin, seq)], [msg].__getitem__, None, -1e6 if own_cw == 0 else 1e6, own_cw)
+    kept_before = s.messages()
+    dropped = s.prune(t_now, own_x, own_cw)
+    sign = 1 if own_cw == 0 else -1
+
+    def reason(x: JamFrontMessage) -> str | None:
+        if t_now - x.t_s > CFG.max_age_s:
+            return "expired"
+        if x.origin_id != OWN and x.carriageway == own_cw and sign * x.x_m < sign * own_x:
+            return "passed"
+        return None
+
+    expected = [Dropped(t_now, r, x.origin_id, x.seq) for x in kept_before if (r := reason(x)) is not None]
+    assert dropped == expected
+    assert s.messages() == [x for x in kept_before if reason(x) is None]
