@@ -108,6 +108,13 @@ def _require_signal(msg: Message, name: str) -> None:
         raise CanLayoutError(f"DBC message {msg.name!r} has no signal {name!r}")
 
 
+def _limits(sig: Any) -> tuple[float, float]:
+    """The DBC range of a signal, widened by a hair: raw * scale is float (2047 * 0.1 > 204.7)."""
+    tol = abs(sig.scale) * 1e-3
+    return (-math.inf if sig.minimum is None else sig.minimum - tol,
+            math.inf if sig.maximum is None else sig.maximum + tol)
+
+
 @dataclass(frozen=True, slots=True)
 class _Protection:
     """How one message is protected, read from its DBC signals."""
@@ -135,6 +142,8 @@ class _FrameSender:
         self._msgs = {n: _message(db, n) for n in names}
         self._prot = {n: _Protection.of(m) for n, m in self._msgs.items()}
         self._counters = dict.fromkeys(names, 0)
+        # (signal, lo, hi) per message: our own range check is far cheaper than cantools' strict mode
+        self._ranges = {n: [(sig.name, *_limits(sig)) for sig in m.signals] for n, m in self._msgs.items()}
 
     def encode(self, name: str, values: dict[str, Any]) -> tuple[int, bytes]:
         msg, prot = self._msgs[name], self._prot[name]
@@ -144,9 +153,15 @@ class _FrameSender:
             self._counters[name] = (self._counters[name] + 1) % COUNTER_MODULUS
         if prot.has_crc:
             values[CRC_SIGNAL] = 0
+        for sig, lo, hi in self._ranges[name]:
+            v = values.get(sig)
+            if v is None:
+                raise ValueError(f"cannot encode {name}: signal {sig} missing")
+            if not lo <= v <= hi:  # also false for NaN
+                raise ValueError(f"cannot encode {name}: {sig} = {v!r} outside [{lo:g}, {hi:g}]")
         try:
-            data = bytearray(msg.encode(values, strict=True, padding=False))
-        except Exception as exc:  # cantools EncodeError: value out of the DBC range
+            data = bytearray(msg.encode(values, strict=False, padding=False))
+        except Exception as exc:  # cantools EncodeError
             raise ValueError(f"cannot encode {name}: {exc}") from exc
         if prot.has_crc:
             data[0] = e2e_crc(msg.frame_id, data)
@@ -163,13 +178,15 @@ class _FrameChecker:
                  range_signals: dict[str, set[str] | None] | None = None) -> None:
         self._by_id: dict[int, Message] = {}
         self._prot: dict[int, _Protection] = {}
-        # which signals get range-checked per message (None: all)
-        self._range: dict[int, set[str] | None] = {}
+        # (signal, lo, hi) range-checked per message; range_signals names a subset (None: all)
+        self._range: dict[int, list[tuple[str, float, float]]] = {}
         for n in names:
             m = _message(db, n)
             self._by_id[m.frame_id] = m
             self._prot[m.frame_id] = _Protection.of(m)
-            self._range[m.frame_id] = (range_signals or {}).get(n)
+            wanted = (range_signals or {}).get(n)
+            self._range[m.frame_id] = [(sig.name, *_limits(sig)) for sig in m.signals
+                                       if wanted is None or sig.name in wanted]
         self._last_counter: dict[int, int] = {}
         self._max_delta = max_delta_counter
         self.rejected: Counter[str] = Counter()
@@ -209,14 +226,8 @@ class _FrameChecker:
                 if delta > self._max_delta:
                     self.rejected[R_COUNTER_JUMP] += 1
                     return None
-        wanted = self._range[arbitration_id]
-        for sig in msg.signals:
-            if wanted is not None and sig.name not in wanted:
-                continue
-            v = values[sig.name]
-            tol = abs(sig.scale) * 1e-3  # raw * scale is float: 2047 * 0.1 may exceed 204.7
-            if ((sig.minimum is not None and v < sig.minimum - tol)
-                    or (sig.maximum is not None and v > sig.maximum + tol)):
+        for name, lo, hi in self._range[arbitration_id]:
+            if not lo <= values[name] <= hi:
                 self.rejected[R_RANGE] += 1
                 return None
         self.accepted += 1
