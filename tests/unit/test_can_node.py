@@ -206,3 +206,20 @@ def test_bad_frames_counted_in_status(buses):
     assert out == [ObuStatusFrame(speed_stale=False, position_stale=False, time_stale=False,
                                   input_errors=True, stored_messages=0, rejected_frames=1)]
     assert node.decoder.ignored == 1
+
+
+def test_obu_run_cli_refuses_bad_bus_and_config(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent.parent
+    base = [sys.executable, "-m", "obu", "run", "--station-id", "1", "--events", str(tmp_path / "e.jsonl")]
+    r = subprocess.run([*base, "--can-interface", "udp_multicast", "--can-channel", "10.1.2.3",
+                        "--can-port", "50000"], cwd=root, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "IPv4 multicast" in r.stderr
+    r = subprocess.run([*base, "--can-interface", "virtual", "--can-channel", "x",
+                        "--set", "can.stale_timeout_s=-1"],
+                       cwd=root, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "stale_timeout_s" in r.stderr
+    assert not (tmp_path / "e.jsonl").exists() or (tmp_path / "e.jsonl").read_text() == ""

@@ -285,3 +285,18 @@ def test_obu_output_corruption_detected():
     assert dec.feed(i, d[:4]) is None
     assert dec.feed(0x100, b"\x00" * 8) is None  # a vehicle frame: not ours, ignored
     assert dec.rejected == {R_CRC: 1, R_LENGTH: 1}
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([SPEED_ID, POS_ID, TIME_ID, 0x310, 0x311, 0x7FF, 0]),
+                          st.binary(min_size=0, max_size=9), st.booleans()), max_size=30))
+def test_any_frames_never_raise_and_are_all_accounted_for(frames):
+    dec = VehicleInputDecoder(DB)
+    out_dec = ObuOutputDecoder(DB)
+    for fid, data, ext in frames:
+        s = dec.feed(fid, data, ext)
+        assert s is None or (s.t_s >= 0.0 and s.carriageway in (0, 1))
+        out_dec.feed(fid, data, ext)
+    # every frame is accepted, rejected for a reason, or ignored as not ours (a GnssTime that goes
+    # back in time was first checked, then rejected: it is counted once, as a rejection)
+    assert dec.accepted + dec.rejected_total + dec.ignored == len(frames)
