@@ -1,6 +1,7 @@
 """Benchmark of the pure OBU core; the last line printed is one JSON object.
 
-cycle_us[n]: cost of one full communication cycle of one core with n stored messages:
+cycle_us[n]: cost of one full communication cycle of one core with n stored messages (median;
+cycle_us_min: the fastest cycle, less sensitive to a busy machine):
 4 own samples at 0.5 s, on_cycle (prune, packet build) and 3 received packets of n messages
 each that are already known (the steady state of transversal hopping), median over cycles.
 core_bytes: memory of one core holding 256 messages (tracemalloc, after a cycle).
@@ -45,7 +46,7 @@ def make_core(n: int) -> ObuCore:
     return core
 
 
-def bench_cycles(n: int, cycles: int) -> float:
+def bench_cycles(n: int, cycles: int) -> tuple[float, float]:
     core = make_core(n)
     msgs = make_messages(n)
     times = []
@@ -66,7 +67,7 @@ def bench_cycles(n: int, cycles: int) -> float:
             core.on_packet(t, p)
         times.append(time.perf_counter_ns() - start)
     assert core.stored_count == n, core.stored_count
-    return statistics.median(times) / 1000.0
+    return statistics.median(times) / 1000.0, min(times) / 1000.0
 
 
 def bench_packet(n: int, reps: int) -> dict[str, float]:
@@ -116,6 +117,7 @@ def bench_full_equipment(reps: int) -> float:
 
 
 def core_bytes(n: int = 256) -> int:
+    make_core(n).on_cycle(2.0)  # warm the module-level struct caches, so only the core is counted
     gc.collect()
     tracemalloc.start()
     before = tracemalloc.take_snapshot()
@@ -136,10 +138,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cycles", type=int, default=250, help="cycles per size (<= 280: no expiry)")
     args = ap.parse_args(argv)
     cycles = min(args.cycles, 280)
-    cycle_us = {str(n): round(bench_cycles(n, cycles), 1) for n in (0, 32, 256)}
+    runs = {str(n): bench_cycles(n, cycles) for n in (0, 32, 256)}
+    cycle_us = {k: round(v[0], 1) for k, v in runs.items()}
     packet = {str(n): {k: round(v, 1) for k, v in bench_packet(n, 200).items()} for n in (32, 256)}
     result = {
         "cycle_us": cycle_us,
+        "cycle_us_min": {k: round(v[1], 1) for k, v in runs.items()},
         "core_bytes": core_bytes(256),
         "packet_us": packet,
         "full_equipment_100x256_known_us": round(bench_full_equipment(30), 1),

@@ -36,6 +36,7 @@ from obu.packet import (
     decode_packet_view,
     encode_header,
     key_id,
+    validate_packet,
 )
 from obu.predictor import PREDICTED_FRONTS, predict
 from obu.store import MessageStore
@@ -250,8 +251,18 @@ class ObuCore:
         return self._receive(t_s, view)
 
     def on_packet_decoded(self, t_s: float, packet: Packet | PacketView) -> list[Event]:
-        """The same rules for an already decoded packet (a fleet host decodes each packet once)."""
+        """The same rules for an already decoded packet (a fleet host decodes each packet once).
+
+        A PacketView (``decode_packet_view``) is valid by construction and shared as is; a
+        Packet built by other code is validated first (a PacketError becomes 'rejected').
+        """
         self._counters["packets_rx"] += 1
+        if not isinstance(packet, PacketView):
+            try:
+                validate_packet(packet)
+            except (PacketError, AttributeError, TypeError) as exc:
+                self._counters["rejected"] += 1
+                return [Rejected(_event_t(t_s), f"packet: {exc}")]
         return self._receive(t_s, packet)
 
     def _receive(self, t_s: float, p: Packet | PacketView) -> list[Event]:

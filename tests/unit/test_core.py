@@ -136,6 +136,15 @@ def test_on_packet_decoded_equals_on_packet() -> None:
     assert a.counters == b.counters
 
 
+def test_on_packet_decoded_validates_plain_packets() -> None:
+    core = started()
+    bad = Packet(VERSION, 2, 1, 1000.0, 0.0, (msg(7, 0, math.nan, 0.0),))
+    events = core.on_packet_decoded(0.0, bad)
+    assert isinstance(events[0], Rejected) and "x_m" in events[0].reason
+    assert isinstance(core.on_packet_decoded(0.0, "not a packet")[0], Rejected)  # type: ignore[arg-type]
+    assert core.stored_count == 0 and core.counters["rejected"] == 2
+
+
 def test_loss_is_deterministic_and_has_the_configured_rate() -> None:
     assert loss_uniform(0, 1, 2, 2000) == loss_uniform(0, 1, 2, 2000)
     assert loss_uniform(0, 1, 2, 2000) != loss_uniform(0, 2, 1, 2000)
