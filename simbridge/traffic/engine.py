@@ -137,6 +137,34 @@ class TrafficEngine:
         dem = [float(self.demand_per_group[c * lanes:(c + 1) * lanes].sum()) for c in range(self._n_cw)]
         return {"entered": ent, "demand": dem}
 
+    def add_vehicles(self, carriageway: np.ndarray, lane: np.ndarray, x_m: np.ndarray, v_mps: np.ndarray,
+                     v0_mps: np.ndarray | None = None, equipped: np.ndarray | None = None) -> np.ndarray:
+        """Place vehicles directly (initial conditions, benchmarks); returns their new vids.
+
+        Desired speeds and equipment not given are drawn from the engine's Generator. The caller
+        is responsible for non-overlapping positions.
+        """
+        cw = np.asarray(carriageway, dtype=np.int8)
+        k = cw.size
+        d = self.config.drivers
+        if v0_mps is None:
+            v0_mps = np.clip(self._rng.normal(d.v0_mean_mps, d.v0_sd_mps, k), d.v0_min_mps, d.v0_max_mps)
+        if equipped is None:
+            equipped = self._rng.random(k) < self.config.alpha
+        vids = np.arange(self._next_vid, self._next_vid + k, dtype=np.int64)
+        self._next_vid += k
+        self._vid = np.concatenate((self._vid, vids))
+        self._cw = np.concatenate((self._cw, cw))
+        self._lane = np.concatenate((self._lane, np.asarray(lane, dtype=np.int8)))
+        s = np.where(cw == 0, np.asarray(x_m, float), self._length_m - np.asarray(x_m, float))
+        self._s = np.concatenate((self._s, s))
+        self._v = np.concatenate((self._v, np.asarray(v_mps, float)))
+        self._a = np.concatenate((self._a, np.zeros(k)))
+        self._v0 = np.concatenate((self._v0, np.asarray(v0_mps, float)))
+        self._equipped = np.concatenate((self._equipped, np.asarray(equipped, dtype=bool)))
+        self._exempt = np.concatenate((self._exempt, np.zeros(k, dtype=bool)))
+        return vids
+
     # ----------------------------------------------------------------- the step
     def _obstacles(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         blk = self.config.blockage

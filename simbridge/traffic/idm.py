@@ -39,9 +39,15 @@ def idm_accel(s_m: np.ndarray | float, v_mps: np.ndarray | float, dv_mps: np.nda
               delta: np.ndarray | float = 4.0) -> np.ndarray:
     """IDM acceleration a [1 - (v/v0)^delta - (s*/s)^2] [m/s^2]; ``s_m = inf`` means no leader."""
     v = np.asarray(v_mps, dtype=float)
-    s = np.maximum(np.asarray(s_m, dtype=float), MIN_GAP_M)
-    free = 1.0 - np.power(v / v0_mps, delta)
-    inter = desired_gap_m(v, dv_mps, time_gap_s, s0_m, a_mps2, b_mps2) / s
+    s = np.maximum(s_m, MIN_GAP_M)
+    r = v / v0_mps
+    if isinstance(delta, int | float) and delta == 4.0:
+        r = r * r
+        free = 1.0 - r * r  # the common case, several times faster than np.power
+    else:
+        free = 1.0 - np.power(r, delta)
+    dyn = v * (time_gap_s + dv_mps * (0.5 / np.sqrt(a_mps2 * b_mps2)))
+    inter = (s0_m + np.maximum(dyn, 0.0)) / s
     return a_mps2 * (free - inter * inter)
 
 

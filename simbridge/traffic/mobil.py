@@ -35,60 +35,74 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
 
     ``lead``/``follow``: index of the leader/follower in the sorted arrays, -1 if none.
     ``acc_mps2``: the current IDM accelerations (0 for obstacles).
+
+    All (vehicle, direction) candidates are evaluated in one vectorised pass (with two lanes
+    every vehicle has exactly one), which keeps the number of numpy calls per step small.
     """
     d = drivers
     length = d.length_m
     n = key.size
-    best_gain = np.full(n, -np.inf)
     new_lane = lane.copy()
     if n == 0 or lanes < 2:
         return new_lane
+    # candidates: (sorted index, direction -1 right / +1 left)
+    right = np.flatnonzero(is_vehicle & (lane > 0))
+    left = np.flatnonzero(is_vehicle & (lane < lanes - 1))
+    c = np.concatenate((right, left))
+    if c.size == 0:
+        return new_lane
+    step = np.concatenate((np.full(right.size, -1), np.full(left.size, 1)))
+    tgroup = group[c] + step
+    s_c, v_c, v0_c = s_m[c], v_mps[c], v0_mps[c]
 
-    idx = np.arange(n)
-    # old follower o and the gain it has when c leaves: it then follows c's old leader
-    has_o = (follow >= 0)
-    o = np.where(has_o, follow, 0)
-    o_vehicle = has_o & is_vehicle[o]
-    has_lead = lead >= 0
-    ld = np.where(has_lead, lead, 0)
-    gap_o_new = np.where(has_lead, s_m[ld] - length - s_m[o], np.inf)
-    dv_o_new = np.where(has_lead, v_mps[o] - v_mps[ld], 0.0)
-    a_o_new = idm_accel(gap_o_new, v_mps[o], dv_o_new, v0_mps[o], d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
+    j = np.searchsorted(key, tgroup * key_stride + s_c, side="left")
+    jl = np.minimum(j, n - 1)
+    has_nl = (j < n) & (group[jl] == tgroup)
+    jf = np.maximum(j - 1, 0)
+    has_nf = (j > 0) & (group[jf] == tgroup)
+
+    gap_nl = np.where(has_nl, s_m[jl] - length - s_c, np.inf)
+    dv_nl = np.where(has_nl, v_c - v_mps[jl], 0.0)
+    a_c_new = idm_accel(gap_nl, v_c, dv_nl, v0_c, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
+
+    nf_vehicle = has_nf & is_vehicle[jf]
+    v_f = v_mps[jf]
+    gap_nf = np.where(has_nf, s_c - length - s_m[jf], np.inf)
+    a_n_new = idm_accel(gap_nf, v_f, v_f - v_c, v0_mps[jf], d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
                         d.delta)
-    gain_o = np.where(o_vehicle, a_o_new - acc_mps2[o], 0.0)
+    gain = mobil.politeness * np.where(nf_vehicle, a_n_new - acc_mps2[jf], 0.0)
 
-    for step_lane, bias in ((-1, mobil.bias_right_mps2), (+1, -mobil.bias_right_mps2)):
-        tgt = lane + step_lane
-        ok = is_vehicle & (tgt >= 0) & (tgt < lanes)
-        if not ok.any():
-            continue
-        tgroup = group + step_lane
-        j = np.searchsorted(key, tgroup * key_stride + s_m, side="left")
-        jl = np.minimum(j, n - 1)
-        has_nl = ok & (j < n) & (group[jl] == tgroup)
-        jf = np.maximum(j - 1, 0)
-        has_nf = ok & (j > 0) & (group[jf] == tgroup)
-        # never pick oneself (possible only for degenerate keys)
-        has_nl &= jl != idx
-        has_nf &= jf != idx
+    # old follower o of a right-changer gains when it then follows c's old leader; a change to
+    # the left is never made for o's sake (see the module docstring)
+    nr = right.size
+    if nr:
+        cr = right
+        o = follow[cr]
+        o_vehicle = (o >= 0) & is_vehicle[np.maximum(o, 0)]
+        if o_vehicle.any():
+            oo = np.maximum(o, 0)
+            ld = lead[cr]
+            has_lead = ld >= 0
+            ldd = np.maximum(ld, 0)
+            gap_o = np.where(has_lead, s_m[ldd] - length - s_m[oo], np.inf)
+            dv_o = np.where(has_lead, v_mps[oo] - v_mps[ldd], 0.0)
+            a_o_new = idm_accel(gap_o, v_mps[oo], dv_o, v0_mps[oo], d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
+                                d.delta)
+            gain[:nr] += mobil.politeness * np.where(o_vehicle, a_o_new - acc_mps2[oo], 0.0)
 
-        gap_nl = np.where(has_nl, s_m[jl] - length - s_m, np.inf)
-        dv_nl = np.where(has_nl, v_mps - v_mps[jl], 0.0)
-        a_c_new = idm_accel(gap_nl, v_mps, dv_nl, v0_mps, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
-
-        nf_vehicle = has_nf & is_vehicle[jf]
-        gap_nf = np.where(has_nf, s_m - length - s_m[jf], np.inf)
-        a_n_new = idm_accel(gap_nf, v_mps[jf], v_mps[jf] - v_mps, v0_mps[jf], d.time_gap_s, d.s0_m, d.a_mps2,
-                            d.b_mps2, d.delta)
-        gain_n = np.where(nf_vehicle, a_n_new - acc_mps2[jf], 0.0)
-
-        safe = (gap_nl > 0.0) & (gap_nf > 0.0) & (a_c_new >= -mobil.b_safe_mps2)
-        safe &= ~nf_vehicle | (a_n_new >= -mobil.b_safe_mps2)
-        # a change to the left is never made for the old follower's sake (overtaking is on the
-        # left: a slow car must not pull out to let a faster follower pass on the right)
-        polite = gain_n + gain_o if step_lane < 0 else gain_n
-        score = a_c_new - acc_mps2 + mobil.politeness * polite + bias
-        want = ok & safe & (score > mobil.threshold_mps2) & (score > best_gain)
-        best_gain = np.where(want, score, best_gain)
-        new_lane = np.where(want, tgt, new_lane)
+    bias = np.where(step < 0, mobil.bias_right_mps2, -mobil.bias_right_mps2)
+    score = a_c_new - acc_mps2[c] + gain + bias
+    want = ((gap_nl > 0.0) & (gap_nf > 0.0) & (a_c_new >= -mobil.b_safe_mps2)
+            & (~nf_vehicle | (a_n_new >= -mobil.b_safe_mps2)) & (score > mobil.threshold_mps2))
+    if not want.any():
+        return new_lane
+    wc, ws, wt = c[want], score[want], tgroup[want] - group[c[want]] + lane[c[want]]
+    if lanes > 2:
+        # a middle-lane vehicle may qualify both ways: keep its larger incentive
+        o = np.lexsort((ws, wc))
+        wc, wt = wc[o], wt[o]
+        last = np.ones(wc.size, dtype=bool)
+        last[:-1] = wc[1:] != wc[:-1]
+        wc, wt = wc[last], wt[last]
+    new_lane[wc] = wt
     return new_lane
