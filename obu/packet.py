@@ -244,6 +244,7 @@ class PacketView:
     _xts: tuple[float, ...]  # x0, t0, x1, t1, ...
     _block: bytes
     _idset: list[frozenset[int]] = field(default_factory=list, compare=False, repr=False)
+    _built: dict[int, JamFrontMessage] = field(default_factory=dict, compare=False, repr=False)
 
     def idset(self) -> frozenset[int]:
         """The identities as a frozenset, built once per view (shared by all receiving cores)."""
@@ -263,10 +264,15 @@ class PacketView:
         return self._block[MESSAGE_BYTES * i:MESSAGE_BYTES * (i + 1)]
 
     def message(self, i: int) -> JamFrontMessage:
-        ident = self.ids[i]
-        b = MESSAGE_BYTES * i
-        return JamFrontMessage(ident & MAX_U32, ident >> 32, _FRONT_BY_VALUE[self._block[b + 8]],
-                               self._block[b + 9], self._xts[2 * i], self._xts[2 * i + 1])
+        """Message i, built once per view (the cores of a fleet host share the object)."""
+        m = self._built.get(i)
+        if m is None:
+            ident = self.ids[i]
+            b = MESSAGE_BYTES * i
+            m = JamFrontMessage(ident & MAX_U32, ident >> 32, _FRONT_BY_VALUE[self._block[b + 8]],
+                                self._block[b + 9], self._xts[2 * i], self._xts[2 * i + 1])
+            self._built[i] = m
+        return m
 
     def to_packet(self) -> Packet:
         return Packet(self.version, self.sender_id, self.sender_carriageway, self.sender_x_m,

@@ -214,3 +214,18 @@ def test_property_events_alternate_or_rearm(vs: list[float], dt: float) -> None:
             settled[FrontType.UPSTREAM] = True
         if abs(diff) < REARM_FRACTION * DV_DOWN:
             settled[FrontType.DOWNSTREAM] = True
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0.0, 60.0), st.floats(0.0, 60.0), st.floats(0.01, 20.0), st.floats(0.01, 0.99))
+def test_property_ema_does_not_depend_on_how_an_interval_is_sampled(v0: float, v1: float, dt: float,
+                                                                  frac: float) -> None:
+    # exact exponential update: one step of dt equals two steps frac*dt + (1-frac)*dt at the same speed
+    one, two = Detector(CFG), Detector(CFG)
+    one.update(0.0, v0, 0.0, 0)
+    two.update(0.0, v0, 0.0, 0)
+    one.update(dt, v1, 0.0, 0)
+    two.update(frac * dt, v1, 0.0, 0)
+    two.update(dt, v1, 0.0, 0)
+    assert two.v_ema_mps == pytest.approx(one.v_ema_mps, rel=1e-9, abs=1e-9)
+    assert one.v_ema_mps == pytest.approx(v1 + (v0 - v1) * math.exp(-dt / TAU), rel=1e-9, abs=1e-9)
