@@ -222,6 +222,16 @@ def test_obu_process_detects_the_jam_and_warns_on_the_bus(tmp_path):
     kinds = {e["kind"] for e in res["events"]}
     assert {"received", "prediction", "detection", "sent"} <= kinds
     assert res["bus_rejected"] == {}
+    # obu replay of the process's own recording gives the same detections as the live run
+    from obu.config import load_obu_config
+    from obu.replay import replay_log
+
+    out = tmp_path / "replayed.jsonl"
+    with out.open("w") as f:
+        replay_log(tmp_path / "obu.log", load_obu_config(), station_id=STATION, events=f)
+    replay_det = [json.loads(line) for line in out.read_text().splitlines()]
+    live_det = [e for e in res["events"] if e["kind"] == "detection"]
+    assert [e for e in replay_det if e["kind"] == "detection"] == live_det
 
 
 @pytest.mark.hil

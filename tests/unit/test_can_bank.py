@@ -35,6 +35,9 @@ def test_open_bus_refuses_unsafe_or_bad_channels():
         open_bus("pcan", "x")
     with pytest.raises(BusOpenError):
         VehicleBusBank("kvaser")
+    # the socketcan path exists for a real car; without such an interface it is a clear error
+    with pytest.raises(BusOpenError, match="socketcan bus 'nosuchcan0'"):
+        open_bus("socketcan", "nosuchcan0")
 
 
 def test_endpoint_args():
