@@ -64,12 +64,17 @@ class TrafficEngine:
     """The traffic world; see the module docstring for the update rule."""
 
     def __init__(self, config: TrafficConfig, seed: int = 0) -> None:
+        road = config.road
+        if not (config.dt_s > 0.0 and road.length_m > 0.0 and road.lanes >= 1
+                and road.carriageways in (1, 2)):
+            raise ValueError(f"invalid traffic config: dt_s={config.dt_s}, road={road}")
+        if len(config.inflow_veh_h_lane) < road.carriageways:
+            raise ValueError(f"inflow_veh_h_lane={config.inflow_veh_h_lane}: one value per carriageway")
         self.config = config
         self.dt_s = float(config.dt_s)
         self.t_s = 0.0
         self.steps = 0
         self._rng = np.random.default_rng(seed)
-        road = config.road
         self._lanes = int(road.lanes)
         self._n_cw = int(road.carriageways)
         self._length_m = float(road.length_m)
@@ -271,7 +276,7 @@ class TrafficEngine:
         left = self._vid[gone] if gone.any() else _EMPTY_I
 
         # phase 5: inflow (uses the updated positions of the vehicles that stay)
-        ins = self._insertions(s_new, v_new, ~gone, new_lane, group_order=st, obs_s=obs_s, obs_g=obs_g)
+        ins = self._insertions(s_new, v_new, ~gone, new_lane, obs_s=obs_s, obs_g=obs_g)
 
         keep = ~gone
         self._vid = self._vid[keep]
@@ -365,8 +370,7 @@ class TrafficEngine:
         self._exempt = self._exempt | (in_lane & upstream & too_close)
 
     def _insertions(self, s_new: np.ndarray, v_new: np.ndarray, alive: np.ndarray, new_lane: np.ndarray,
-                    group_order: dict[str, np.ndarray], obs_s: np.ndarray, obs_g: np.ndarray
-                    ) -> list[tuple[int, int, float, float, float, bool]]:
+                    obs_s: np.ndarray, obs_g: np.ndarray) -> list[tuple[int, int, float, float, float, bool]]:
         cfg = self.config
         d = cfg.drivers
         dt = self.dt_s
@@ -376,7 +380,6 @@ class TrafficEngine:
         out: list[tuple[int, int, float, float, float, bool]] = []
         if waiting.size == 0:
             return out
-        n = self._vid.size
         # upstream-most entry (vehicle or obstacle) of each lane after the position update
         group = self._cw.astype(np.int64) * self._lanes + new_lane
         s_all = np.concatenate((np.where(alive, s_new, np.inf), obs_s))
@@ -392,20 +395,19 @@ class TrafficEngine:
             if in_g.any():
                 cand = np.where(in_g, s_all, np.inf)
                 k = int(np.argmin(cand))
-                if np.isfinite(cand[k]):
-                    rear = s_all[k] - d.length_m
-                    v_in = min(v0, float(v_all[k]))
-                    need = d.s0_m + v_in * d.time_gap_s
-                    if rear < need:
-                        continue
-                    s_in = min(rear - need, v_in * dt)
-                else:
-                    v_in, s_in = v0, v0 * dt * 0.0
+                if not np.isfinite(cand[k]):
+                    in_g = np.zeros(1, dtype=bool)  # only vehicles that left: the lane is empty
+            if in_g.any():
+                rear = s_all[k] - d.length_m
+                v_in = min(v0, float(v_all[k]))
+                need = d.s0_m + v_in * d.time_gap_s
+                if rear < need:
+                    continue  # the vehicle keeps waiting (the backlog is never dropped)
+                s_in = min(rear - need, v_in * dt)
             else:
                 v_in, s_in = v0, 0.0
             self._queue[g] -= 1.0
             self.entered_per_group[g] += 1
             self._pending[g] = None
             out.append((cw, lane, s_in, v_in, v0, equipped))
-        del n
         return out

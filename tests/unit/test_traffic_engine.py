@@ -167,3 +167,32 @@ def test_equipment_rate_and_unique_increasing_vids(paper_run) -> None:
     snap = eng.snapshot()
     assert snap.x_m.min() >= -10.0 and snap.x_m.max() <= 5010.0
     assert np.all(snap.v_mps >= 0.0)
+
+
+def test_blockage_on_the_backward_carriageway_mirrors_the_geometry() -> None:
+    """Carriageway 1 drives towards -x: its cluster moves towards +x in the road coordinate."""
+    sc = load_scenario(PAPER, ["blockage.carriageway=1", "blockage.x_m=500", "traffic.duration_s=700"])
+    eng = TrafficEngine.from_scenario(sc)
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("t_s", "vid", "carriageway", "x_m", "v_mps")}
+    for i in range(round(700 / sc.traffic.dt_s)):
+        eng.step()
+        if i % 4 == 3:
+            snap = eng.snapshot()
+            for k in cols:
+                cols[k].append(np.full(len(snap), snap.t_s) if k == "t_s" else getattr(snap, k))
+    traj = {k: np.concatenate(v) for k, v in cols.items()}
+    fr = estimate_fronts(traj, 1)
+    assert fr.upstream is not None and fr.downstream is not None
+    assert fr.upstream.c_mps > 0.0
+    assert fr.upstream.c_driving_mps * 3.6 == pytest.approx(-15.0, abs=4.0)
+    assert fr.downstream.c_driving_mps * 3.6 == pytest.approx(-15.0, abs=4.0)
+    free = estimate_fronts(traj, 0)
+    assert free.upstream is None or free.upstream.n_points < 20
+
+
+def test_engine_rejects_an_inconsistent_config() -> None:
+    sc = load_scenario(PAPER)
+    with pytest.raises(ValueError, match="one value per carriageway"):
+        TrafficEngine(replace(sc.traffic, inflow_veh_h_lane=(1800.0,)), 0)
+    with pytest.raises(ValueError, match="invalid traffic config"):
+        TrafficEngine(replace(sc.traffic, dt_s=0.0), 0)
