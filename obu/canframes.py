@@ -417,6 +417,7 @@ class ObuOutputEncoder:
         self._sender = _FrameSender(db, [JAM_WARNING, OBU_STATUS])
         self._warning = _message(db, JAM_WARNING)
         self._status = _message(db, OBU_STATUS)
+        self.ids = frozenset((self._warning.frame_id, self._status.frame_id))
 
     def jam_warning(self, front: int, distance_m: float, time_to_front_s: float, front_speed_kmh: float,
                     messages_used: int) -> tuple[int, bytes]:

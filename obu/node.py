@@ -112,6 +112,7 @@ class ObuNode:
         self.last_sample: VehicleSample | None = None
         self.outbox: list[tuple[int, bytes]] = []  # every frame written, when bus is None
         self.frames_in = 0
+        self.echoes = 0
         self.frames_out = 0
         self.send_errors = 0
         self.steps = 0
@@ -121,6 +122,9 @@ class ObuNode:
     # ------------------------------------------------------------------ frames in
     def handle_frame(self, msg: Any) -> VehicleSample | None:
         """One received python-can Message; runs a whole step when it completes a sample."""
+        if msg.arbitration_id in self.out.ids and not msg.is_extended_id:
+            self.echoes += 1  # our own frame back from the bus (udp_multicast loops it)
+            return None
         self.frames_in += 1
         if self.can_log is not None:
             self.can_log.on_message_received(msg)
