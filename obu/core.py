@@ -14,6 +14,12 @@ that delivers a superset of the packets in range gives the same event log):
 own packet ignored -> no own position yet -> radio range |x_sender - x_own| <= range_m ->
 optional loss (deterministic hash of seed, receiver, sender and the sender's cycle time) ->
 direction rule (opposite carriageway only) -> store (dedup, expiry, passed, capacity).
+
+``counters``: the core's own (CORE_COUNTER_NAMES: samples, bad_samples, packets_rx, rejected,
+out_of_range, lost, wrong_direction_packets, predictions, ...) plus the store's per-reason
+counters prefixed ``store_`` (store_duplicate, store_wrong_direction (messages),
+store_expired, store_passed, store_capacity, store_stored_own, store_stored_received).
+``seed`` only feeds the loss hash; nothing else in the core is random.
 """
 
 from __future__ import annotations
