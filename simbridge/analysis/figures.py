@@ -138,6 +138,13 @@ def error_panels(res: PaperResult, path: Path) -> Path:
                 lst.sort(key=lambda e: e.t_pr_s)
                 ax.plot([getattr(e, attr) for e in lst], [e.e_m for e in lst], ":", marker="o", ms=3, lw=0.8)
             ax.axhline(0.0, color="k", lw=0.6)
+            if errs:  # keep the bulk readable: a few regression outliers would squash it
+                lim = min(1000.0, max(200.0, 1.3 * float(np.quantile([abs(e.e_m) for e in errs], 0.8))))
+                n_out = sum(1 for e in errs if abs(e.e_m) > lim)
+                ax.set_ylim(-lim, lim)
+                if n_out:
+                    ax.text(0.99, 0.02, f"{n_out} beyond +-{lim:.0f} m", ha="right", fontsize=7,
+                            transform=ax.transAxes)
             ax.set_xlabel(label)
             ax.set_ylabel("e [m]")
             ax.set_title(f"({'abcd'[2 * row + col]}) {FRONT_NAMES[front]} front, {len(errs)} predictions",

@@ -76,10 +76,10 @@ def message_counts(logs: dict[int, list], holdings: Holdings | None = None,
     }
     if holdings is not None:
         out["holdings_reconstruction_mismatches"] = holdings.mismatches
-    if core_counters:
+    if core_counters and any(k.startswith("core_") for k in core_counters):  # in-process mode only
         keep = ("out_of_range", "lost", "wrong_direction_packets", "own_packets", "no_position",
                 "store_duplicate", "store_wrong_direction", "store_expired", "store_passed", "store_capacity")
-        out["core_counters"] = {k: int(core_counters.get(f"core_{k}", core_counters.get(k, 0))) for k in keep}
+        out["core_counters"] = {k: int(core_counters.get(f"core_{k}", 0)) for k in keep}
     return out
 
 
