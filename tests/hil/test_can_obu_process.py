@@ -82,6 +82,14 @@ def _frames_by_gnss_time(log_path: Path) -> list[tuple[float, str, Any]]:
     return rows
 
 
+def _send_garbage(group: str, port: int) -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)  # never leaves the host
+        sock.sendto(b"\x93not a python-can frame", (group, port))
+
+
 def harness(scenario: str, base_port: int, out_dir: Path) -> dict[str, Any]:
     import can
 
@@ -121,6 +129,12 @@ def harness(scenario: str, base_port: int, out_dir: Path) -> dict[str, Any]:
             frames = enc.encode_step(t, v, x, c)
             if scenario == "stale" and 0.5 * PRE_STEPS + 80.0 < t <= 0.5 * PRE_STEPS + 100.0:
                 frames = frames[1:]  # the speed frame is missing for 20 s of GNSS time
+            if scenario == "stale" and t == 0.5 * PRE_STEPS + 10.0:
+                # bad input of two kinds: a datagram that is no CAN frame at all, a frame with a bad CRC
+                _send_garbage(group, port)
+                bad = bytearray(frames[0][1])
+                bad[0] ^= 0x5A
+                bus.send(can.Message(arbitration_id=frames[0][0], data=bytes(bad), is_extended_id=False))
             for arbitration_id, data in frames:
                 bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
             if other is not None and 20.0 <= t <= 60.0 and round(t * 2) % 4 == 0:
@@ -257,6 +271,10 @@ def test_obu_process_stale_input_reported_and_recovered(tmp_path):
     det = _detections(res)
     assert [f for f, _ in det] == [1, 2]
     assert det[1][1] > t0 + 101.0
+    # bad input was counted, not fatal: the undecodable datagram, the bad CRC, the counter jump
+    # after the speed outage; the process ran to the end and exited cleanly
+    last = statuses[-1]
+    assert last[3] is True and last[5] == 3
 
 
 if __name__ == "__main__":
