@@ -90,6 +90,7 @@ class VehicleBusBank:
         self.rejected: Counter[str] = Counter()
         self.frames_sent = 0
         self.frames_received = 0
+        self.send_errors = 0
 
     # ------------------------------------------------------------------ channels
     def endpoint_for(self, vid: int) -> Endpoint:
@@ -153,15 +154,22 @@ class VehicleBusBank:
         """Encode and send one step of vehicle ``vid`` (GnssTime last); returns frames sent."""
         ch = self._channels[vid]
         frames = ch.encoder.encode_step(t_s, v_mps, x_m, carriageway)
+        sent = 0
         for arbitration_id, data in frames:
             msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
                               timestamp=t_s, channel=ch.endpoint.channel, is_rx=False)
-            ch.bus.send(msg)
+            try:
+                ch.bus.send(msg)
+            except can.CanError as exc:  # a full socket buffer: the frame is lost, the run goes on
+                self.send_errors += 1
+                log.warning("vehicle %d at t=%.3f: frame 0x%X not sent: %s", vid, t_s, arbitration_id, exc)
+                continue
+            sent += 1
             if ch.recorder is not None:
                 ch.recorder.on_message_received(msg)
-        ch.sent += len(frames)
-        self.frames_sent += len(frames)
-        return len(frames)
+        ch.sent += sent
+        self.frames_sent += sent
+        return sent
 
     def send_step(self, t_s: float, states: Iterable[tuple[int, float, float, int]]) -> int:
         """``states``: (vid, v_mps, x_m, carriageway) of every equipped vehicle with an open bus."""
@@ -204,4 +212,5 @@ class VehicleBusBank:
 
     def stats(self) -> dict[str, Any]:
         return {"open": len(self._channels), "frames_sent": self.frames_sent,
-                "frames_received": self.frames_received, "rejected": dict(self.rejected)}
+                "frames_received": self.frames_received, "send_errors": self.send_errors,
+                "rejected": dict(self.rejected)}

@@ -102,3 +102,24 @@ def test_bank_counts_corrupt_obu_frames():
             obu.shutdown()
     finally:
         bank.close_all()
+
+
+def test_bank_counts_send_failures_instead_of_crashing(monkeypatch):
+    import can
+
+    bank = VehicleBusBank("virtual", channel_prefix="test-bank-send")
+    try:
+        bank.open(1)
+        bus = bank._channels[1].bus
+        calls = {"n": 0}
+
+        def flaky_send(msg, timeout=None):
+            calls["n"] += 1
+            if calls["n"] == 2:
+                raise can.CanOperationError("No buffer space available")
+
+        monkeypatch.setattr(bus, "send", flaky_send)
+        assert bank.send_vehicle(1, 0.0, 10.0, 5.0, 0) == 2
+        assert bank.stats()["send_errors"] == 1 and bank.frames_sent == 2
+    finally:
+        bank.close_all()
