@@ -27,8 +27,10 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
+from itertools import chain
 
 from obu.model import FrontType, JamFrontMessage
 
@@ -64,22 +66,39 @@ class Packet:
     messages: tuple[JamFrontMessage, ...]
 
 
-@lru_cache(maxsize=512)
+# Blocks are (un)packed CHUNK records per C call, so the cached Struct objects stay few and small
+# (a Struct for n records costs ~190 bytes per record; caching one per packet size would add up).
+_CHUNK = 64
+
+
+@lru_cache(maxsize=_CHUNK + 1)
 def _messages_struct(n: int) -> struct.Struct:
-    # one C call packs/unpacks a whole message block; cached per message count
+    # all fields of n records
     return struct.Struct("<" + _MESSAGE_FORMAT * n)
 
 
-@lru_cache(maxsize=512)
+@lru_cache(maxsize=_CHUNK + 1)
 def _xts_struct(n: int) -> struct.Struct:
-    # only the float columns (x_m, t_s) of a message block
+    # only the float columns (x_m, t_s) of n records
     return struct.Struct("<" + "10xdd" * n)
 
 
-@lru_cache(maxsize=512)
+@lru_cache(maxsize=_CHUNK + 1)
 def _ids_struct(n: int) -> struct.Struct:
     # the first 8 bytes of each record (origin_id, seq) read as one little-endian u64: the id
     return struct.Struct("<" + "Q18x" * n)
+
+
+def _unpack_block(make: Callable[[int], struct.Struct], block: bytes, n: int) -> tuple:
+    """Unpack n records of ``block`` with the Struct family ``make``, CHUNK records at a time."""
+    full, rest = divmod(n, _CHUNK)
+    if not full:
+        return make(rest).unpack(block)
+    cut = full * _CHUNK * MESSAGE_BYTES
+    parts = list(make(_CHUNK).iter_unpack(block[:cut]))
+    if rest:
+        parts.append(make(rest).unpack_from(block, cut))
+    return tuple(chain.from_iterable(parts))
 
 
 def key_id(origin_id: int, seq: int) -> int:
@@ -106,6 +125,13 @@ def _check_uint(name: str, value: int, hi: int) -> None:
 
 def validate_packet(p: Packet) -> None:
     """Raise PacketError unless ``p`` can be encoded (the same ranges the decoder enforces)."""
+    try:
+        _validate(p)
+    except (TypeError, AttributeError) as exc:  # not a Packet of messages at all
+        raise PacketError(f"not a valid packet: {exc}") from exc
+
+
+def _validate(p: Packet) -> None:
     if p.version != VERSION:
         raise PacketError(f"version {p.version!r} is not {VERSION}")
     _check_uint("sender_id", p.sender_id, MAX_U32)
@@ -140,13 +166,17 @@ def encode_header(version: int, sender_id: int, sender_carriageway: int, sender_
 
 def encode_messages(messages: tuple[JamFrontMessage, ...] | list[JamFrontMessage]) -> bytes:
     """The message block (no validation: use for messages that passed validate/decode)."""
-    flat: list[float | int] = []
-    for m in messages:
-        flat += (m.origin_id, m.seq, int(m.front), m.carriageway, m.x_m, m.t_s)
+    out: list[bytes] = []
     try:
-        return _messages_struct(len(messages)).pack(*flat)
-    except struct.error as exc:
+        for start in range(0, len(messages), _CHUNK):
+            chunk = messages[start:start + _CHUNK]
+            flat: list[float | int] = []
+            for m in chunk:
+                flat += (m.origin_id, m.seq, int(m.front), m.carriageway, m.x_m, m.t_s)
+            out.append(_messages_struct(len(chunk)).pack(*flat))
+    except (struct.error, TypeError, ValueError, AttributeError) as exc:
         raise PacketError(f"messages cannot be packed: {exc}") from exc
+    return b"".join(out)
 
 
 def encode_packet(p: Packet) -> bytes:
@@ -205,7 +235,7 @@ def decode_packet_view(data: bytes) -> PacketView:
     if cws.translate(None, b"\x00\x01"):
         i = next(i for i, c in enumerate(cws) if c > 1)
         raise PacketError(f"message {i}: carriageway {cws[i]} is not 0 or 1")
-    xts = _xts_struct(n).unpack(block)  # x0, t0, x1, t1, ...
+    xts = _unpack_block(_xts_struct, block, n)  # x0, t0, x1, t1, ...
     xs = xts[0::2]
     ts = xts[1::2]
     # the sum of in-range values cannot overflow (n <= MAX_MESSAGES), so a finite sum means
@@ -217,7 +247,7 @@ def decode_packet_view(data: bytes) -> PacketView:
             raise PacketError(f"message {i}: x_m = {xs[i]!r} out of range")
         i = _bad_float_index(ts, 0.0, MAX_T_S)
         raise PacketError(f"message {i}: t_s = {ts[i]!r} out of range")
-    return PacketView(version, sender_id, scw, sx, st, _ids_struct(n).unpack(block), xts, block)
+    return PacketView(version, sender_id, scw, sx, st, _unpack_block(_ids_struct, block, n), xts, block)
 
 
 def decode_packet(data: bytes) -> Packet:

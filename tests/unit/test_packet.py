@@ -144,6 +144,29 @@ def test_encode_refuses_out_of_range(p: Packet) -> None:
         encode_packet(p)
 
 
+@pytest.mark.parametrize("n", [1, 63, 64, 65, 128, 129, 300])
+def test_roundtrip_across_chunk_boundaries(n: int) -> None:
+    # blocks are unpacked 64 records per call: every size must give the same messages
+    p = _packet(tuple(_msg(origin=i, seq=n - i, front=FrontType(1 + i % 3), cw=i % 2, x=-1.5 * i,
+                           t=0.25 * i) for i in range(n)))
+    data = encode_packet(p)
+    assert len(data) == HEADER_BYTES + n * MESSAGE_BYTES
+    assert data[HEADER_BYTES:] == b"".join(encode_packet(_packet((m,)))[HEADER_BYTES:] for m in p.messages)
+    assert decode_packet(data) == p
+    view = decode_packet_view(data)
+    assert view.keys == tuple(m.key for m in p.messages)
+    # a defect in the last record (in the remainder or the last full chunk) is found
+    off = HEADER_BYTES + (n - 1) * MESSAGE_BYTES + 18
+    with pytest.raises(PacketError, match=f"message {n - 1}: t_s"):
+        decode_packet(data[:off] + struct.pack("<d", -1.0) + data[off + 8:])
+
+
+def test_encode_refuses_non_packets() -> None:
+    for bad in (_packet(None), _packet((None,)), _packet(([1],))):  # type: ignore[arg-type]
+        with pytest.raises(PacketError):
+            encode_packet(bad)
+
+
 def test_max_messages_roundtrip() -> None:
     p = _packet(tuple(_msg(seq=i, x=float(i), t=float(i)) for i in range(MAX_MESSAGES)))
     data = encode_packet(p)
