@@ -66,6 +66,7 @@ class TrajectoryRecorder:
             shutil.rmtree(self._parts)  # leftovers of an earlier aborted run in this folder
         self._parts.mkdir()
         if self.path.exists():
+            log.info("%s exists: replaced by this run", self.path)
             self.path.unlink()
         self._buf: list[dict[str, np.ndarray]] = []
         self._buf_rows = 0

@@ -196,3 +196,22 @@ def test_engine_rejects_an_inconsistent_config() -> None:
         TrafficEngine(replace(sc.traffic, inflow_veh_h_lane=(1800.0,)), 0)
     with pytest.raises(ValueError, match="invalid traffic config"):
         TrafficEngine(replace(sc.traffic, dt_s=0.0), 0)
+
+
+def test_three_lanes_one_carriageway_partial_blockage_collision_free() -> None:
+    sc = load_scenario(PAPER, ["road.lanes=3", "road.carriageways=1", "traffic.inflow_veh_h_lane=1800",
+                               "blockage.lanes=[0]", "blockage.start_s=60", "traffic.duration_s=300"])
+    eng = TrafficEngine.from_scenario(sc)
+    min_gap = np.inf
+    for _ in range(round(300 / sc.traffic.dt_s)):
+        eng.step()
+        gaps = _lane_gaps(eng.snapshot(), sc.road.length_m, sc.drivers.length_m)
+        if gaps.size:
+            min_gap = min(min_gap, float(gaps.min()))
+    snap = eng.snapshot()
+    assert min_gap >= 0.0
+    assert set(np.unique(snap.lane).tolist()) == {0, 1, 2}
+    assert set(np.unique(snap.carriageway).tolist()) == {0}
+    assert eng.lane_change_count > 50
+    inflow = eng.delivered_inflow()
+    assert inflow["entered"][0] >= 0.97 * inflow["demand"][0]
