@@ -66,12 +66,15 @@ class Packet:
     messages: tuple[JamFrontMessage, ...]
 
 
-# Blocks are (un)packed CHUNK records per C call, so the cached Struct objects stay few and small
-# (a Struct for n records costs ~190 bytes per record; caching one per packet size would add up).
-_CHUNK = 64
+# Blocks are (un)packed up to CHUNK records per C call, with one cached Struct per record count,
+# so the caches stay bounded: a Struct costs ~190 (all fields, encoding), ~64 (floats) and ~32
+# (ids) bytes per record. Decoding, the hot path, takes a packet of up to 256 records (the
+# default capacity) in one call; encoding is rare (the store keeps encoded records).
+_CHUNK = 256
+_ENCODE_CHUNK = 64
 
 
-@lru_cache(maxsize=_CHUNK + 1)
+@lru_cache(maxsize=_ENCODE_CHUNK + 1)
 def _messages_struct(n: int) -> struct.Struct:
     # all fields of n records
     return struct.Struct("<" + _MESSAGE_FORMAT * n)
@@ -168,8 +171,8 @@ def encode_messages(messages: tuple[JamFrontMessage, ...] | list[JamFrontMessage
     """The message block (no validation: use for messages that passed validate/decode)."""
     out: list[bytes] = []
     try:
-        for start in range(0, len(messages), _CHUNK):
-            chunk = messages[start:start + _CHUNK]
+        for start in range(0, len(messages), _ENCODE_CHUNK):
+            chunk = messages[start:start + _ENCODE_CHUNK]
             flat: list[float | int] = []
             for m in chunk:
                 flat += (m.origin_id, m.seq, int(m.front), m.carriageway, m.x_m, m.t_s)

@@ -144,9 +144,9 @@ def test_encode_refuses_out_of_range(p: Packet) -> None:
         encode_packet(p)
 
 
-@pytest.mark.parametrize("n", [1, 63, 64, 65, 128, 129, 300])
+@pytest.mark.parametrize("n", [1, 63, 64, 65, 128, 255, 256, 257, 513, 600])
 def test_roundtrip_across_chunk_boundaries(n: int) -> None:
-    # blocks are unpacked 64 records per call: every size must give the same messages
+    # blocks are packed 64 and unpacked 256 records per call: every size gives the same messages
     p = _packet(tuple(_msg(origin=i, seq=n - i, front=FrontType(1 + i % 3), cw=i % 2, x=-1.5 * i,
                            t=0.25 * i) for i in range(n)))
     data = encode_packet(p)
