@@ -23,7 +23,7 @@ from obu.events import (
     event_from_json,
 )
 from obu.model import FrontType, JamFrontMessage, kmh_to_mps
-from obu.packet import VERSION, Packet, decode_packet, encode_packet
+from obu.packet import VERSION, Packet, decode_packet, decode_packet_view, encode_packet
 
 CFG = ObuConfig()
 
@@ -348,3 +348,37 @@ def test_property_core_survives_any_payload(data: bytes) -> None:
     events = core.on_packet(0.5, data)
     assert all(isinstance(e, Rejected | Received | Dropped) for e in events)
     assert set(before) <= set(core.messages()) or core.counters["store_capacity"] > 0
+
+
+_msgs_strategy = st.lists(
+    st.builds(JamFrontMessage, st.integers(1, 6), st.integers(0, 8), st.sampled_from(list(FrontType)),
+              st.integers(0, 1), st.floats(0.0, 3000.0), st.floats(0.0, 40.0)),
+    max_size=40, unique_by=lambda m: m.key)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(st.integers(2, 5), st.integers(0, 1), st.floats(700.0, 1300.0), _msgs_strategy),
+                min_size=1, max_size=8),
+       st.integers(1, 40))
+def test_property_bytes_view_and_packet_paths_agree(packets, capacity: int) -> None:
+    # the three ways in (process mode: bytes; fleet: a shared view; a decoded Packet) must give
+    # identical event lines, stores and counters, including the set-based all-known fast path
+    cfg = replace(CFG, capacity=capacity)
+    cores = [started(station=1, x=1000.0, cw=0, config=cfg) for _ in range(3)]
+    logs: list[list[str]] = [[], [], []]
+    for k, (sender, cw, x, msgs) in enumerate(packets):
+        t = 1.0 + k * 2.0
+        for core in cores:
+            core.on_sample(t, 20.0, 1000.0 + k, 0)
+        data = packet(sender, cw, x, t, tuple(msgs))
+        for rep in range(2):  # the same packet again: everything known
+            view = decode_packet_view(data)
+            logs[0] += [e.to_json() for e in cores[0].on_packet(t + rep * 0.1, data)]
+            logs[1] += [e.to_json() for e in cores[1].on_packet_decoded(t + rep * 0.1, view)]
+            logs[2] += [e.to_json() for e in cores[2].on_packet_decoded(t + rep * 0.1, decode_packet(data))]
+        for i, core in enumerate(cores):
+            logs[i] += [e.to_json() for e in core.on_cycle(t)[1]]
+    assert logs[0] == logs[1] == logs[2]
+    assert cores[0].messages() == cores[1].messages() == cores[2].messages()
+    assert cores[0].counters == cores[1].counters == cores[2].counters
+    assert cores[0].stored_count <= capacity
