@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -81,6 +82,23 @@ def crc8_sae_j1850(data: bytes | bytearray, start: int = 0xFF, xor_out: int = 0x
 def e2e_crc(data_id: int, data: bytes | bytearray) -> int:
     """The frame CRC: over the data id (low, high byte) and every payload byte but byte 0."""
     return crc8_sae_j1850(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(data[1:]))
+
+
+def toyota_checksum_ok(arbitration_id: int, data: bytes | bytearray) -> bool:
+    """Toyota's own frame checksum (as in opendbc): last byte = (length + id bytes + other bytes) & 0xFF."""
+    if not data:
+        return False
+    s = len(data)
+    a = arbitration_id
+    while a:
+        s += a & 0xFF
+        a >>= 8
+    return (s + sum(data[:-1])) & 0xFF == data[-1]
+
+
+# the car's own checksum schemes a mapped speed message may use (``speed_checksum``)
+CAR_CHECKSUMS: dict[str, Callable[[int, bytes | bytearray], bool]] = {"toyota": toyota_checksum_ok}
+R_CAR_CHECKSUM = "car_checksum"
 
 
 def load_dbc(*paths: str | Path) -> Database:
@@ -175,9 +193,11 @@ class _FrameChecker:
     """
 
     def __init__(self, db: Database, names: list[str], *, max_delta_counter: int = 1,
-                 range_signals: dict[str, set[str] | None] | None = None) -> None:
+                 range_signals: dict[str, set[str] | None] | None = None,
+                 checksums: dict[str, Callable[[int, bytes | bytearray], bool]] | None = None) -> None:
         self._by_id: dict[int, Message] = {}
         self._prot: dict[int, _Protection] = {}
+        self._checksum: dict[int, Callable[[int, bytes | bytearray], bool]] = {}
         # (signal, lo, hi) range-checked per message; range_signals names a subset (None: all)
         self._range: dict[int, list[tuple[str, float, float]]] = {}
         for n in names:
@@ -185,6 +205,8 @@ class _FrameChecker:
             self._by_id[m.frame_id] = m
             self._prot[m.frame_id] = _Protection.of(m)
             wanted = (range_signals or {}).get(n)
+            if checksums and n in checksums:
+                self._checksum[m.frame_id] = checksums[n]
             self._range[m.frame_id] = [(sig.name, *_limits(sig)) for sig in m.signals
                                        if wanted is None or sig.name in wanted]
         self._last_counter: dict[int, int] = {}
@@ -208,6 +230,10 @@ class _FrameChecker:
         prot = self._prot[arbitration_id]
         if prot.has_crc and data[0] != e2e_crc(arbitration_id, data):
             self.rejected[R_CRC] += 1
+            return None
+        car_checksum = self._checksum.get(arbitration_id)
+        if car_checksum is not None and not car_checksum(arbitration_id, data):
+            self.rejected[R_CAR_CHECKSUM] += 1
             return None
         try:
             values = msg.decode(bytes(data), decode_choices=False, scaling=True)
@@ -289,8 +315,12 @@ class VehicleInputDecoder:
 
     def __init__(self, db: Database | None = None, *, stale_timeout_s: float = 1.0,
                  speed_message: str = VEHICLE_SPEED, speed_signal: str = VEHICLE_SPEED,
-                 speed_scale_to_kmh: float = 1.0, max_delta_counter: int = 1) -> None:
+                 speed_scale_to_kmh: float = 1.0, max_delta_counter: int = 1,
+                 speed_checksum: str | None = None) -> None:
+        """``speed_checksum``: the car's own checksum scheme of a mapped speed message (``toyota``)."""
         db = db if db is not None else load_dbc()
+        if speed_checksum is not None and speed_checksum not in CAR_CHECKSUMS:
+            raise CanLayoutError(f"speed checksum {speed_checksum!r}: use one of {', '.join(CAR_CHECKSUMS)}")
         speed_msg = _message(db, speed_message)
         _require_signal(speed_msg, speed_signal)
         for name, sig in ((GNSS_POSITION, "PositionX"), (GNSS_POSITION, "Carriageway"),
@@ -299,8 +329,10 @@ class VehicleInputDecoder:
         own_layout = speed_message in (VEHICLE_SPEED,)
         # a foreign speed message: range-check only the mapped signal (car DBCs are loose elsewhere)
         ranges: dict[str, set[str] | None] = {speed_message: None if own_layout else {speed_signal}}
+        checksums = {speed_message: CAR_CHECKSUMS[speed_checksum]} if speed_checksum else None
         self._checker = _FrameChecker(db, [speed_message, GNSS_POSITION, GNSS_TIME],
-                                      max_delta_counter=max_delta_counter, range_signals=ranges)
+                                      max_delta_counter=max_delta_counter, range_signals=ranges,
+                                      checksums=checksums)
         self._speed_message = speed_message
         self._speed_signal = speed_signal
         self._speed_scale = speed_scale_to_kmh
@@ -316,10 +348,12 @@ class VehicleInputDecoder:
         self.samples = 0
 
     @classmethod
-    def from_config(cls, config: ObuConfig, db: Database | None = None) -> VehicleInputDecoder:
+    def from_config(cls, config: ObuConfig, db: Database | None = None, *,
+                    speed_checksum: str | None = None) -> VehicleInputDecoder:
         return cls(db if db is not None else load_dbc(config.dbc_path),
                    stale_timeout_s=config.stale_timeout_s, speed_message=config.speed_message,
-                   speed_signal=config.speed_signal, speed_scale_to_kmh=config.speed_scale_to_kmh)
+                   speed_signal=config.speed_signal, speed_scale_to_kmh=config.speed_scale_to_kmh,
+                   speed_checksum=speed_checksum)
 
     @property
     def rejected(self) -> Counter[str]:

@@ -293,6 +293,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can-log", help="record the bus (frames in and out) to this candump .log")
     p.add_argument("--car-dbc", action="append", default=[],
                    help="extra DBC with the car's speed message ([can] speed_message/speed_signal)")
+    p.add_argument("--speed-checksum", choices=("toyota",),
+                   help="check the car's own checksum of the mapped speed message")
     p.add_argument("--radio", choices=("none", "zenoh"), default="none", help="IVC radio (default none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the core's simulated packet loss")
     p.add_argument("--wall-stale-timeout-s", type=float,
@@ -334,7 +336,7 @@ def main_run(args: argparse.Namespace) -> int:
     try:
         config = load_obu_config(args.config, args.set)
         db = load_dbc(config.dbc_path, *args.car_dbc)
-        decoder = VehicleInputDecoder.from_config(config, db)
+        decoder = VehicleInputDecoder.from_config(config, db, speed_checksum=args.speed_checksum)
         out = ObuOutputEncoder(db)
         core = ObuCore(args.station_id, config, seed=args.seed)
     except (ConfigError, CanLayoutError, ValueError) as exc:

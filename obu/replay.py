@@ -22,14 +22,16 @@ log = logging.getLogger(__name__)
 
 
 def replay_log(path: str | Path, config: ObuConfig, *, station_id: int = 0, seed: int = 0,
-               events: IO[str] | None = None, extra_dbc: tuple[str, ...] = ()) -> ObuNode:
+               events: IO[str] | None = None, extra_dbc: tuple[str, ...] = (),
+               speed_checksum: str | None = None) -> ObuNode:
     """Run one OBU over every frame of ``path``; returns the node (outbox, counters, decoder)."""
     from obu.canio import LogFrames
     from obu.core import ObuCore
 
     db = load_dbc(config.dbc_path, *extra_dbc)
     node = ObuNode(ObuCore(station_id, config, seed=seed), None, NullRadio(), config,
-                   decoder=VehicleInputDecoder.from_config(config, db), out_encoder=ObuOutputEncoder(db),
+                   decoder=VehicleInputDecoder.from_config(config, db, speed_checksum=speed_checksum),
+                   out_encoder=ObuOutputEncoder(db),
                    events=events, wall_stale_timeout_s=0.0)
     frames = LogFrames(path)
     for msg in frames:
@@ -46,6 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="OBU config TOML (default config/obu.toml)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--car-dbc", action="append", default=[], help="extra DBC with the car's speed message")
+    p.add_argument("--speed-checksum", choices=("toyota",),
+                   help="check the car's own checksum of the mapped speed message")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--events", help="write the event lines here (default: standard output)")
 
@@ -64,7 +68,7 @@ def main_replay(args: argparse.Namespace) -> int:
             out = open(args.events, "w", encoding="utf-8")  # noqa: SIM115 - closed below
             close = True
         node = replay_log(args.log, config, station_id=args.station_id, seed=args.seed, events=out,
-                          extra_dbc=tuple(args.car_dbc))
+                          extra_dbc=tuple(args.car_dbc), speed_checksum=args.speed_checksum)
     except (FileNotFoundError, CanLayoutError, ValueError) as exc:
         log.error("%s", exc)
         return 2

@@ -107,3 +107,39 @@ def test_cantools_decodes_the_recorded_log():
 def test_recorded_log_is_plain_candump(name):
     first = (LOG_PATH.parent / name).read_text().splitlines()[0]
     assert first.startswith("(0.000000) vcan0 100#")
+
+
+def _toyota_speed_frame(db, v_kmh: float) -> bytes:
+    msg = db.get_message_by_name("SPEED")
+    data = bytearray(msg.encode({"ENCODER": 0, "SPEED": v_kmh, "CHECKSUM": 0}))
+    data[-1] = (len(data) + 0xB4 + sum(data[:-1])) & 0xFF  # Toyota's own checksum
+    return bytes(data)
+
+
+def test_replay_reads_speed_from_a_real_car_layout(tmp_path):
+    """A car with Toyota's SPEED 0xB4 (opendbc layout) instead of VehicleSpeed: the jam profile is
+    detected from it, with the car's checksum checked, over the CLI."""
+    from obu.canframes import VehicleFrameEncoder
+    from obu.canio import make_message, open_recorder
+    from tests.replay.jam_profile import jam_profile
+
+    toyota = ROOT / "tests" / "data" / "toyota_speed_excerpt.dbc"
+    db = load_dbc(ROOT / "config" / "vehicle.dbc", toyota)
+    enc = VehicleFrameEncoder(db)
+    path = tmp_path / "toyota.log"
+    rec = open_recorder(path)
+    for t, v, x, c in jam_profile():
+        _, pos, tim = enc.encode_step(t, v, x, c)  # our own VehicleSpeed frame is not on this car
+        for fid, data in ((0xB4, _toyota_speed_frame(db, v * 3.6)), pos, tim):
+            rec.on_message_received(make_message(fid, data, t))
+    rec.stop()
+    out = tmp_path / "ev.jsonl"
+    r = subprocess.run([sys.executable, "-m", "obu", "replay", str(path), "--station-id", str(STATION_ID),
+                        "--car-dbc", str(toyota), "--set", 'can.speed_message="SPEED"',
+                        "--set", 'can.speed_signal="SPEED"', "--speed-checksum", "toyota",
+                        "--events", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    det = [(e["front"], e["t_s"]) for e in _lines(out.read_text()) if e["kind"] == "detection"]
+    assert det == [(1, 63.0), (2, 139.5)]  # as from the own layout (same 0.01 km/h resolution)
+    assert "rejected {}" in r.stderr

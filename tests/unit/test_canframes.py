@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from obu.canframes import (
+    R_CAR_CHECKSUM,
     R_COUNTER_JUMP,
     R_COUNTER_REPEAT,
     R_CRC,
@@ -27,6 +28,7 @@ from obu.canframes import (
     crc8_sae_j1850,
     e2e_crc,
     load_dbc,
+    toyota_checksum_ok,
 )
 from obu.config import load_obu_config
 
@@ -300,3 +302,19 @@ def test_any_frames_never_raise_and_are_all_accounted_for(frames):
     # every frame is accepted, rejected for a reason, or ignored as not ours (a GnssTime that goes
     # back in time was first checked, then rejected: it is counted once, as a rejection)
     assert dec.accepted + dec.rejected_total + dec.ignored == len(frames)
+
+
+def test_toyota_speed_with_the_cars_own_checksum():
+    db = load_dbc(Path(load_obu_config().dbc_path), DATA / "toyota_speed_excerpt.dbc")
+    dec = VehicleInputDecoder(db, speed_message="SPEED", speed_signal="SPEED", speed_checksum="toyota")
+    # 87.65 km/h; checksum = (8 + 0xB4 + 0x12 + 0x22 + 0x3D) & 0xFF = (8 + 180 + 113) & 0xFF = 0x2D
+    good = bytes((0, 0, 0, 0, 0x12, 0x22, 0x3D, 0x2D))
+    assert toyota_checksum_ok(0xB4, good) and not toyota_checksum_ok(0xB4, good[:7] + b"\x2e")
+    assert dec.feed(0xB4, good[:7] + b"\x2e") is None
+    assert dec.rejected == {R_CAR_CHECKSUM: 1}
+    dec.feed(0xB4, good)
+    _, pos, tim = VehicleFrameEncoder(DB).encode_step(0.0, 0.0, 50.0, 0)
+    s = [dec.feed(*pos), dec.feed(*tim)][1]
+    assert s.v_mps == pytest.approx(87.65 / 3.6) and not s.stale
+    with pytest.raises(CanLayoutError, match="speed checksum"):
+        VehicleInputDecoder(db, speed_message="SPEED", speed_signal="SPEED", speed_checksum="honda")
