@@ -318,3 +318,26 @@ def test_toyota_speed_with_the_cars_own_checksum():
     assert s.v_mps == pytest.approx(87.65 / 3.6) and not s.stale
     with pytest.raises(CanLayoutError, match="speed checksum"):
         VehicleInputDecoder(db, speed_message="SPEED", speed_signal="SPEED", speed_checksum="honda")
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.booleans(), min_size=1, max_size=80), st.sampled_from([0.5, 1.0, 1.7, 3.0]))
+def test_speed_staleness_matches_a_reference_model(delivered, timeout_s):
+    """Speed frame k (counter k mod 16) is accepted iff the previous frame that arrived is k-1 (or
+    none arrived before); a sample is speed-stale iff the last accepted one is older than the
+    timeout in GNSS time."""
+    enc, dec = VehicleFrameEncoder(DB), VehicleInputDecoder(DB, stale_timeout_s=timeout_s)
+    last_arrived = None
+    last_accepted_t = None
+    for k, arrives in enumerate(delivered):
+        t = 0.5 * k
+        frames = enc.encode_step(t, 20.0, 10.0, 0)
+        if not arrives:
+            frames = frames[1:]
+        else:
+            if last_arrived is None or last_arrived == k - 1:
+                last_accepted_t = t
+            last_arrived = k
+        s = _feed_all(dec, frames)[0]
+        expect_stale = last_accepted_t is None or t - last_accepted_t > timeout_s + 1e-9
+        assert s.speed_stale == expect_stale, (k, t, last_accepted_t)
