@@ -276,18 +276,21 @@ class TrafficEngine:
         left = self._vid[gone] if gone.any() else _EMPTY_I
 
         # phase 5: inflow (uses the updated positions of the vehicles that stay)
-        ins = self._insertions(s_new, v_new, ~gone, new_lane, obs_s=obs_s, obs_g=obs_g)
+        ins = self._insertions(s_new, v_new, gone, st, obs_s)
 
-        keep = ~gone
-        self._vid = self._vid[keep]
-        self._cw = self._cw[keep]
-        self._lane = new_lane[keep]
-        self._s = s_new[keep]
-        self._v = v_new[keep]
-        self._a = acc[keep]
-        self._v0 = self._v0[keep]
-        self._equipped = self._equipped[keep]
-        self._exempt = self._exempt[keep]
+        if left.size:
+            keep = ~gone
+            self._vid = self._vid[keep]
+            self._cw = self._cw[keep]
+            self._lane = new_lane[keep]
+            self._s = s_new[keep]
+            self._v = v_new[keep]
+            self._a = acc[keep]
+            self._v0 = self._v0[keep]
+            self._equipped = self._equipped[keep]
+            self._exempt = self._exempt[keep]
+        else:
+            self._lane, self._s, self._v, self._a = new_lane, s_new, v_new, acc
         entered = _EMPTY_I
         if ins:
             k = len(ins)
@@ -369,8 +372,10 @@ class TrafficEngine:
         too_close = (rear - self._s) < self._v * self._v / (2.0 * b) + self.config.drivers.s0_m
         self._exempt = self._exempt | (in_lane & upstream & too_close)
 
-    def _insertions(self, s_new: np.ndarray, v_new: np.ndarray, alive: np.ndarray, new_lane: np.ndarray,
-                    obs_s: np.ndarray, obs_g: np.ndarray) -> list[tuple[int, int, float, float, float, bool]]:
+    def _insertions(self, s_new: np.ndarray, v_new: np.ndarray, gone: np.ndarray, st: dict[str, np.ndarray],
+                    obs_s: np.ndarray) -> list[tuple[int, int, float, float, float, bool]]:
+        """Phase 5; ``st`` is the sorted state of this step's final lanes (order within a lane is
+        kept by the position update, so a lane's first entry is its upstream-most vehicle)."""
         cfg = self.config
         d = cfg.drivers
         dt = self.dt_s
@@ -380,26 +385,25 @@ class TrafficEngine:
         out: list[tuple[int, int, float, float, float, bool]] = []
         if waiting.size == 0:
             return out
-        # upstream-most entry (vehicle or obstacle) of each lane after the position update
-        group = self._cw.astype(np.int64) * self._lanes + new_lane
-        s_all = np.concatenate((np.where(alive, s_new, np.inf), obs_s))
-        g_all = np.concatenate((group, obs_g))
-        v_all = np.concatenate((v_new, np.zeros(obs_g.size)))
-        for g in waiting:
-            cw, lane = divmod(int(g), self._lanes)
+        n = s_new.size
+        g_sorted = st["group"]
+        first = np.searchsorted(g_sorted, waiting, side="left")
+        for g, f in zip(waiting.tolist(), first.tolist(), strict=True):
+            cw, lane = divmod(g, self._lanes)
             if self._pending[g] is None:
                 v0 = float(np.clip(self._rng.normal(d.v0_mean_mps, d.v0_sd_mps), d.v0_min_mps, d.v0_max_mps))
                 self._pending[g] = (v0, bool(self._rng.random() < cfg.alpha))
             v0, equipped = self._pending[g]  # type: ignore[misc]
-            in_g = g_all == g
-            if in_g.any():
-                cand = np.where(in_g, s_all, np.inf)
-                k = int(np.argmin(cand))
-                if not np.isfinite(cand[k]):
-                    in_g = np.zeros(1, dtype=bool)  # only vehicles that left: the lane is empty
-            if in_g.any():
-                rear = s_all[k] - d.length_m
-                v_in = min(v0, float(v_all[k]))
+            leader_s = leader_v = None
+            if f < g_sorted.size and g_sorted[f] == g:
+                e = int(st["order"][f])
+                if e >= n:  # an obstacle is the upstream-most entry of this lane
+                    leader_s, leader_v = float(obs_s[e - n]), 0.0
+                elif not gone[e]:  # (if it left, every vehicle of the lane left)
+                    leader_s, leader_v = float(s_new[e]), float(v_new[e])
+            if leader_s is not None and leader_v is not None:
+                rear = leader_s - d.length_m
+                v_in = min(v0, leader_v)
                 need = d.s0_m + v_in * d.time_gap_s
                 if rear < need:
                     continue  # the vehicle keeps waiting (the backlog is never dropped)
