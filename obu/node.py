@@ -343,9 +343,25 @@ def main_run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 2
     interface = args.can_interface or config.can_interface
+    # files first, then the bus: every failure is one clear message and exit code 2
+    try:
+        Path(args.events).parent.mkdir(parents=True, exist_ok=True)
+        events = open(args.events, "a", encoding="utf-8")  # noqa: SIM115 - closed in finally below
+    except OSError as exc:
+        log.error("cannot open the event log %s: %s", args.events, exc)
+        return 2
+    try:
+        recorder = open_recorder(args.can_log) if args.can_log else None
+    except (OSError, ValueError) as exc:
+        events.close()
+        log.error("cannot record the bus to %s: %s", args.can_log, exc)
+        return 2
     try:
         bus = open_bus(interface, args.can_channel, port=args.can_port)
     except BusOpenError as exc:
+        events.close()
+        if recorder is not None:
+            recorder.stop()
         log.error("%s", exc)
         return 2
     stop = {"flag": False}
@@ -355,21 +371,23 @@ def main_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    radio = make_radio(args, config)
-    recorder = open_recorder(args.can_log) if args.can_log else None
-    Path(args.events).parent.mkdir(parents=True, exist_ok=True)
+    radio: Radio | None = None
     node = None
     try:
-        with open(args.events, "a", encoding="utf-8") as events:
-            node = ObuNode(core, bus, radio, config, decoder=decoder, out_encoder=out, events=events,
-                           can_log=recorder, wall_stale_timeout_s=args.wall_stale_timeout_s)
-            log.info("OBU %d on %s %s port %s", args.station_id, interface, args.can_channel, args.can_port)
-            node.run(lambda: stop["flag"])
+        radio = make_radio(args, config)
+        node = ObuNode(core, bus, radio, config, decoder=decoder, out_encoder=out, events=events,
+                       can_log=recorder, wall_stale_timeout_s=args.wall_stale_timeout_s)
+        log.info("OBU %d on %s %s port %s", args.station_id, interface, args.can_channel, args.can_port)
+        node.run(lambda: stop["flag"])
     finally:
-        radio.close()
+        if node is not None:
+            node.flush_events()
+        if radio is not None:
+            radio.close()
         bus.shutdown()
         if recorder is not None:
             recorder.stop()
+        events.close()
         if node is not None:
             log.info("OBU %d stopped: %d frames in, %d out, %d steps, %d events, rejected %s",
                      args.station_id, node.frames_in, node.frames_out, node.steps, node.event_lines,

@@ -223,3 +223,20 @@ def test_obu_run_cli_refuses_bad_bus_and_config(tmp_path):
                        cwd=root, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "stale_timeout_s" in r.stderr
     assert not (tmp_path / "e.jsonl").exists() or (tmp_path / "e.jsonl").read_text() == ""
+
+
+def test_obu_run_cli_refuses_bad_output_paths(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent.parent
+    base = [sys.executable, "-m", "obu", "run", "--station-id", "1", "--can-interface", "virtual",
+            "--can-channel", "x"]
+    r = subprocess.run([*base, "--events", str(tmp_path / "e.jsonl"), "--can-log", str(tmp_path / "bus.txt")],
+                       cwd=root, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "cannot record the bus" in r.stderr
+    (tmp_path / "file").write_text("")
+    r = subprocess.run([*base, "--events", str(tmp_path / "file" / "e.jsonl")],
+                       cwd=root, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "cannot open the event log" in r.stderr
