@@ -42,6 +42,7 @@ GNSS_POSITION = "GnssPosition"
 GNSS_TIME = "GnssTime"
 JAM_WARNING = "JamWarning"
 OBU_STATUS = "ObuStatus"
+OWN_MESSAGES = frozenset((VEHICLE_SPEED, GNSS_POSITION, GNSS_TIME, JAM_WARNING, OBU_STATUS))
 
 # rejection reasons, the keys of ``.rejected``
 R_LENGTH = "length"
@@ -142,15 +143,19 @@ class _Protection:
 
     @staticmethod
     def of(msg: Message) -> _Protection:
+        """Our own messages must have the E2E layout exactly; a car's message whose ``CRC`` or
+        ``Counter`` signal has another layout is simply not E2E-checked (it is not our scheme)."""
+        own = msg.name in OWN_MESSAGES
         names = {s.name: s for s in msg.signals}
         crc = names.get(CRC_SIGNAL)
-        has_crc = crc is not None
-        if crc is not None and not (crc.start == 0 and crc.length == 8 and crc.byte_order == "little_endian"):
+        crc_ok = crc is not None and crc.start == 0 and crc.length == 8 and crc.byte_order == "little_endian"
+        if own and crc is not None and not crc_ok:
             raise CanLayoutError(f"{msg.name}.{CRC_SIGNAL} must be 8 bits in byte 0 (E2E Profile 1 style)")
         counter = names.get(COUNTER_SIGNAL)
-        if counter is not None and counter.length != 4:
+        counter_ok = counter is not None and counter.length == 4
+        if own and counter is not None and not counter_ok:
             raise CanLayoutError(f"{msg.name}.{COUNTER_SIGNAL} must be a 4-bit alive counter")
-        return _Protection(has_crc=has_crc, has_counter=counter is not None)
+        return _Protection(has_crc=crc_ok, has_counter=counter_ok)
 
 
 class _FrameSender:

@@ -341,3 +341,25 @@ def test_speed_staleness_matches_a_reference_model(delivered, timeout_s):
         s = _feed_all(dec, frames)[0]
         expect_stale = last_accepted_t is None or t - last_accepted_t > timeout_s + 1e-9
         assert s.speed_stale == expect_stale, (k, t, last_accepted_t)
+
+
+def test_layout_checks_of_own_and_foreign_messages(tmp_path):
+    # our own message with a CRC outside byte 0 is a broken layout; a car's message is just not
+    # checked with our scheme
+    own = (Path(load_obu_config().dbc_path).read_text()
+           .replace(" SG_ CRC : 0|8@1+ (1,0) [0|255] \"\" OBU\n SG_ Counter : 8|4@1+ (1,0) [0|15] \"\" OBU\n"
+                    " SG_ VehicleSpeed :", " SG_ CRC : 56|8@1+ (1,0) [0|255] \"\" OBU\n"
+                    " SG_ Counter : 8|4@1+ (1,0) [0|15] \"\" OBU\n SG_ VehicleSpeed :", 1))
+    bad = tmp_path / "bad_vehicle.dbc"
+    bad.write_text(own)
+    with pytest.raises(CanLayoutError, match="byte 0"):
+        VehicleInputDecoder(load_dbc(bad))
+    car = tmp_path / "car.dbc"
+    car.write_text('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: XXX\n\nBO_ 300 CAR_SPEED: 4 XXX\n'
+                   ' SG_ SPD : 0|16@1+ (0.01,0) [0|300] "km/h" XXX\n'
+                   ' SG_ CRC : 24|8@1+ (1,0) [0|255] "" XXX\n SG_ Counter : 16|8@1+ (1,0) [0|255] "" XXX\n')
+    dec = VehicleInputDecoder(load_dbc(Path(load_obu_config().dbc_path), car), speed_message="CAR_SPEED",
+                              speed_signal="SPD")
+    assert dec.feed(300, bytes((0x10, 0x27, 5, 0x99))) is None  # 100.00 km/h, any CRC/counter
+    assert dec.feed(300, bytes((0x10, 0x27, 5, 0x99))) is None  # same counter again: not checked
+    assert dec.rejected_total == 0 and dec.accepted == 2
