@@ -17,7 +17,7 @@ differs from the logged ``n_new`` is counted in ``mismatches`` (reported, never 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from obu.model import direction_sign
@@ -108,7 +108,7 @@ def reconstruct(logs: dict[int, list], carriageway_of: dict[int, int], *, max_ag
                     new = [tuple(k) for k in new_keys]
                 else:
                     new = _infer_new(vid, t, snapshot.get(sender, []), store[vid], res.messages,
-                                     carriageway_of.get(vid), max_age_s, x_of)
+                                     carriageway_of.get(vid), max_age_s, x_of, int(ev.n_new))
                 if len(new) != int(ev.n_new):
                     res.mismatches += 1
                 for k in new[: int(ev.n_new)] if len(new) > int(ev.n_new) else new:
@@ -121,10 +121,17 @@ def _is_capacity_drop(ev) -> bool:
     return ev.kind == "dropped" and ev.reason == "capacity"
 
 
-def _infer_new(vid: int, t: float, content: Iterable[Key], own: dict[Key, None],
+PASSED_TOL_M = 2.0  # trajectories vs the core's CAN-quantised sample: "passed" is unsure this close
+
+
+def _infer_new(vid: int, t: float, content: Sequence[Key], own: dict[Key, None],
                messages: dict[Key, MsgInfo], carriageway: int | None, max_age_s: float,
-               x_of: Callable[[int, float], float] | None) -> list[Key]:
-    out = []
+               x_of: Callable[[int, float], float] | None, n_new: int | None = None) -> list[Key]:
+    """New messages of one reception. Messages within PASSED_TOL_M of the receiver's position on
+    its own carriageway are borderline for the passed rule: as many of them are taken (most
+    downstream first) as the logged ``n_new`` needs."""
+    sure: list[Key] = []
+    border: list[tuple[float, Key]] = []
     x_own = x_of(vid, t) if x_of is not None else None
     for k in content:
         if k in own:
@@ -134,8 +141,18 @@ def _infer_new(vid: int, t: float, content: Iterable[Key], own: dict[Key, None],
             continue
         if (x_own is not None and carriageway is not None and m.carriageway == carriageway
                 and m.origin_id != vid):
-            sign = direction_sign(carriageway)
-            if sign * m.x_m < sign * x_own:
-                continue  # passed
-        out.append(k)
-    return out
+            ahead = direction_sign(carriageway) * (m.x_m - x_own)  # < 0: passed
+            if abs(ahead) <= PASSED_TOL_M:
+                border.append((ahead, k))
+                continue
+            if ahead < 0:
+                continue
+        sure.append(k)
+    if not border:
+        return sure
+    border.sort(key=lambda b: -b[0])
+    n_border = len(border) if n_new is None else min(max(n_new - len(sure), 0), len(border))
+    if n_new is None:
+        n_border = sum(1 for a, _ in border if a >= 0)
+    taken = {k for _, k in border[:n_border]} | set(sure)
+    return [k for k in content if k in taken]

@@ -137,12 +137,20 @@ def tracks_from_columns(t_s: np.ndarray, vid: np.ndarray, x_m: np.ndarray,
     return out
 
 
-def position_clamped(track: Track | None, t_s: float) -> float:
-    """Interpolated position, held constant beyond the recorded span (for the store's passed rule,
-    which needs the position also between a vehicle's last record and its last sample)."""
+def position_clamped(track: Track | None, t_s: float, max_extrapolate_s: float = 5.0) -> float:
+    """Interpolated position, extrapolated along the first/last segment for up to
+    ``max_extrapolate_s`` beyond the recorded span (for the store's passed rule, which needs the
+    position also between a vehicle's last record and its last sample), held constant beyond."""
     if track is None or track.t_s.size == 0:
         return math.nan
-    return float(np.interp(t_s, track.t_s, track.x_m))
+    t, x = track.t_s, track.x_m
+    if t.size >= 2 and t_s > t[-1]:
+        dt = min(t_s - t[-1], max_extrapolate_s)
+        return float(x[-1] + (x[-1] - x[-2]) / (t[-1] - t[-2]) * dt)
+    if t.size >= 2 and t_s < t[0]:
+        dt = min(t[0] - t_s, max_extrapolate_s)
+        return float(x[0] - (x[1] - x[0]) / (t[1] - t[0]) * dt)
+    return float(np.interp(t_s, t, x))
 
 
 def position_at(track: Track, t_s: float) -> float:

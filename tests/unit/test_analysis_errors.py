@@ -115,3 +115,23 @@ def test_holdings_replay_from_event_logs():
     # a logged n_new that the replay cannot explain is counted, not hidden
     logs[4][1] = ev.Received(4.0, 3, 4000.0, 0, 1)
     assert reconstruct(logs, {1: 0, 2: 1, 3: 0, 4: 1}, max_age_s=600.0).mismatches == 1
+
+
+def test_holdings_borderline_passed_rule_follows_the_logged_count():
+    from obu import events as ev
+    from simbridge.analysis.holdings import reconstruct
+
+    up = int(FrontType.UPSTREAM)
+    # receiver 3 (carriageway 0) is 0.5 m past message (1,0) by the trajectories: borderline
+    logs = {1: [ev.Detection(1.0, 1, 0, up, 0, 1000.0, 5.0, 20.0), ev.Sent(2.0, 1, 59)],
+            2: [ev.Sent(2.0, 0, 33), ev.Received(2.0, 1, 990.0, 1, 1), ev.Sent(4.0, 1, 59)],
+            3: [ev.Sent(4.0, 0, 33), ev.Received(4.0, 2, 1100.0, 1, 1)]}
+    cw = {1: 0, 2: 1, 3: 0}
+    h = reconstruct(logs, cw, max_age_s=600.0, x_of=lambda v, t: 1000.5)
+    assert h.mismatches == 0 and [(x.vid, x.t_s) for x in h.holds][-1] == (3, 4.0)
+    logs[3][1] = ev.Received(4.0, 2, 1100.0, 1, 0)  # the core judged it passed
+    h = reconstruct(logs, cw, max_age_s=600.0, x_of=lambda v, t: 1000.5)
+    assert h.mismatches == 0 and all(x.vid != 3 for x in h.holds)
+    # clearly passed (50 m) but logged as new: a mismatch, reported
+    logs[3][1] = ev.Received(4.0, 2, 1100.0, 1, 1)
+    assert reconstruct(logs, cw, max_age_s=600.0, x_of=lambda v, t: 1050.0).mismatches == 1

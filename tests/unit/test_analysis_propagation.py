@@ -138,3 +138,13 @@ def test_measure_traffic_density_and_speed():
 def test_mixture_quantile_of_identical_components_is_the_component_quantile():
     comp = [(0.5, LAW), (0.5, LAW)]
     assert pr.mixture_quantile(comp, 0.95) == pytest.approx(pr.analytic_quantile(0.95, **LAW), abs=1e-6)
+
+
+def test_position_clamped_extrapolates_a_little_beyond_the_records():
+    tr = pr.Track(np.array([0.0, 1.0, 2.0]), np.array([0.0, 30.0, 60.0]), 0)
+    assert pr.position_clamped(tr, 1.5) == pytest.approx(45.0)
+    assert pr.position_clamped(tr, 2.5) == pytest.approx(75.0)  # the vehicle drove on after its last record
+    assert pr.position_clamped(tr, 100.0) == pytest.approx(60.0 + 30.0 * 5.0)  # at most 5 s
+    assert pr.position_clamped(tr, -1.0) == pytest.approx(-30.0)
+    assert math.isnan(pr.position_clamped(None, 1.0))
+    assert math.isnan(pr.position_at(tr, 2.5))  # the strict variant does not extrapolate
