@@ -136,3 +136,33 @@ def test_propagation_short_run(tmp_path):
     assert fin.min() >= (1000.0 - 2 * 250.0) / v_max - 0.5
     assert math.isfinite(a["tau95_predicted_s"]) and a["tau95_predicted_s"] > a["tau_min_predicted_s"]
     assert (out / "fig4_tau_cdf.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("bad", [["experiment.kind=bogus"], ["experiment.no_such_key=1"],
+                                 ["experiment.final_t_s=-1"], ["experiment.kind=propagation"]])
+def test_bad_experiment_settings_are_clear_errors(tmp_path, bad, caplog):
+    args = ["run", "config/scenarios/paper.toml", "--out", str(tmp_path / "x"), "--mode", "inprocess",
+            "--no-progress"]
+    for b in bad:
+        args += ["--set", b]
+    assert simbridge_main(args) == 2
+    assert not (tmp_path / "x" / "events").exists()  # nothing ran
+
+
+def test_broken_event_lines_are_counted_not_fatal(paper_run, tmp_path):
+    import shutil
+
+    from simbridge.runner import evaluate_paper, experiment_settings
+    from simbridge.scenario import load_scenario
+
+    run = tmp_path / "copy"
+    shutil.copytree(paper_run, run)
+    log = sorted((run / "events").glob("obu-*.jsonl"))[0]
+    with log.open("a") as f:
+        f.write('{"kind": "detection", "t_s": \n')  # a line cut off by a crash
+        f.write("garbage\n")
+    sc = load_scenario("config/scenarios/paper.toml", PAPER_SHORT)
+    before = json.loads((paper_run / "summary.json").read_text())
+    after = evaluate_paper(run, sc, experiment_settings(sc), figures=False)
+    assert after["unreadable_event_lines"] == 2
+    assert after["messages"]["generated_total"] == before["messages"]["generated_total"]
