@@ -10,10 +10,11 @@ buses or zenoh:
   the CAN bus, and the decoded sample goes to the core (``apply_sample``); so positions and speeds
   are quantised as in the process mode;
 - then, for every OBU whose cycle is due, ``on_cycle(t)`` (ascending vid) collects the packets;
-- then every packet of the cycle is delivered to every OBU in ascending sender id (the in-memory
-  radio). The range rule is the core's own (``|x_sender - x_own| <= range_m``): delivering to all
-  OBUs gives the same log as a radio that delivers a superset of the packets in range, because
-  the core counts out-of-range packets silently. For speed, packets from senders further than
+- then every packet of the cycle is decoded once (``obu/packet.py``) and delivered to every OBU
+  in ascending sender id (the in-memory radio). The range rule is the core's own
+  (``|x_sender - x_own| <= range_m``): delivering to all OBUs gives the same log as a radio that
+  delivers a superset of the packets in range, because the core counts out-of-range packets
+  silently. For speed, packets from senders further than
   ``range_m + PREFILTER_MARGIN_M`` (by the sender position in the packet header vs the receiver's
   last decoded position) are not delivered: the core would reject them without an event, only
   its ``packets_rx``/``out_of_range`` counters differ (documented; not in the event log).
@@ -32,6 +33,7 @@ from obu.canframes import VehicleFrameEncoder, VehicleInputDecoder, VehicleSampl
 from obu.config import ObuConfig
 from obu.core import ObuCore
 from obu.events import Event
+from obu.packet import PacketError, PacketView, decode_packet_view
 
 log = logging.getLogger(__name__)
 
@@ -151,17 +153,28 @@ class InProcessFleet:
         if not packets:
             return
         self.counters["packets_built"] += len(packets)
+        # decode each packet once (obu/packet.py) and share the immutable view, as a fleet host
+        # does; a packet that fails to decode goes to on_packet so the core logs the rejection
+        views: list[tuple[int, float | None, bytes, PacketView | None]] = []
+        for svid, sx, payload in packets:
+            try:
+                views.append((svid, sx, payload, decode_packet_view(payload)))
+            except PacketError:
+                views.append((svid, sx, payload, None))
         reach = self._reach_m
         for rvid in sorted(obus):
             obu = obus[rvid]
-            for svid, sx, payload in packets:
+            core = obu.core
+            for svid, sx, payload, view in views:
                 if svid == rvid:
                     continue  # the core ignores its own packet without an event
-                own_x = obu.core.x_m
+                own_x = core.x_m
                 if self._prefilter and own_x is not None and sx is not None and abs(sx - own_x) > reach:
                     continue
                 self.counters["packets_delivered"] += 1
-                self._log(obu, obu.core.on_packet(t_s, payload))
+                evs = core.on_packet(t_s, payload) if view is None else core.on_packet_decoded(t_s, view)
+                if evs:
+                    self._log(obu, evs)
 
     def _log(self, obu: _Obu, events: list[Event]) -> None:
         if events:
