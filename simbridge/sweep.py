@@ -90,6 +90,7 @@ def evaluate_detection(traj: dict[str, np.ndarray], logs: dict[int, list], *, ma
     bins = binned_errors(errs, T_BINS_S)
     for col, b in zip(BIN_COLUMNS, bins.values(), strict=True):
         row[col] = b.get("mean_abs_m")
+        row[col.replace("e_abs", "e_medabs")] = b.get("median_abs_m")
         row[col.replace("e_abs", "n")] = b["n"]
     row["ground_truth_fronts"] = len(lines)
     row["crossings"] = len(cross)
@@ -145,12 +146,17 @@ def print_table(rows: list[dict[str, Any]], keys: list[str]) -> None:
 
     cols = [*keys, "hits", "missed", "false_alarms_per_vehicle_hour", "mean_offset_t_s", "mean_offset_x_m",
             *BIN_COLUMNS]
-    t = Table(title="threshold sweep")
+    t = Table(title="threshold sweep (dt in s, dx and e = mean |e| in m, for T in the bin)")
+    short = {"false_alarms_per_vehicle_hour": "FA/veh h", "mean_offset_t_s": "dt", "mean_offset_x_m": "dx",
+             **{c: "e " + c[6:-2].replace("_", "-") + " s" for c in BIN_COLUMNS}}
     for c in cols:
-        t.add_column(c.split(".")[-1], justify="right")
+        t.add_column(short.get(c, c.split(".")[-1]), justify="right")
     for r in rows:
         t.add_row(*(_fmt(r.get(c)) for c in cols))
-    Console().print(t)
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=160)  # piped: do not squeeze the table to 80 columns
+    console.print(t)
 
 
 def _fmt(v: Any) -> str:

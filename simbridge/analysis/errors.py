@@ -134,6 +134,7 @@ def binned_errors(errors: Sequence[PredictionError], bins_s: Sequence[tuple[floa
         out[f"{lo:g}-{hi:g}s"] = ({"n": 0} if a.size == 0 else
                                    {"n": int(a.size), "mean_m": float(a.mean()),
                                     "mean_abs_m": float(np.abs(a).mean()),
+                                    "median_abs_m": float(np.median(np.abs(a))),
                                     "rms_m": float(math.sqrt(np.mean(a * a)))})
     return out
 
