@@ -19,15 +19,20 @@ Lockstep, one step at simulated time t (integer ms on the GNSS time CAN frame)
 ---------------------------------------------------------------------------------
 1. simbridge writes the step's CAN frames to every equipped vehicle's bus, GnssTime last.
 2. A host, on GnssTime of a station: ``core.on_sample(t)``; if ``core.cycle_due(t)``:
-   ``core.on_cycle(t)`` and publish the packet on its ``ivc`` key. It updates its ``ivc``
+   ``core.on_cycle(t)`` and publish the packet on its ``ivc`` key (zenoh attachment: the cycle
+   time, ``cycle_tag``). It updates its ``ivc``
    subscriptions for its new position *before* it acks (so the router knows them before any later
    packet is published), then sends ``StepAck(t, [(station, key or "")...])``.
 3. simbridge waits for the acks of every active station. If t is a cycle step, it sends every
    host a ``CycleClose(t, [(station, key)...])`` listing who published and on which key.
-4. A host waits until it holds the packet of every listed publisher whose key it subscribes to
-   (zenoh orders per publisher, not globally, so simbridge having A's ack says nothing about B
-   having A's packet), then feeds the cycle's packets to the core in ascending sender id
-   (``core.on_packet``) and sends ``CloseAck(t, missing)``.
+4. A host waits until it holds the packet of every listed publisher whose key lies in a cell it
+   had subscribed to *before* step t (only those are surely routed to it; a cell added while
+   processing step t may or may not have been in place when the sender published; by the
+   ``CellPlanner`` margin it cannot hold a sender in range). zenoh orders per publisher, not
+   globally, so simbridge having A's ack says nothing about B having A's packet. Then it feeds
+   the cycle's packets (tag t, or untagged) to the core in ascending sender id
+   (``core.on_packet``) and sends ``CloseAck(t, missing)``; packets of an earlier cycle that
+   arrive late are dropped and counted, never delivered a cycle late.
 5. Only when all close acks are in does simbridge start the next step.
 Every wait has a timeout; a timeout is a logged, counted fault (``missing`` lists what did not
 arrive), never a hang.
@@ -357,11 +362,13 @@ class CycleCollector:
     so everything buffered when the close of k is processed belongs to cycle k.
     """
 
-    packets: list[tuple[int, int, str, bytes]] = field(default_factory=list)  # sender, n, key, payload
+    # sender, arrival number, cycle (ms; None if the sample carried no cycle tag), key, payload
+    packets: list[tuple[int, int, int | None, str, bytes]] = field(default_factory=list)
     bad_keys: int = 0
+    late: int = 0  # packets of an earlier cycle that arrived after its close: dropped
     _n: int = 0
 
-    def add(self, key: str, payload: bytes) -> bool:
+    def add(self, key: str, payload: bytes, cycle_ms: int | None = None) -> bool:
         """Buffer one received sample; a malformed key is counted and dropped."""
         try:
             k = parse_ivc_key(key)
@@ -369,20 +376,42 @@ class CycleCollector:
             self.bad_keys += 1
             return False
         self._n += 1
-        self.packets.append((k.station, self._n, str(key), bytes(payload)))
+        self.packets.append((k.station, self._n, cycle_ms, str(key), bytes(payload)))
         return True
 
-    def senders(self) -> set[int]:
-        return {p[0] for p in self.packets}
+    def senders(self, cycle_ms: int | None = None) -> set[int]:
+        return {p[0] for p in self.packets if cycle_ms is None or p[2] is None or p[2] == cycle_ms}
 
-    def missing(self, expected: set[int]) -> set[int]:
-        return expected - self.senders()
+    def missing(self, expected: set[int], cycle_ms: int | None = None) -> set[int]:
+        return expected - self.senders(cycle_ms)
 
-    def take(self) -> list[tuple[int, str, bytes]]:
-        """All buffered packets, in ascending sender id (arrival order among equal ids)."""
-        out = sorted(self.packets, key=lambda p: (p[0], p[1]))
-        self.packets = []
-        return [(s, k, b) for s, _, k, b in out]
+    def take(self, cycle_ms: int | None = None) -> list[tuple[int, str, bytes]]:
+        """The packets of cycle ``cycle_ms`` (and untagged ones) in ascending sender id (arrival
+        order among equal ids). Packets of earlier cycles are dropped and counted in ``late``
+        (delivering them a cycle late would make the log depend on timing); later ones stay."""
+        out, keep = [], []
+        for p in self.packets:
+            if cycle_ms is None or p[2] is None or p[2] == cycle_ms:
+                out.append(p)
+            elif p[2] < cycle_ms:
+                self.late += 1
+            else:
+                keep.append(p)
+        self.packets = keep
+        out.sort(key=lambda p: (p[0], p[1]))
+        return [(s, k, b) for s, _, _, k, b in out]
+
+
+def cycle_tag(t_ms: int) -> bytes:
+    """The zenoh attachment of an ivc sample: the sender's cycle time (8 bytes, little-endian)."""
+    return int(t_ms).to_bytes(8, "little", signed=True)
+
+
+def parse_cycle_tag(attachment: bytes | None) -> int | None:
+    """The cycle of an ivc sample, None if it has no (valid) tag."""
+    if attachment is None or len(attachment) != 8:
+        return None
+    return int.from_bytes(attachment, "little", signed=True)
 
 
 def expected_senders(close: CycleClose, road: str, cells: frozenset[int] | set[int] | None,

@@ -91,9 +91,12 @@ class Station:
                             wall_stale_timeout_s=0.0)
         self.core = core
         self.open_t_s: float | None = None  # a step waiting for its cycle close
+        # the cells subscribed before the current step: only their packets are surely routed here
+        self.cells_before_step: frozenset[int] = frozenset()
         if x_hint_m is not None:
             # subscribe before Ready, so that a packet of this very first step cannot be missed
             self.radio.move(x_hint_m)
+            self.cells_before_step = self.radio.cells
 
     @property
     def planner(self) -> cp.CellPlanner:
@@ -111,6 +114,7 @@ class Station:
         if self.open_t_s is not None:  # the close of the last cycle never came: finish it empty
             self.finish_cycle([])
         key = ""
+        self.cells_before_step = self.radio.cells
         if node.ingest(sample):
             node.run_cycle(t_s)
             key = self.radio.take_key()
@@ -155,8 +159,10 @@ class _FleetRadio:
         self._sub = session.declare_subscriber(cp.ivc_road_selector(road), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        att = sample.attachment
+        cycle = cp.parse_cycle_tag(att.to_bytes() if att is not None else None)
         with self._cond:
-            self._collector.add(str(sample.key_expr), sample.payload.to_bytes())
+            self._collector.add(str(sample.key_expr), sample.payload.to_bytes(), cycle)
             self._cond.notify_all()
 
     @property
@@ -164,19 +170,20 @@ class _FleetRadio:
         with self._cond:
             return self._collector.bad_keys
 
-    def wait_for(self, senders: set[int], timeout_s: float, abort: Any = None) -> set[int]:
+    def wait_for(self, senders: set[int], timeout_s: float, abort: Any = None,
+                 cycle_ms: int | None = None) -> set[int]:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
-                missing = self._collector.missing(senders)
+                missing = self._collector.missing(senders, cycle_ms)
                 remaining = deadline - time.monotonic()
                 if not missing or remaining <= 0 or (abort is not None and abort()):
                     return missing
                 self._cond.wait(min(remaining, 0.25))
 
-    def take(self) -> list[tuple[int, str, bytes]]:
+    def take(self, cycle_ms: int | None = None) -> list[tuple[int, str, bytes]]:
         with self._cond:
-            return self._collector.take()
+            return self._collector.take(cycle_ms)
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -272,8 +279,9 @@ class LockstepHost:
         waiting = {sid: st for sid, st in self.stations.items() if st.open_t_s is not None}
         if self._fleet_radio is not None:
             expected = cp.expected_senders(close, self.opts.road, None, None)
-            lost = self._fleet_radio.wait_for(expected, self.opts.close_timeout_s, self._parent_gone)
-            packets = self._fleet_radio.take()
+            lost = self._fleet_radio.wait_for(expected, self.opts.close_timeout_s, self._parent_gone,
+                                              close.t_ms)
+            packets = self._fleet_radio.take(close.t_ms)
             bad_keys = self._fleet_radio.bad_keys
             self._dispatch_fleet(packets)
             for sender in sorted(lost):
@@ -281,10 +289,11 @@ class LockstepHost:
         else:
             for sid in sorted(self.stations):
                 st = self.stations[sid]
-                expected = cp.expected_senders(close, self.opts.road, st.radio.cells, sid)
-                lost = st.radio.wait_for(expected, self.opts.close_timeout_s, self._parent_gone)
+                expected = cp.expected_senders(close, self.opts.road, st.cells_before_step, sid)
+                lost = st.radio.wait_for(expected, self.opts.close_timeout_s, self._parent_gone,
+                                         close.t_ms)
                 missing.extend((sid, s) for s in sorted(lost))
-                st.finish_cycle([payload for _sender, _key, payload in st.radio.take()])
+                st.finish_cycle([payload for _sender, _key, payload in st.radio.take(close.t_ms)])
                 bad_keys += st.radio.bad_keys
         for st in waiting.values():
             if st.open_t_s is not None:

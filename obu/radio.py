@@ -118,6 +118,7 @@ class ZenohRadio:
         self._follow_publish = follow_publish
         self._owns_session = owns_session
         self._subs: dict[int, zenoh.Subscriber] = {}
+        self._drop_later: set[int] = set()
         self._collector = cp.CycleCollector()
         self._cond = threading.Condition()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -134,8 +135,10 @@ class ZenohRadio:
             own = False
         if own:
             return  # a station does not hear itself
+        att = sample.attachment
+        cycle = cp.parse_cycle_tag(att.to_bytes() if att is not None else None)
         with self._cond:
-            if self._collector.add(key, sample.payload.to_bytes()):
+            if self._collector.add(key, sample.payload.to_bytes(), cycle):
                 self.received += 1
             self._cond.notify_all()
 
@@ -149,17 +152,23 @@ class ZenohRadio:
             return self._collector.bad_keys
 
     def move(self, x_m: float) -> None:
-        """Follow the own position: subscribe to new cells first, then drop the old ones."""
+        """Follow the own position: subscribe to new cells now, drop old ones one move later.
+
+        The drop waits because a lockstep host still waits for this step's packets from the
+        cells it had before the step (``cosim_protocol``); by the next move that cycle is closed.
+        """
         add, drop = self.planner.update(x_m)
         if not self._subscribe:
             return
-        for cell in sorted(add):
-            self._subs[cell] = self.session.declare_subscriber(
-                cp.ivc_cell_selector(self.road, cell), self._on_sample)
-        for cell in sorted(drop):
+        for cell in sorted(self._drop_later - self.planner.cells):
             sub = self._subs.pop(cell, None)
             if sub is not None:
                 sub.undeclare()
+        self._drop_later = set(drop)
+        for cell in sorted(add):
+            if cell not in self._subs:
+                self._subs[cell] = self.session.declare_subscriber(
+                    cp.ivc_cell_selector(self.road, cell), self._on_sample)
 
     def key_for(self, x_m: float, carriageway: int) -> str:
         return cp.ivc_key(self.road, carriageway, cp.ivc_cell(x_m, self.planner.cell_m), self.station)
@@ -177,7 +186,7 @@ class ZenohRadio:
                 self._publishers.clear()
             pub = self._publishers[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK)
-        pub.put(payload)
+        pub.put(payload, attachment=cp.cycle_tag(round(t_s * 1000.0)))
         self.last_key = key
         self.published += 1
 
@@ -195,20 +204,26 @@ class ZenohRadio:
         return [p for _, _, p in self.take()]
 
     def wait_for(self, senders: set[int], timeout_s: float,
-                 abort: Callable[[], bool] | None = None) -> set[int]:
-        """Block until packets of all ``senders`` are buffered; return the ones still missing."""
+                 abort: Callable[[], bool] | None = None, cycle_ms: int | None = None) -> set[int]:
+        """Block until packets (of cycle ``cycle_ms``) of all ``senders`` are buffered; return the
+        senders still missing."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
-                missing = self._collector.missing(senders)
+                missing = self._collector.missing(senders, cycle_ms)
                 remaining = deadline - time.monotonic()
                 if not missing or remaining <= 0 or (abort is not None and abort()):
                     return missing
                 self._cond.wait(min(remaining, 0.25))
 
-    def take(self) -> list[tuple[int, str, bytes]]:
+    def take(self, cycle_ms: int | None = None) -> list[tuple[int, str, bytes]]:
         with self._cond:
-            return self._collector.take()
+            return self._collector.take(cycle_ms)
+
+    @property
+    def late(self) -> int:
+        with self._cond:
+            return self._collector.late
 
     def close(self) -> None:
         for sub in self._subs.values():

@@ -96,6 +96,9 @@ def test_moving_resubscribes(sessions):
     assert cp.ivc_cell(2000.0, 250.0) not in rx.cells
     rx.move(2000.0)
     assert 8 in rx.cells and 0 not in rx.cells
+    assert 0 in rx._subs  # dropped one move later: this step's packets from cell 0 may still come
+    rx.move(2001.0)
+    assert 0 not in rx._subs and 8 in rx._subs
     tx.publish(b"p", 0.0, 2100.0, 0)
     assert rx.wait_for({2}, timeout_s=5.0) == set()
     tx.publish(b"old cell", 0.0, 10.0, 0)  # cell 0 was dropped
