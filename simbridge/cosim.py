@@ -489,6 +489,13 @@ class _Bridge:
         self.router = Router(s.router_port)
         self.session = self.router.session
         sub = self.session.declare_subscriber(cp.up_selector(self.run_id), self._on_up)
+        # A client session filters its writes by the subscribers it knows of, and learns of a new
+        # one only when the router pushes the declaration to it, which may come after our next
+        # step's CAN frames. With this router-side subscriber on every ivc key, a client's packet
+        # always goes to the router, which routes by its own tables: those already hold a
+        # receiver's subscription, since the receiver declared it before its ack/Ready on the
+        # same link. A ring of one keeps the cost off Python.
+        sink = self.session.declare_subscriber(f"{cp.IVC_PREFIX}/**", zenoh.handlers.RingChannel(1))
         self.bank = VehicleBusBank("udp_multicast", base_port=base_port,
                                    record_dir=(self.out / "can") if s.record_can else None)
         engine = TrafficEngine.from_scenario(self.scenario)
@@ -521,6 +528,7 @@ class _Bridge:
                 bar.close()
             self._shutdown()
             sub.undeclare()
+            sink.undeclare()
             self.bank.close_all()
             self.router.close()
             traj_path = traj.close()
