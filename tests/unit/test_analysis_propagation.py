@@ -148,3 +148,15 @@ def test_position_clamped_extrapolates_a_little_beyond_the_records():
     assert pr.position_clamped(tr, -1.0) == pytest.approx(-30.0)
     assert math.isnan(pr.position_clamped(None, 1.0))
     assert math.isnan(pr.position_at(tr, 2.5))  # the strict variant does not extrapolate
+
+
+def test_sensitivity_curves_hand_values():
+    from simbridge.analysis.figures import sensitivity_curves
+
+    c = sensitivity_curves(np.array([0.05]))
+    # defaults: (1000 - 500)/25 + ln 20 / (0.05 * 0.03 * 25) = 20 + 79.89 s
+    assert c["defaults"][0] == pytest.approx(20.0 + math.log(20.0) / (0.05 * 0.03 * 25.0))
+    assert c["R = 500 m"][0] == pytest.approx(0.0 + math.log(20.0) / (0.05 * 0.03 * 25.0))
+    assert c["rho = 0.015 /m"][0] == pytest.approx(20.0 + math.log(20.0) / (0.05 * 0.015 * 25.0))
+    v = 60.0 / 3.6
+    assert c["v_tr = 60 km/h"][0] == pytest.approx(500.0 / v + math.log(20.0) / (0.05 * 0.03 * v))
