@@ -1,0 +1,78 @@
+"""simbridge killed (SIGKILL) mid-run: every OBU process exits within 5 s, none is left behind."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.hil
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited (whoever adopted it may not have reaped it yet)
+
+
+@pytest.mark.parametrize("mode", ["process", "fleet"])
+def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
+    script = textwrap.dedent(f"""
+        from simbridge import cosim
+        from simbridge.scenario import SCENARIO_DIR, load_scenario
+        sc = load_scenario(SCENARIO_DIR / "paper.toml", [
+            "road.length_m=2000", "blockage.x_m=1500", "traffic.duration_s=600", "equipment.alpha=0.1",
+            "cosim.router_port={random.randint(20000, 29999)}",
+            "cosim.can_base_port={random.randint(30000, 39000)}"])
+        cosim.run_{mode}(sc, {str(tmp_path)!r}, progress=False)
+    """)
+    sim = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    kids: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        # wait until OBU hosts run and stations exist (event logs appear)
+        while time.monotonic() < deadline:
+            kids = _children(sim.pid)
+            if kids and len(list((tmp_path / "events").glob("obu-*.jsonl"))) >= 2:
+                break
+            assert sim.poll() is None, "simbridge ended early"
+            time.sleep(0.1)
+        assert kids, "no OBU host was started"
+        os.kill(sim.pid, signal.SIGKILL)
+        sim.wait(5)
+        t0 = time.monotonic()
+        while any(_running(k) for k in kids) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.05)
+        left = [k for k in kids if _running(k)]
+        assert not left, f"OBU processes {left} still running 5 s after simbridge was killed"
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+        for k in kids:  # never leave a process behind, even when the test fails
+            if _running(k):
+                os.kill(k, signal.SIGKILL)
