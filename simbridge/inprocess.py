@@ -121,7 +121,7 @@ class InProcessFleet:
         present = {int(v) for v in vids}
         for vid in [v for v in self._obus if v not in present]:
             self._close(vid)
-        order = sorted(range(len(present)), key=lambda i: int(vids[i]))
+        order = sorted(range(len(vids)), key=lambda i: int(vids[i]))
         obus = self._obus
         for i in order:
             vid = int(vids[i])

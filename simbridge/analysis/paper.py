@@ -120,6 +120,11 @@ def analyse_paper(traj: dict[str, np.ndarray], logs: dict[int, list], *, max_age
     warnings = first_warning_distances(receptions, dets, cw_of, max_age_s=max_age_s)
     if considered_vid is None:
         considered_vid = choose_considered(hold, dets, cw_of)
+    elif int(considered_vid) not in tracks:
+        raise ValueError(f"[experiment] considered_vid = {considered_vid} is not an equipped vehicle "
+                         "of this run")
+    else:
+        considered_vid = int(considered_vid)
     up, down = int(FrontType.UPSTREAM), int(FrontType.DOWNSTREAM)
     met = sorted({d.vid for d in dets if d.front == up})
     summary = {

@@ -166,3 +166,21 @@ def test_broken_event_lines_are_counted_not_fatal(paper_run, tmp_path):
     after = evaluate_paper(run, sc, experiment_settings(sc), figures=False)
     assert after["unreadable_event_lines"] == 2
     assert after["messages"]["generated_total"] == before["messages"]["generated_total"]
+
+
+def test_considered_vehicle_can_be_chosen_and_is_checked(paper_run, tmp_path):
+    import shutil
+
+    from simbridge.runner import evaluate_paper, experiment_settings
+    from simbridge.scenario import load_scenario
+
+    run = tmp_path / "copy"
+    shutil.copytree(paper_run, run)
+    auto = json.loads((paper_run / "summary.json").read_text())["considered_vid"]
+    other = next(int(p.stem.split("-")[1]) for p in sorted((run / "events").glob("obu-*.jsonl"))
+                 if int(p.stem.split("-")[1]) != auto)
+    sc = load_scenario("config/scenarios/paper.toml", [*PAPER_SHORT, f"experiment.considered_vid={other}"])
+    assert evaluate_paper(run, sc, experiment_settings(sc), figures=False)["considered_vid"] == other
+    sc = load_scenario("config/scenarios/paper.toml", [*PAPER_SHORT, "experiment.considered_vid=99999999"])
+    with pytest.raises(ValueError, match="considered_vid"):
+        evaluate_paper(run, sc, experiment_settings(sc), figures=False)
