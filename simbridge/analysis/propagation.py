@@ -308,7 +308,8 @@ def analyse_propagation(traj: dict[str, np.ndarray], logs: dict[int, list], *, r
     gens = [Generation((int(e.origin_id), int(e.seq)), int(e.carriageway), float(e.x_m), float(e.t_s))
             for evs in logs.values() for e in evs if e.kind == "detection" and int(e.front) == dummy_front]
     if not gens:
-        raise ValueError("no DUMMY messages in the event logs: is [obu.detector] dummy_at_x_m set?")
+        raise ValueError("no DUMMY messages in the event logs: is [obu.detector] dummy_at_x_m set and on "
+                         "the road, and the run long enough for equipped vehicles to reach it?")
     # transmitter traffic per origin carriageway, in the window the messages travel through
     components = []
     traffic = {}
