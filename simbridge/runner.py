@@ -126,6 +126,7 @@ def evaluate_paper(out_dir: Path, scenario: Any, exp: dict[str, Any], core_count
     summary = dict(res.summary)
     summary["unreadable_event_lines"] = sum(run.bad_lines.values())
     summary["tables"] = [p.name for p in write_paper_tables(out_dir, res)]
+    summary["snapshots"] = snapshot_data(res)
     if figures:
         from simbridge.analysis import figures as fg
         from simbridge.analysis.paper import FRONT_NAMES
@@ -138,6 +139,25 @@ def evaluate_paper(out_dir: Path, scenario: Any, exp: dict[str, Any], core_count
         summary["figures"] = [p.name for p in paths]
     write_json(out_dir / "summary.json", summary)
     return summary
+
+
+def snapshot_data(res: Any) -> dict[str, list[dict[str, Any]]]:
+    """The numbers behind Fig. 5: the two predictions shown per front type."""
+    from simbridge.analysis.figures import pick_snapshots
+    from simbridge.analysis.paper import FRONT_NAMES
+
+    out: dict[str, list[dict[str, Any]]] = {}
+    for front in (1, 2):
+        errs = {e.t_pr_s: e for e in res.errors if e.vid == res.considered_vid and e.front == front}
+        rows = []
+        for p in pick_snapshots(res, front):
+            e = errs.get(p.t_s)
+            rows.append({"t_pr_s": p.t_s, "n_messages": p.n_messages, "keys": [list(k) for k in p.keys],
+                         "x_ref_m": p.x_ref_m, "t_ref_s": p.t_ref_s, "c_mps": p.c_mps,
+                         "e_m": None if e is None else e.e_m,
+                         "t_remaining_s": None if e is None else e.t_remaining_s})
+        out[FRONT_NAMES[front]] = rows
+    return out
 
 
 def write_paper_tables(out_dir: Path, res: Any) -> list[Path]:

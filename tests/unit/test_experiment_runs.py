@@ -184,3 +184,25 @@ def test_considered_vehicle_can_be_chosen_and_is_checked(paper_run, tmp_path):
     sc = load_scenario("config/scenarios/paper.toml", [*PAPER_SHORT, "experiment.considered_vid=99999999"])
     with pytest.raises(ValueError, match="considered_vid"):
         evaluate_paper(run, sc, experiment_settings(sc), figures=False)
+
+
+def test_fig5_snapshots_are_predictions_of_the_considered_vehicle(paper_run):
+    s = json.loads((paper_run / "summary.json").read_text())
+    cv = s["considered_vid"]
+    ev = _raw_events(paper_run)
+    gen_t = {(e["origin_id"], e["seq"]): e["t_s"] for evs in ev.values() for e in evs
+             if e["kind"] == "detection"}
+    with (paper_run / "fig6_prediction_errors.csv").open() as f:
+        e_csv = {(int(r["vid"]), int(r["front"]), float(r["t_pr_s"])): float(r["e_m"])
+                 for r in csv.DictReader(f)}
+    snaps = s["snapshots"]["upstream"]
+    assert 1 <= len(snaps) <= 2
+    assert [x["t_pr_s"] for x in snaps] == sorted(x["t_pr_s"] for x in snaps)
+    for snap in snaps:
+        pred = next(e for e in ev[cv] if e["kind"] == "prediction" and e["front"] == 1
+                    and e["t_s"] == snap["t_pr_s"])
+        assert pred["n"] == snap["n_messages"] == len(snap["keys"])
+        assert sorted(map(tuple, pred["keys"])) == sorted(map(tuple, snap["keys"]))
+        assert all(gen_t[tuple(k)] <= snap["t_pr_s"] for k in snap["keys"])  # large symbols: known then
+        if snap["e_m"] is not None:
+            assert snap["e_m"] == pytest.approx(e_csv[(cv, 1, snap["t_pr_s"])])
