@@ -134,6 +134,56 @@ def _limits(sig: Any) -> tuple[float, float]:
             math.inf if sig.maximum is None else sig.maximum + tol)
 
 
+class _CompiledLayout:
+    """One DBC message compiled once into shift-and-mask integer arithmetic.
+
+    For messages whose signals are all little-endian integers (every message of vehicle.dbc),
+    encode/decode give exactly what cantools' ``Message.encode(strict=False)`` /
+    ``Message.decode(decode_choices=False)`` give (it uses the signals' own cantools conversion
+    objects; tested against cantools on random values), at a fraction of the cost: the codec is
+    the hot path of every vehicle step. ``compile`` returns None for any other layout (big-endian,
+    float or multiplexed signals), and the caller then uses cantools itself.
+    """
+
+    __slots__ = ("_fields", "length")
+
+    def __init__(self, fields: tuple[tuple[str, int, int, int, bool, Any], ...], length: int) -> None:
+        self._fields = fields  # (name, start bit, length, mask, signed, cantools conversion)
+        self.length = length
+
+    @staticmethod
+    def compile(msg: Message) -> _CompiledLayout | None:
+        if msg.is_multiplexed() or msg.is_container:
+            return None
+        fields = []
+        for sig in msg.signals:
+            if sig.byte_order != "little_endian" or sig.is_float or sig.multiplexer_ids:
+                return None
+            fields.append((sig.name, sig.start, sig.length, (1 << sig.length) - 1, sig.is_signed,
+                           sig.conversion))
+        return _CompiledLayout(tuple(fields), msg.length)
+
+    def decode(self, data: bytes | bytearray) -> dict[str, Any]:
+        word = int.from_bytes(data, "little")
+        out: dict[str, Any] = {}
+        for name, start, length, mask, signed, conversion in self._fields:
+            raw = (word >> start) & mask
+            if signed and raw >> (length - 1):
+                raw -= 1 << length
+            out[name] = conversion.raw_to_scaled(raw, False)
+        return out
+
+    def encode(self, values: dict[str, Any]) -> bytes:
+        word = 0
+        for name, start, length, mask, signed, conversion in self._fields:
+            raw = conversion.numeric_scaled_to_raw(values[name])
+            lo, hi = (-(1 << (length - 1)), (1 << (length - 1)) - 1) if signed else (0, mask)
+            if not lo <= raw <= hi:
+                raise ValueError(f"{name}: raw value {raw} does not fit in {length} bits")
+            word |= (raw & mask) << start
+        return word.to_bytes(self.length, "little")
+
+
 @dataclass(frozen=True, slots=True)
 class _Protection:
     """How one message is protected, read from its DBC signals."""
@@ -165,6 +215,7 @@ class _FrameSender:
         self._msgs = {n: _message(db, n) for n in names}
         self._prot = {n: _Protection.of(m) for n, m in self._msgs.items()}
         self._counters = dict.fromkeys(names, 0)
+        self._layouts = {n: _CompiledLayout.compile(m) for n, m in self._msgs.items()}
         # (signal, lo, hi) per message: our own range check is far cheaper than cantools' strict mode
         self._ranges = {n: [(sig.name, *_limits(sig)) for sig in m.signals] for n, m in self._msgs.items()}
 
@@ -182,9 +233,11 @@ class _FrameSender:
                 raise ValueError(f"cannot encode {name}: signal {sig} missing")
             if not lo <= v <= hi:  # also false for NaN
                 raise ValueError(f"cannot encode {name}: {sig} = {v!r} outside [{lo:g}, {hi:g}]")
+        layout = self._layouts[name]
         try:
-            data = bytearray(msg.encode(values, strict=False, padding=False))
-        except Exception as exc:  # cantools EncodeError
+            data = bytearray(layout.encode(values) if layout is not None
+                             else msg.encode(values, strict=False, padding=False))
+        except Exception as exc:  # cantools EncodeError, or a raw value beyond its bits
             raise ValueError(f"cannot encode {name}: {exc}") from exc
         if prot.has_crc:
             data[0] = e2e_crc(msg.frame_id, data)
@@ -214,6 +267,7 @@ class _FrameChecker:
                 self._checksum[m.frame_id] = checksums[n]
             self._range[m.frame_id] = [(sig.name, *_limits(sig)) for sig in m.signals
                                        if wanted is None or sig.name in wanted]
+        self._layouts = {fid: _CompiledLayout.compile(m) for fid, m in self._by_id.items()}
         self._last_counter: dict[int, int] = {}
         self._max_delta = max_delta_counter
         self.rejected: Counter[str] = Counter()
@@ -240,8 +294,10 @@ class _FrameChecker:
         if car_checksum is not None and not car_checksum(arbitration_id, data):
             self.rejected[R_CAR_CHECKSUM] += 1
             return None
+        layout = self._layouts[arbitration_id]
         try:
-            values = msg.decode(bytes(data), decode_choices=False, scaling=True)
+            values = (layout.decode(data) if layout is not None
+                      else msg.decode(bytes(data), decode_choices=False, scaling=True))
         except Exception:
             self.rejected[R_DECODE] += 1
             return None
