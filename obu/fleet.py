@@ -336,10 +336,21 @@ class LockstepHost:
 
     # ------------------------------------------------------------------ main loop
     def _read_bus(self, st: Station, acks: list[tuple[int, int, str]]) -> None:
-        for m in canio.drain(st.bus):
-            done = st.on_frame(m)
-            if done is not None:
-                acks.append((done[0], st.station, done[1]))
+        frames = canio.drain(st.bus)
+        for _ in range(8):  # a step's frames come back to back: wait briefly for its GnssTime
+            completed = False
+            for m in frames:
+                done = st.on_frame(m)
+                if done is not None:
+                    acks.append((done[0], st.station, done[1]))
+                    completed = True
+            if completed or not frames:
+                return
+            try:  # saves a trip through the event loop per frame
+                m = st.bus.recv(timeout=0.002)
+            except Exception:  # an unreadable datagram: the event loop's drain will count it
+                return
+            frames = [m] if m is not None else []
 
     def serve(self) -> int:
         """Run until Shutdown / parent death / idle timeout; returns the exit code."""

@@ -184,6 +184,81 @@ class RateKeeper:
 
 
 # ---------------------------------------------------------------------------------------------
+# vehicle buses
+
+
+class _Buses:
+    """One udp_multicast CAN channel per equipped vehicle, as ``simbridge/canbus.py`` lays them out
+    (group and port from ``canio.udp_endpoint``, slots never reused), with encoding split from
+    sending: the bridge encodes step k+1 while the OBUs still process step k."""
+
+    def __init__(self, base_port: int, record_dir: Path | None) -> None:
+        from obu.canframes import load_dbc
+
+        self.base_port = base_port
+        self._db = load_dbc()
+        self._record_dir = record_dir
+        self._next_slot = 0
+        self._open: dict[int, tuple[Any, Any, Any, Any]] = {}  # vid -> endpoint, bus, encoder, recorder
+        self._encoders: dict[int, Any] = {}
+        self.frames_sent = 0
+
+    def encoder(self, vid: int) -> Any:
+        from obu.canframes import VehicleFrameEncoder
+
+        enc = self._encoders.get(vid)
+        if enc is None:
+            enc = self._encoders[vid] = VehicleFrameEncoder(self._db)
+        return enc
+
+    def open(self, vid: int) -> Any:
+        from obu.canio import open_bus, open_recorder, udp_endpoint
+        from simbridge.canbus import Endpoint
+
+        if vid in self._open:
+            return self._open[vid][0]
+        group, port = udp_endpoint(self._next_slot, self.base_port)
+        self._next_slot += 1
+        ep = Endpoint("udp_multicast", group, port)
+        bus = open_bus(ep.interface, ep.channel, port=ep.port)
+        rec = open_recorder(self._record_dir / f"obu-{vid}.log") if self._record_dir is not None else None
+        self._open[vid] = (ep, bus, self.encoder(vid), rec)
+        return ep
+
+    def encode(self, vid: int, t_s: float, v_mps: float, x_m: float, carriageway: int) -> list[Any]:
+        """The vehicle's frames of one step (GnssTime last); ValueError if CAN cannot carry a value."""
+        from obu.canio import make_message
+
+        frames = self.encoder(vid).encode_step(t_s, v_mps, x_m, carriageway)
+        return [make_message(fid, data, t_s) for fid, data in frames]
+
+    def send(self, vid: int, msgs: list[Any]) -> None:
+        _ep, bus, _enc, rec = self._open[vid]
+        for m in msgs:
+            bus.send(m)
+            if rec is not None:
+                rec.on_message_received(m)
+        self.frames_sent += len(msgs)
+
+    def forget(self, vid: int) -> None:
+        self.close(vid)
+        self._encoders.pop(vid, None)
+
+    def close(self, vid: int) -> None:
+        entry = self._open.pop(vid, None)
+        if entry is None:
+            return
+        with contextlib.suppress(Exception):
+            entry[1].shutdown()
+        if entry[3] is not None:
+            entry[3].stop()
+
+    def close_all(self) -> None:
+        for vid in list(self._open):
+            self.close(vid)
+
+
+# ---------------------------------------------------------------------------------------------
 # hosts
 
 
@@ -417,7 +492,7 @@ class _Bridge:
 
     def _release(self, vid: int) -> None:
         hid = self.station_host.pop(vid, None)
-        self.bank.close(vid)
+        self.bank.forget(vid)
         if hid is None:
             return
         host = self.hosts[hid]
@@ -474,7 +549,6 @@ class _Bridge:
 
     # ------------------------------------------------------------------ the run
     def run(self) -> RunResult:
-        from simbridge.canbus import VehicleBusBank
         from simbridge.recorder import TrajectoryRecorder, write_run_json
         from simbridge.traffic.engine import TrafficEngine
 
@@ -496,8 +570,7 @@ class _Bridge:
         # receiver's subscription, since the receiver declared it before its ack/Ready on the
         # same link. A ring of one keeps the cost off Python.
         sink = self.session.declare_subscriber(f"{cp.IVC_PREFIX}/**", zenoh.handlers.RingChannel(1))
-        self.bank = VehicleBusBank("udp_multicast", base_port=base_port,
-                                   record_dir=(self.out / "can") if s.record_can else None)
+        self.bank = _Buses(base_port, (self.out / "can") if s.record_can else None)
         engine = TrafficEngine.from_scenario(self.scenario)
         n_steps = round(float(self.scenario.traffic.duration_s) / engine.dt_s)
         traj = TrajectoryRecorder(self.out, self.scenario.record_interval_s)
@@ -511,12 +584,14 @@ class _Bridge:
                     self._spawn()
             else:
                 self._top_up_pool()
+            nxt = self._advance(engine, traj) if n_steps else None
             for k in range(n_steps):
-                engine.step()
-                snap = engine.snapshot()
-                traj.maybe_record(snap)
+                snap, frames = nxt
                 self.t_s = round(snap.t_s * 1000.0) / 1000.0
-                self._step(snap)
+                self._begin_step(snap, frames)
+                # the next traffic step and its frames while the OBUs work on this one
+                nxt = self._advance(engine, traj) if k + 1 < n_steps else None
+                self._end_step()
                 if keeper is not None:
                     lag = keeper.keep()
                     if lag > engine.dt_s:
@@ -548,52 +623,61 @@ class _Bridge:
                            counters=counters, wall_s=wall, sim_s=engine.t_s, mode=self.mode)
         return result
 
-    def _step(self, snap: Any) -> None:
+    def _advance(self, engine: Any, traj: Any) -> tuple[Any, dict[int, Any]]:
+        """One traffic step and every equipped vehicle's frames for it (an encode error: None)."""
+        engine.step()
+        snap = engine.snapshot()
+        traj.maybe_record(snap)
+        t_s = round(snap.t_s * 1000.0) / 1000.0
         eq = snap.equipped
-        vids = [int(v) for v in snap.vid[eq]]
-        xs = snap.x_m[eq]
-        vs = snap.v_mps[eq]
-        cws = snap.carriageway[eq]
-        present = dict(zip(vids, range(len(vids)), strict=True))
+        frames: dict[int, Any] = {}
+        for vid, v, x, cw in zip(snap.vid[eq].tolist(), snap.v_mps[eq].tolist(), snap.x_m[eq].tolist(),
+                                 snap.carriageway[eq].tolist(), strict=True):
+            try:
+                frames[vid] = (x, self.bank.encode(vid, t_s, v, x, cw))
+            except ValueError as exc:  # a value CAN cannot carry: the bus sees no frame this step
+                frames[vid] = (x, None)
+                self.counters["encode_errors"] += 1
+                log.warning("vehicle %d at t=%.3f: %s", vid, t_s, exc)
+        return snap, frames
+
+    def _begin_step(self, snap: Any, frames: dict[int, Any]) -> None:
         self._reap()
         # vehicles that left: their OBUs stop (before this step's frames)
         for vid in sorted(set(self.station_host) | self.no_obu | self.restart):
-            if vid not in present:
+            if vid not in frames:
                 self._release(vid)
                 self.no_obu.discard(vid)
                 self.restart.discard(vid)
         # vehicles that entered (and killed OBUs to restart): assign, then wait until all are ready
-        entering = [v for v in vids if v not in self.station_host and v not in self.no_obu]
+        entering = [v for v in frames if v not in self.station_host and v not in self.no_obu]
         for vid in entering:
             if vid in self.restart:
                 self.restart.discard(vid)
                 self.counters["obus_restarted"] += 1
             else:
                 self.counters["obus_started"] += 1
-            self._assign(vid, float(xs[present[vid]]))
+            self._assign(vid, float(frames[vid][0]))
         if entering:
             self._wait_ready()
             self._top_up_pool()
         # this step's frames, GnssTime last, to every OBU
-        t_ms = round(self.t_s * 1000.0)
+        self._t_ms = t_ms = round(self.t_s * 1000.0)
         self.acks[t_ms] = {}  # before the first frame: an ack may come back at once
         expected: set[int] = set()
-        for vid in vids:
-            if vid not in self.station_host:
-                continue
-            i = present[vid]
-            try:
-                self.bank.send_vehicle(vid, self.t_s, float(vs[i]), float(xs[i]), int(cws[i]))
-            except ValueError as exc:  # a value CAN cannot carry: the bus sees no frame this step
-                self.counters["encode_errors"] += 1
-                log.warning("vehicle %d at t=%.3f: %s", vid, self.t_s, exc)
-                continue
-            expected.add(vid)
+        for vid, (_x, msgs) in frames.items():
+            if msgs is not None and vid in self.station_host:
+                self.bank.send(vid, msgs)
+                expected.add(vid)
+        self._expected = expected
         self.counters["steps"] += 1
-        if not expected:
+
+    def _end_step(self) -> None:
+        t_ms = self._t_ms
+        if not self._expected:
             self.acks.pop(t_ms, None)
             return
-        acks = self._wait_steps(t_ms, expected)
+        acks = self._wait_steps(t_ms, self._expected)
         publishers = [(v, key) for v, key in acks.items() if key]
         if publishers:
             self.counters["cycles"] += 1
