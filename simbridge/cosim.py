@@ -144,9 +144,10 @@ def full_obu_tree(scenario: Any) -> dict[str, Any]:
 class RateKeeper:
     """Paces a loop to ``period_s`` of wall time per iteration and measures the lag.
 
-    ``keep()`` sleeps until the next deadline (``start + k * period``) and returns how late the
-    loop already was (0 if on time). A late loop does not try to catch up by skipping sleeps
-    beyond the deadline grid: the lag is reported instead (as openpilot's Ratekeeper does).
+    ``keep()`` sleeps until the next deadline of the absolute grid ``start + k * period`` and
+    returns how late the loop already was (0 if on time). A late step is reported, not skipped;
+    the following steps sleep less until the loop is back on the grid (simulated time keeps its
+    relation to wall time, as in SimPy's RealtimeEnvironment).
     """
 
     def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic,

@@ -212,3 +212,18 @@ def test_garbage_on_an_ivc_key_is_rejected_and_the_obus_keep_running(tmp_path):
         later = [e for e in events[vid] if e["kind"] == "sent" and e["t_s"] > t_garbage + 4.0]
         assert later, f"OBU {vid} stopped after the garbage packet"
     assert [f for f in _faults(tmp_path) if f["kind"] != "packets_missing"] == []
+
+
+def test_realtime_mode_paces_the_same_loop_and_reports_lag(tmp_path):
+    dur = ["traffic.duration_s=30"]
+    ref = tmp_path / "ref"
+    run_inprocess(_scenario(*dur), ref, progress=False)
+    out = tmp_path / "rt"
+    result = cosim.run_process(_scenario(*dur, "cosim.mode=\"realtime\"", "cosim.realtime_factor=20"), out,
+                               progress=False)
+    info = json.loads((out / "cosim.json").read_text())
+    rt = info["realtime"]
+    assert rt["periods"] == result.counters["steps"] == 120
+    assert rt["max_lag_s"] >= 0.0 and 0 <= rt["late"] <= rt["periods"]
+    assert info["settings"]["mode"] == "realtime"
+    assert _logs(out) == _logs(ref) and _logs(ref)
