@@ -409,23 +409,30 @@ class _Bridge:
         for _ in range(max(0, self.settings.warm_pool - idle)):
             self._spawn()
 
-    def _acquire(self) -> _Host | None:
+    def _acquire(self) -> _Host:
         """A host with room for one more station, started/waited for if need be."""
         deadline = time.monotonic() + self.settings.ready_timeout_s
+        spawned = 0
         while True:
-            busy = set(self.pending_ready.values())
             if self.fleet:
-                cands = [h for h in self.hosts.values() if h.hello and self._alive(h) and not h.leaving]
+                alive = [h for h in self.hosts.values() if self._alive(h) and not h.leaving]
+                cands = [h for h in alive if h.hello]
                 if cands:
-                    return min(cands, key=lambda h: (len(h.stations), h.host_id))
-            else:
-                for h in sorted(self._idle_hosts(), key=lambda h: int(h.host_id[1:])):
-                    if h.hello and h.host_id not in busy:
-                        return h
-                if not [h for h in self._idle_hosts() if h.host_id not in busy]:
+                    return min(cands, key=lambda h: (len(h.stations), int(h.host_id[1:])))
+                if not alive and spawned < 3:  # every fleet host died: start a replacement
                     self._spawn()
+                    spawned += 1
+            else:
+                idle = sorted(self._idle_hosts(), key=lambda h: int(h.host_id[1:]))
+                for h in idle:
+                    if h.hello:
+                        return h
+                if not idle and spawned < 3:  # a few tries: a host that cannot start must not loop
+                    self._spawn()
+                    spawned += 1
             if time.monotonic() > deadline:
-                return None
+                raise CosimError(f"no OBU host came up within {self.settings.ready_timeout_s} s; "
+                                 f"see {self.out / 'logs'}")
             self._pump(0.05)
             self._reap()
 
@@ -455,10 +462,6 @@ class _Bridge:
     # ------------------------------------------------------------------ stations
     def _assign(self, vid: int, x_m: float) -> None:
         host = self._acquire()
-        if host is None:
-            self._fault("no_host", vid=vid, t_s=self.t_s)
-            self.no_obu.add(vid)
-            return
         ep = self.bank.open(vid)
         events = self.out / "events" / f"obu-{vid}.jsonl"
         self._send(host, cp.Assign(vid, ep.interface, ep.channel, int(ep.port or 0), str(events),

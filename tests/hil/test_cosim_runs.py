@@ -227,3 +227,12 @@ def test_realtime_mode_paces_the_same_loop_and_reports_lag(tmp_path):
     assert rt["max_lag_s"] >= 0.0 and 0 <= rt["late"] <= rt["periods"]
     assert info["settings"]["mode"] == "realtime"
     assert _logs(out) == _logs(ref) and _logs(ref)
+
+
+def test_a_host_that_cannot_start_is_a_clear_error_not_a_hang(tmp_path):
+    bridge = cosim._Bridge(_scenario("cosim.ready_timeout_s=2.0"), tmp_path, fleet=False, progress=False)
+    bridge.python = "/bin/false"  # every OBU process exits at once
+    with pytest.raises(cosim.CosimError, match="no OBU host came up"):
+        bridge.run()
+    assert bridge.counters["hosts_started"] <= bridge.settings.warm_pool + 3
+    assert all(h.proc.poll() is not None for h in bridge.hosts.values())
