@@ -339,12 +339,14 @@ class LockstepHost:
         frames = canio.drain(st.bus)
         for _ in range(8):  # a step's frames come back to back: wait briefly for its GnssTime
             completed = False
+            accepted = st.node.decoder.accepted
             for m in frames:
                 done = st.on_frame(m)
                 if done is not None:
                     acks.append((done[0], st.station, done[1]))
                     completed = True
-            if completed or not frames:
+            # only a started step is worth waiting for (not the echo of our own output frames)
+            if completed or st.node.decoder.accepted == accepted:
                 return
             try:  # saves a trip through the event loop per frame
                 m = st.bus.recv(timeout=0.002)

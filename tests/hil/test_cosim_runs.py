@@ -185,12 +185,13 @@ def test_obu_killed_mid_run(tmp_path, restart):
         assert abs(len(sent) - len(cycles)) <= 1, f"OBU {vid}: {len(sent)} sent, {len(cycles)} cycles"
 
 
-def test_garbage_on_an_ivc_key_is_rejected_and_the_obus_keep_running(tmp_path):
+@pytest.mark.parametrize("fleet", [False, True])
+def test_garbage_on_an_ivc_key_is_rejected_and_the_obus_keep_running(tmp_path, fleet):
     from obu import cosim_protocol as cp
     from obu.radio import open_client
 
     sc = _scenario("traffic.duration_s=60")
-    bridge, th, box = _run_in_thread(sc, tmp_path)
+    bridge, th, box = _run_in_thread(sc, tmp_path, fleet=fleet)
     _wait(lambda: getattr(bridge, "t_s", 0.0) >= 20.0 and len(bridge.station_host) >= 2, 60)
     session = open_client(bridge.router.endpoint)
     try:
