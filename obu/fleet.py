@@ -43,7 +43,7 @@ from obu.config import DEFAULT_OBU_CONFIG_PATH, ObuConfig
 from obu.core import ObuCore
 from obu.node import ObuNode
 from obu.packet import PacketError, decode_packet_view
-from obu.radio import ZenohRadio, open_client
+from obu.radio import RadioError, ZenohRadio, open_client
 
 log = logging.getLogger(__name__)
 
@@ -451,7 +451,11 @@ def run_host(opts: HostOptions) -> int:
             log.error("parent %d already gone", opts.parent_pid)
             return 3
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(SystemExit(3)))
-    host = LockstepHost(opts)
+    try:
+        host = LockstepHost(opts)
+    except (RadioError, cp.ProtocolError) as exc:
+        log.error("%s", exc)
+        return 2
     try:
         return host.serve()
     except SystemExit:

@@ -199,6 +199,10 @@ def test_garbage_on_an_ivc_key_is_rejected_and_the_obus_keep_running(tmp_path, f
             for cw in (0, 1):
                 session.put(cp.ivc_key(bridge.settings.road, cw, cell, 999_999), b"\x00 not a packet")
         session.put(f"ivc/{bridge.settings.road}/0/1/notanumber", b"bad key")
+        # garbage control messages both ways: counted and dropped, the run goes on
+        session.put(cp.up_key(bridge.run_id, "intruder"), b"\xc1junk")
+        for hid in list(bridge.hosts):
+            session.put(cp.down_key(bridge.run_id, hid), b"\x93\x01junk")
         t_garbage = bridge.t_s
     finally:
         session.close()
@@ -212,7 +216,8 @@ def test_garbage_on_an_ivc_key_is_rejected_and_the_obus_keep_running(tmp_path, f
         assert all(e["reason"].startswith("packet:") for e in rejected[vid])
         later = [e for e in events[vid] if e["kind"] == "sent" and e["t_s"] > t_garbage + 4.0]
         assert later, f"OBU {vid} stopped after the garbage packet"
-    assert [f for f in _faults(tmp_path) if f["kind"] != "packets_missing"] == []
+    assert _faults(tmp_path) == []
+    assert box["result"].counters["bad_messages"] == 1
 
 
 def test_realtime_mode_paces_the_same_loop_and_reports_lag(tmp_path):
