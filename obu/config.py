@@ -64,11 +64,16 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: cannot read: {exc}") from exc
 
 
-def _number(tree: dict[str, Any], section: str, key: str, *, lo: float, hi: float,
-            lo_open: bool = False) -> float:
-    sect = tree.get(section)
-    if not isinstance(sect, dict) or key not in sect:
-        raise ConfigError(f"[{section}] {key} is missing")
+def number_in(sect: dict[str, Any], section: str, key: str, default: float | None, *, lo: float,
+              hi: float, lo_open: bool = False) -> float:
+    """``sect[key]`` as a finite float in [lo, hi] (or (lo, hi]); ``default`` if absent (None: required).
+
+    Every config reader of the project validates numbers with this one rule and message.
+    """
+    if key not in sect:
+        if default is None:
+            raise ConfigError(f"[{section}] {key} is missing")
+        return default
     value = sect[key]
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"[{section}] {key} = {value!r} is not a number")
@@ -77,6 +82,14 @@ def _number(tree: dict[str, Any], section: str, key: str, *, lo: float, hi: floa
         bound = "(" if lo_open else "["
         raise ConfigError(f"[{section}] {key} = {value!r} is outside {bound}{lo}, {hi}]")
     return v
+
+
+def _number(tree: dict[str, Any], section: str, key: str, *, lo: float, hi: float,
+            lo_open: bool = False) -> float:
+    sect = tree.get(section)
+    if not isinstance(sect, dict):
+        raise ConfigError(f"[{section}] {key} is missing")
+    return number_in(sect, section, key, None, lo=lo, hi=hi, lo_open=lo_open)
 
 
 def _string(tree: dict[str, Any], section: str, key: str) -> str:

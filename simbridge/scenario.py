@@ -15,7 +15,6 @@ Speeds are km/h in the file and m/s in the typed parts.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from obu.config import (
     ObuConfig,
     apply_overrides,
     default_obu_tree,
+    number_in,
     read_toml,
 )
 from obu.model import kmh_to_mps
@@ -113,20 +113,7 @@ def _sect(tree: dict[str, Any], name: str) -> dict[str, Any]:
     return value
 
 
-def _num(sect: dict[str, Any], section: str, key: str, default: float | None, *, lo: float, hi: float,
-         lo_open: bool = False) -> float:
-    if key not in sect:
-        if default is None:
-            raise ConfigError(f"[{section}] {key} is missing")
-        return default
-    value = sect[key]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"[{section}] {key} = {value!r} is not a number")
-    v = float(value)
-    if not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
-        bound = "(" if lo_open else "["
-        raise ConfigError(f"[{section}] {key} = {value!r} is outside {bound}{lo}, {hi}]")
-    return v
+_num = number_in  # the project's one number rule (obu/config.py)
 
 
 def _int(sect: dict[str, Any], section: str, key: str, default: int, *, lo: int, hi: int) -> int:

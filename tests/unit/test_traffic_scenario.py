@@ -35,14 +35,15 @@ def test_propagation_scenario_values() -> None:
 
 def test_overrides_and_obu_section(tmp_path: Path) -> None:
     sc = load_scenario(PAPER, ["traffic.inflow_veh_h_lane=[1500, 1200]", "blockage.enabled=false",
-                               "obu.ivc.cycle_s=0.5", "drivers.v0_mean_kmh=100", "cosim.mode='fleet'"])
+                               "obu.ivc.cycle_s=0.5", "drivers.v0_mean_kmh=100", "cosim.warm_pool=5"])
     assert sc.traffic.inflow_veh_h_lane == (1500.0, 1200.0)
     assert sc.blockage is None
     assert sc.drivers.v0_mean_mps == pytest.approx(100.0 / 3.6)
     cfg = sc.obu_config()
     assert cfg.cycle_s == 0.5
     assert cfg.range_m == 250.0  # the rest from config/obu.toml
-    assert sc.section("cosim") == {"mode": "fleet"}
+    base = load_scenario(PAPER).section("cosim")
+    assert sc.section("cosim") == {**base, "warm_pool": 5}  # the override, the rest from the file
     assert sc.section("no_such_section") == {}
 
 
