@@ -38,6 +38,11 @@ def idm_accel(s_m: np.ndarray | float, v_mps: np.ndarray | float, dv_mps: np.nda
               a_mps2: np.ndarray | float, b_mps2: np.ndarray | float,
               delta: np.ndarray | float = 4.0) -> np.ndarray:
     """IDM acceleration a [1 - (v/v0)^delta - (s*/s)^2] [m/s^2]; ``s_m = inf`` means no leader."""
+    if (type(s_m) is np.ndarray and type(v_mps) is np.ndarray and type(dv_mps) is np.ndarray
+            and type(v0_mps) is np.ndarray and s_m.shape == v_mps.shape == dv_mps.shape == v0_mps.shape
+            and v_mps.dtype == np.float64 and delta == 4.0 and isinstance(time_gap_s, float)
+            and isinstance(s0_m, float) and isinstance(a_mps2, float) and isinstance(b_mps2, float)):
+        return _idm_accel_delta4(s_m, v_mps, dv_mps, v0_mps, time_gap_s, s0_m, a_mps2, b_mps2)
     v = np.asarray(v_mps, dtype=float)
     s = np.maximum(s_m, MIN_GAP_M)
     r = v / v0_mps
@@ -49,6 +54,26 @@ def idm_accel(s_m: np.ndarray | float, v_mps: np.ndarray | float, dv_mps: np.nda
     dyn = v * (time_gap_s + dv_mps * (0.5 / np.sqrt(a_mps2 * b_mps2)))
     inter = (s0_m + np.maximum(dyn, 0.0)) / s
     return a_mps2 * (free - inter * inter)
+
+
+def _idm_accel_delta4(s_m: np.ndarray, v_mps: np.ndarray, dv_mps: np.ndarray, v0_mps: np.ndarray,
+                      time_gap_s: float, s0_m: float, a_mps2: float, b_mps2: float) -> np.ndarray:
+    """``idm_accel`` for equal-shape float arrays and delta = 4: the same operations in the same
+    order (so bit-identical results), but in place in two temporaries (fewer allocations)."""
+    r = np.divide(v_mps, v0_mps)
+    np.multiply(r, r, out=r)
+    np.multiply(r, r, out=r)
+    np.subtract(1.0, r, out=r)  # free term 1 - (v/v0)^4
+    t = np.multiply(dv_mps, 0.5 / np.sqrt(a_mps2 * b_mps2))
+    np.add(t, time_gap_s, out=t)
+    np.multiply(v_mps, t, out=t)
+    np.maximum(t, 0.0, out=t)
+    np.add(t, s0_m, out=t)
+    np.divide(t, np.maximum(s_m, MIN_GAP_M), out=t)  # s*/s
+    np.multiply(t, t, out=t)
+    np.subtract(r, t, out=r)
+    np.multiply(r, a_mps2, out=r)
+    return r
 
 
 def equilibrium_gap_m(v_mps: np.ndarray | float, v0_mps: np.ndarray | float, time_gap_s: np.ndarray | float,
