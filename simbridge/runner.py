@@ -127,11 +127,15 @@ def evaluate_paper(out_dir: Path, scenario: Any, exp: dict[str, Any], core_count
     summary["unreadable_event_lines"] = sum(run.bad_lines.values())
     summary["tables"] = [p.name for p in write_paper_tables(out_dir, res)]
     summary["snapshots"] = snapshot_data(res)
+    from simbridge.traffic_run import ground_truth_fronts, spacetime_figure
+
+    summary["ground_truth_fronts"], lines = ground_truth_fronts(run.traj, scenario.road.carriageways)
     if figures:
         from simbridge.analysis import figures as fg
         from simbridge.analysis.paper import FRONT_NAMES
 
-        paths = [fg.spacetime_messages(res, out_dir / "fig3_spacetime_messages.png")]
+        paths = [spacetime_figure(run.traj, scenario, out_dir / "spacetime.png", lines),
+                 fg.spacetime_messages(res, out_dir / "fig3_spacetime_messages.png")]
         for front in (1, 2):
             paths.append(fg.prediction_snapshots(
                 res, out_dir / f"fig5_prediction_snapshots_{FRONT_NAMES[front]}.png", front))

@@ -45,6 +45,26 @@ def _line_summary(line: FrontLine | None) -> dict[str, Any] | None:
             "t_s": [round(float(line.t_s.min()), 2), round(float(line.t_s.max()), 2)]}
 
 
+def ground_truth_fronts(traj: dict[str, np.ndarray], carriageways: int
+                       ) -> tuple[list[dict[str, Any]], list[FrontLine]]:
+    """The estimator's front lines per carriageway: (summaries for summary.json, the lines)."""
+    summaries: list[dict[str, Any]] = []
+    lines: list[FrontLine] = []
+    for cw in range(carriageways):
+        fr = estimate_fronts(traj, cw)
+        lines.extend(ln for ln in (fr.upstream, fr.downstream) if ln is not None)
+        summaries.append({"carriageway": cw, "upstream_front": _line_summary(fr.upstream),
+                          "downstream_front": _line_summary(fr.downstream)})
+    return summaries, lines
+
+
+def spacetime_figure(traj: dict[str, np.ndarray], scenario: Scenario, path: str | Path,
+                     lines: list[FrontLine]) -> Path:
+    """The speed field of all vehicles with equipped trajectories and the ground-truth fronts."""
+    return plot_spacetime(traj, path, length_m=scenario.road.length_m, front_lines=lines,
+                          title=f"{scenario.name}: speed of all vehicles, equipped trajectories in black")
+
+
 def summarize(scenario: Scenario, engine: TrafficEngine, traj: dict[str, np.ndarray]
               ) -> tuple[dict[str, Any], list[FrontLine]]:
     """Delivered inflow vs demand and front speeds per carriageway."""
@@ -56,13 +76,9 @@ def summarize(scenario: Scenario, engine: TrafficEngine, traj: dict[str, np.ndar
                            "vehicles_entered": engine.vehicles_entered,
                            "lane_changes": engine.lane_change_count,
                            "lane_changes_reverted": engine.reverted_lane_changes, "carriageways": []}
-    lines: list[FrontLine] = []
+    fronts, lines = ground_truth_fronts(traj, cfg.road.carriageways)
     for cw in range(cfg.road.carriageways):
         m = traj["carriageway"] == cw
-        fr = estimate_fronts(traj, cw)
-        for ln in (fr.upstream, fr.downstream):
-            if ln is not None:
-                lines.append(ln)
         entered = inflow["entered"][cw]
         demand = inflow["demand"][cw]
         out["carriageways"].append({
@@ -71,8 +87,8 @@ def summarize(scenario: Scenario, engine: TrafficEngine, traj: dict[str, np.ndar
             "delivered_veh_h_lane": round(entered / hours / lanes, 2) if hours > 0 else 0.0,
             "delivered_fraction": round(entered / demand, 4) if demand > 0 else None,
             "mean_speed_kmh": round(float(traj["v_mps"][m].mean() * 3.6), 2) if m.any() else None,
-            "upstream_front": _line_summary(fr.upstream),
-            "downstream_front": _line_summary(fr.downstream),
+            "upstream_front": fronts[cw]["upstream_front"],
+            "downstream_front": fronts[cw]["downstream_front"],
         })
     return out, lines
 
@@ -96,8 +112,7 @@ def run_traffic(scenario: Scenario, out_dir: str | Path, *, progress: bool = Tru
                 bar.update(task, completed=i + 1, t=engine.t_s, n=engine.n_vehicles)
     traj = trajectory_arrays(read_trajectories(out))
     summary, lines = summarize(scenario, engine, traj)
-    fig = plot_spacetime(traj, out / "spacetime.png", length_m=scenario.road.length_m, front_lines=lines,
-                         title=f"{scenario.name}: speed of all vehicles, equipped trajectories in black")
+    fig = spacetime_figure(traj, scenario, out / "spacetime.png", lines)
     summary_path = out / "summary.json"
     summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     log.info("traffic run written to %s", out)
