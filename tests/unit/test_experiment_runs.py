@@ -206,3 +206,13 @@ def test_fig5_snapshots_are_predictions_of_the_considered_vehicle(paper_run):
         assert all(gen_t[tuple(k)] <= snap["t_pr_s"] for k in snap["keys"])  # large symbols: known then
         if snap["e_m"] is not None:
             assert snap["e_m"] == pytest.approx(e_csv[(cv, 1, snap["t_pr_s"])])
+
+
+def test_paper_run_has_the_space_time_field_and_the_ground_truth_fronts(paper_run):
+    s = json.loads((paper_run / "summary.json").read_text())
+    assert "spacetime.png" in s["figures"]
+    jammed = s["ground_truth_fronts"][0]
+    assert jammed["carriageway"] == 0 and jammed["upstream_front"] is not None
+    # the blockage's cluster travels upstream (towards -x on carriageway 0)
+    assert jammed["upstream_front"]["c_kmh"] < -5.0
+    assert s["ground_truth_fronts"][1]["upstream_front"] is None  # the other direction stays free
