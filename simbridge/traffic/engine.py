@@ -211,7 +211,7 @@ class TrafficEngine:
         follow = np.full(m, -1)
         follow[1:] = np.where(same_next[:-1], np.arange(0, m - 1), -1)
         return {"order": order, "key": key_s, "group": g_s, "s": s[order], "is_veh": is_veh,
-                "lead": lead, "follow": follow}
+                "lead": lead, "follow": follow, "n_obs": obs_g.size}
 
     def _accelerations(self, st: dict[str, np.ndarray], v_s: np.ndarray, v0_s: np.ndarray) -> np.ndarray:
         d = self.config.drivers
@@ -220,9 +220,9 @@ class TrafficEngine:
         ld = np.where(has, lead, 0)
         s = st["s"]
         gap = np.where(has, s[ld] - d.length_m - s, np.inf)
-        dv = np.where(has, v_s - v_s[ld], 0.0)
-        acc = idm_accel(gap, v_s, dv, v0_s, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
-        return np.where(st["is_veh"], acc, 0.0)
+        # no mask on dv: with an infinite gap the IDM interaction term is 0 for any finite dv
+        acc = idm_accel(gap, v_s, v_s - v_s[ld], v0_s, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
+        return np.where(st["is_veh"], acc, 0.0) if st["n_obs"] else acc
 
     def step(self) -> StepResult:
         """Advance by ``dt_s``; returns the vids that entered and left in this step."""
@@ -252,8 +252,11 @@ class TrafficEngine:
         changes = 0
         new_lane = self._lane
         if cfg.mobil.enabled and lanes > 1 and n > 0:
-            lane_s = np.zeros(order.size, dtype=np.int64)
-            lane_s[st["is_veh"]] = self._lane[order[st["is_veh"]]]
+            if n_obs:
+                lane_s = np.zeros(order.size, dtype=np.int64)
+                lane_s[st["is_veh"]] = self._lane[order[st["is_veh"]]]
+            else:
+                lane_s = self._lane[order].astype(np.int64)
             tgt_s = mobil_targets(st["key"], st["group"], lane_s, st["s"], v_s, v0_s, acc_s, st["is_veh"],
                                   st["lead"], st["follow"], lanes, self._stride, d, cfg.mobil)
             moved_s = tgt_s != lane_s
@@ -266,7 +269,10 @@ class TrafficEngine:
 
         # phase 2: accelerations (acc_s already belongs to the final configuration)
         acc = np.empty(n)
-        acc[st["order"][st["is_veh"]]] = acc_s[st["is_veh"]]
+        if n_obs:
+            acc[st["order"][st["is_veh"]]] = acc_s[st["is_veh"]]
+        else:
+            acc[st["order"]] = acc_s
 
         # phase 3: ballistic positions from the complete old state
         s_new, v_new = ballistic_update(self._s, self._v, acc, dt)
@@ -391,7 +397,8 @@ class TrafficEngine:
         for g, f in zip(waiting.tolist(), first.tolist(), strict=True):
             cw, lane = divmod(g, self._lanes)
             if self._pending[g] is None:
-                v0 = float(np.clip(self._rng.normal(d.v0_mean_mps, d.v0_sd_mps), d.v0_min_mps, d.v0_max_mps))
+                # min/max on the Python float: the same value as np.clip, without its overhead
+                v0 = min(max(float(self._rng.normal(d.v0_mean_mps, d.v0_sd_mps)), d.v0_min_mps), d.v0_max_mps)
                 self._pending[g] = (v0, bool(self._rng.random() < cfg.alpha))
             v0, equipped = self._pending[g]  # type: ignore[misc]
             leader_s = leader_v = None

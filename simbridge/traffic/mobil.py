@@ -46,14 +46,31 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     if n == 0 or lanes < 2:
         return new_lane
     # candidates: (sorted index, direction -1 right / +1 left)
-    right = np.flatnonzero(is_vehicle & (lane > 0))
-    left = np.flatnonzero(is_vehicle & (lane < lanes - 1))
-    c = np.concatenate((right, left))
-    if c.size == 0:
-        return new_lane
-    step = np.concatenate((np.full(right.size, -1), np.full(left.size, 1)))
-    tgroup = group[c] + step
-    s_c, v_c, v0_c = s_m[c], v_mps[c], v0_mps[c]
+    all_veh = lanes == 2 and bool(is_vehicle.all())
+    if all_veh:
+        # no obstacles, two lanes: candidate i is entry i, so the per-entry arrays need no gather
+        c = None
+        step = 1 - 2 * lane
+    elif lanes == 2:
+        # every vehicle has exactly one candidate: the other lane (no concatenation needed)
+        c = np.flatnonzero(is_vehicle)
+        if c.size == 0:
+            return new_lane
+        step = 1 - 2 * lane[c]
+    else:
+        right = np.flatnonzero(is_vehicle & (lane > 0))
+        left = np.flatnonzero(is_vehicle & (lane < lanes - 1))
+        c = np.concatenate((right, left))
+        if c.size == 0:
+            return new_lane
+        step = np.concatenate((np.full(right.size, -1), np.full(left.size, 1)))
+    to_right = step < 0
+    if c is None:
+        g_c, s_c, v_c, v0_c, acc_c, o, ld = group, s_m, v_mps, v0_mps, acc_mps2, follow, lead
+    else:
+        g_c, s_c, v_c, v0_c, acc_c, o, ld = (group[c], s_m[c], v_mps[c], v0_mps[c], acc_mps2[c], follow[c],
+                                             lead[c])
+    tgroup = g_c + step
 
     j = np.searchsorted(key, tgroup * key_stride + s_c, side="left")
     jl = np.minimum(j, n - 1)
@@ -61,42 +78,43 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     jf = np.maximum(j - 1, 0)
     has_nf = (j > 0) & (group[jf] == tgroup)
 
+    # (with an infinite gap the IDM interaction term is 0 whatever the finite dv, so dv needs no mask)
     gap_nl = np.where(has_nl, s_m[jl] - length - s_c, np.inf)
-    dv_nl = np.where(has_nl, v_c - v_mps[jl], 0.0)
-    a_c_new = idm_accel(gap_nl, v_c, dv_nl, v0_c, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
+    a_c_new = idm_accel(gap_nl, v_c, v_c - v_mps[jl], v0_c, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
+                        d.delta)
 
-    nf_vehicle = has_nf & is_vehicle[jf]
+    nf_vehicle = has_nf if c is None else has_nf & is_vehicle[jf]
     v_f = v_mps[jf]
     gap_nf = np.where(has_nf, s_c - length - s_m[jf], np.inf)
     a_n_new = idm_accel(gap_nf, v_f, v_f - v_c, v0_mps[jf], d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
                         d.delta)
-    gain = mobil.politeness * np.where(nf_vehicle, a_n_new - acc_mps2[jf], 0.0)
+    gain = a_n_new - acc_mps2[jf]
 
     # old follower o of a right-changer gains when it then follows c's old leader; a change to
     # the left is never made for o's sake (see the module docstring)
-    nr = right.size
-    if nr:
-        cr = right
-        o = follow[cr]
-        o_vehicle = (o >= 0) & is_vehicle[np.maximum(o, 0)]
-        if o_vehicle.any():
-            oo = np.maximum(o, 0)
-            ld = lead[cr]
-            has_lead = ld >= 0
-            ldd = np.maximum(ld, 0)
-            gap_o = np.where(has_lead, s_m[ldd] - length - s_m[oo], np.inf)
-            dv_o = np.where(has_lead, v_mps[oo] - v_mps[ldd], 0.0)
-            a_o_new = idm_accel(gap_o, v_mps[oo], dv_o, v0_mps[oo], d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
-                                d.delta)
-            gain[:nr] += mobil.politeness * np.where(o_vehicle, a_o_new - acc_mps2[oo], 0.0)
+    oo = np.maximum(o, 0)
+    o_vehicle = to_right & (o >= 0)
+    if c is not None:
+        o_vehicle &= is_vehicle[oo]
+    if o_vehicle.any():
+        ldd = np.maximum(ld, 0)
+        gap_o = np.where(ld >= 0, s_m[ldd] - length - s_m[oo], np.inf)
+        v_o = v_mps[oo]
+        a_o_new = idm_accel(gap_o, v_o, v_o - v_mps[ldd], v0_mps[oo], d.time_gap_s, d.s0_m, d.a_mps2,
+                            d.b_mps2, d.delta)
+        gain = mobil.politeness * np.where(nf_vehicle, gain, 0.0)
+        gain += mobil.politeness * np.where(o_vehicle, a_o_new - acc_mps2[oo], 0.0)
+    else:
+        gain = mobil.politeness * np.where(nf_vehicle, gain, 0.0)
 
-    bias = np.where(step < 0, mobil.bias_right_mps2, -mobil.bias_right_mps2)
-    score = a_c_new - acc_mps2[c] + gain + bias
+    bias = np.where(to_right, mobil.bias_right_mps2, -mobil.bias_right_mps2)
+    score = a_c_new - acc_c + gain + bias
     want = ((gap_nl > 0.0) & (gap_nf > 0.0) & (a_c_new >= -mobil.b_safe_mps2)
             & (~nf_vehicle | (a_n_new >= -mobil.b_safe_mps2)) & (score > mobil.threshold_mps2))
     if not want.any():
         return new_lane
-    wc, ws, wt = c[want], score[want], tgroup[want] - group[c[want]] + lane[c[want]]
+    wc = np.flatnonzero(want) if c is None else c[want]
+    ws, wt = score[want], lane[wc] + step[want]
     if lanes > 2:
         # a middle-lane vehicle may qualify both ways: keep its larger incentive
         o = np.lexsort((ws, wc))
