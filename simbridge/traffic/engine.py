@@ -51,8 +51,12 @@ def ballistic_update(s_m: np.ndarray, v_mps: np.ndarray, a_mps2: np.ndarray, dt_
     ``s += v dt + a dt^2 / 2`` and ``v += a dt``; a vehicle whose speed would become negative
     stops inside the step after ``-v^2 / (2 a)`` and has speed 0.
     """
-    v_new = v_mps + a_mps2 * dt_s
-    ds = v_mps * dt_s + 0.5 * a_mps2 * dt_s * dt_s
+    v_new = a_mps2 * dt_s
+    v_new += v_mps
+    ds = 0.5 * a_mps2
+    ds *= dt_s
+    ds *= dt_s
+    ds += v_mps * dt_s  # (the same operations as v dt + a dt^2 / 2, in place)
     stops = v_new < 0.0
     if stops.any():
         ds = np.where(stops, -v_mps * v_mps / (2.0 * np.where(stops, a_mps2, -1.0)), ds)
@@ -84,7 +88,9 @@ class TrafficEngine:
         for cw in range(self._n_cw):
             q[cw * self._lanes:(cw + 1) * self._lanes] = config.inflow_veh_h_lane[cw] / 3600.0
         self._q_veh_s = q
-        self._queue = np.zeros(n_groups)  # vehicles waiting at each lane's entrance
+        self._q_dt_arr = q * self.dt_s  # demand per step and lane
+        self._q_dt = self._q_dt_arr.tolist()
+        self._queue_list = [0.0] * n_groups  # vehicles waiting at each lane's entrance
         self._pending: list[tuple[float, bool] | None] = [None] * n_groups  # drawn, not yet entered
         self.entered_per_group = np.zeros(n_groups, dtype=np.int64)
         self.demand_per_group = np.zeros(n_groups)
@@ -102,6 +108,7 @@ class TrafficEngine:
         self._equipped = np.zeros(0, dtype=bool)
         self._exempt = np.zeros(0, dtype=bool)  # passes the blockage (too close at its onset)
         self._blockage_was_active = False
+        self._ar = np.arange(0)  # 0, 1, 2, ... (views of it replace per-step np.arange calls)
 
     @classmethod
     def from_scenario(cls, scenario: Any) -> TrafficEngine:
@@ -196,20 +203,25 @@ class TrafficEngine:
         same_next = np.zeros(m, dtype=bool)
         if m > 1:
             same_next[:-1] = g_s[1:] == g_s[:-1]
-        lead = np.where(same_next, np.arange(1, m + 1), -1)
+        if self._ar.size < m + 2:
+            self._ar = np.arange(2 * m + 2)
+        ar = self._ar
+        lead = np.where(same_next, ar[1:m + 1], -1)
         if obs_g.size:
             # exempt vehicles look through the obstacle to the vehicle beyond it
             ex = np.zeros(m, dtype=bool)
             ex[is_veh] = self._exempt[order[is_veh]]
-            nxt = np.minimum(np.arange(1, m + 1), m - 1)
+            nxt = np.minimum(ar[1:m + 1], m - 1)
             through = ex & same_next & ~is_veh[nxt]
             if through.any():
-                nxt2 = np.minimum(np.arange(2, m + 2), m - 1)
+                nxt2 = np.minimum(ar[2:m + 2], m - 1)
                 ok2 = np.zeros(m, dtype=bool)
                 ok2[:-2] = g_s[2:] == g_s[:-2]
                 lead = np.where(through, np.where(ok2, nxt2, -1), lead)
-        follow = np.full(m, -1)
-        follow[1:] = np.where(same_next[:-1], np.arange(0, m - 1), -1)
+        follow = np.empty(m, dtype=np.int64)
+        if m:
+            follow[0] = -1
+            follow[1:] = np.where(same_next[:-1], ar[:m - 1], -1)
         return {"order": order, "key": key_s, "group": g_s, "s": s[order], "is_veh": is_veh,
                 "lead": lead, "follow": follow, "n_obs": obs_g.size}
 
@@ -385,12 +397,15 @@ class TrafficEngine:
         cfg = self.config
         d = cfg.drivers
         dt = self.dt_s
-        self._queue += self._q_veh_s * dt
-        self.demand_per_group += self._q_veh_s * dt
-        waiting = np.flatnonzero(self._queue >= 1.0)
+        # a few lanes: plain Python floats (the same IEEE sums as the array ops, less overhead)
+        queue = self._queue_list
+        for g, q_dt in enumerate(self._q_dt):
+            queue[g] += q_dt
+        self.demand_per_group += self._q_dt_arr
         out: list[tuple[int, int, float, float, float, bool]] = []
-        if waiting.size == 0:
+        if max(queue) < 1.0:
             return out
+        waiting = np.array([g for g, w in enumerate(queue) if w >= 1.0], dtype=np.int64)
         n = s_new.size
         g_sorted = st["group"]
         first = np.searchsorted(g_sorted, waiting, side="left")
@@ -417,7 +432,7 @@ class TrafficEngine:
                 s_in = min(rear - need, v_in * dt)
             else:
                 v_in, s_in = v0, 0.0
-            self._queue[g] -= 1.0
+            queue[g] -= 1.0
             self.entered_per_group[g] += 1
             self._pending[g] = None
             out.append((cw, lane, s_in, v_in, v0, equipped))
