@@ -74,38 +74,54 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
 
     j = np.searchsorted(key, tgroup * key_stride + s_c, side="left")
     jl = np.minimum(j, n - 1)
-    has_nl = (j < n) & (group[jl] == tgroup)
+    no_nl = (j >= n) | (group[jl] != tgroup)
     jf = np.maximum(j - 1, 0)
     has_nf = (j > 0) & (group[jf] == tgroup)
+    oo = np.maximum(o, 0)
+    ldd = np.maximum(ld, 0)
 
+    # The three IDM evaluations (c behind its new leader, the new follower n behind c, the old
+    # follower o behind c's old leader) in one call on stacked inputs: rows gap, v, dv, v0. Each
+    # element is computed by the same operations as separate calls would (bit-identical).
+    m = s_c.size
+    buf = np.empty((4, 3 * m))
+    gap, v, dv, v0 = buf
+    cn, nf, of = slice(0, m), slice(m, 2 * m), slice(2 * m, 3 * m)
+    tmp = s_m[jl]
+    tmp -= length
+    np.subtract(tmp, s_c, out=gap[cn])
+    np.copyto(gap[cn], np.inf, where=no_nl)
+    v[cn] = v_c
     # (with an infinite gap the IDM interaction term is 0 whatever the finite dv, so dv needs no mask)
-    gap_nl = np.where(has_nl, s_m[jl] - length - s_c, np.inf)
-    a_c_new = idm_accel(gap_nl, v_c, v_c - v_mps[jl], v0_c, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
-                        d.delta)
+    np.subtract(v_c, v_mps[jl], out=dv[cn])
+    v0[cn] = v0_c
+    tmp = s_c - length
+    np.subtract(tmp, s_m[jf], out=gap[nf])
+    np.copyto(gap[nf], np.inf, where=~has_nf)
+    v_f = np.take(v_mps, jf, out=v[nf])
+    np.subtract(v_f, v_c, out=dv[nf])
+    np.take(v0_mps, jf, out=v0[nf])
+    tmp = s_m[ldd]
+    tmp -= length
+    np.subtract(tmp, s_m[oo], out=gap[of])
+    np.copyto(gap[of], np.inf, where=ld < 0)
+    v_o = np.take(v_mps, oo, out=v[of])
+    np.subtract(v_o, v_mps[ldd], out=dv[of])
+    np.take(v0_mps, oo, out=v0[of])
+    acc_new = idm_accel(gap, v, dv, v0, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
+    a_c_new, a_n_new, a_o_new = acc_new[cn], acc_new[nf], acc_new[of]
+    gap_nl, gap_nf = gap[cn], gap[nf]
 
     nf_vehicle = has_nf if c is None else has_nf & is_vehicle[jf]
-    v_f = v_mps[jf]
-    gap_nf = np.where(has_nf, s_c - length - s_m[jf], np.inf)
-    a_n_new = idm_accel(gap_nf, v_f, v_f - v_c, v0_mps[jf], d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2,
-                        d.delta)
     gain = a_n_new - acc_mps2[jf]
-
+    gain = mobil.politeness * np.where(nf_vehicle, gain, 0.0)
     # old follower o of a right-changer gains when it then follows c's old leader; a change to
     # the left is never made for o's sake (see the module docstring)
-    oo = np.maximum(o, 0)
     o_vehicle = to_right & (o >= 0)
     if c is not None:
         o_vehicle &= is_vehicle[oo]
     if o_vehicle.any():
-        ldd = np.maximum(ld, 0)
-        gap_o = np.where(ld >= 0, s_m[ldd] - length - s_m[oo], np.inf)
-        v_o = v_mps[oo]
-        a_o_new = idm_accel(gap_o, v_o, v_o - v_mps[ldd], v0_mps[oo], d.time_gap_s, d.s0_m, d.a_mps2,
-                            d.b_mps2, d.delta)
-        gain = mobil.politeness * np.where(nf_vehicle, gain, 0.0)
         gain += mobil.politeness * np.where(o_vehicle, a_o_new - acc_mps2[oo], 0.0)
-    else:
-        gain = mobil.politeness * np.where(nf_vehicle, gain, 0.0)
 
     bias = np.where(to_right, mobil.bias_right_mps2, -mobil.bias_right_mps2)
     score = a_c_new - acc_c + gain + bias
