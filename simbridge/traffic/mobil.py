@@ -98,16 +98,18 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     tmp = s_c - length
     np.subtract(tmp, s_m[jf], out=gap[nf])
     np.copyto(gap[nf], np.inf, where=~has_nf)
-    v_f = np.take(v_mps, jf, out=v[nf])
+    v_f = v[nf]
+    v_f[:] = v_mps[jf]  # (a gather and a copy: cheaper than np.take with out=)
     np.subtract(v_f, v_c, out=dv[nf])
-    np.take(v0_mps, jf, out=v0[nf])
+    v0[nf] = v0_mps[jf]
     tmp = s_m[ldd]
     tmp -= length
     np.subtract(tmp, s_m[oo], out=gap[of])
     np.copyto(gap[of], np.inf, where=ld < 0)
-    v_o = np.take(v_mps, oo, out=v[of])
+    v_o = v[of]
+    v_o[:] = v_mps[oo]
     np.subtract(v_o, v_mps[ldd], out=dv[of])
-    np.take(v0_mps, oo, out=v0[of])
+    v0[of] = v0_mps[oo]
     acc_new = idm_accel(gap, v, dv, v0, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
     a_c_new, a_n_new, a_o_new = acc_new[cn], acc_new[nf], acc_new[of]
     gap_nl, gap_nf = gap[cn], gap[nf]
