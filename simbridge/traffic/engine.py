@@ -42,6 +42,7 @@ from simbridge.traffic.mobil import mobil_targets
 from simbridge.traffic.road import Snapshot, StepResult, TrafficConfig, road_x_m
 
 _EMPTY_I = np.zeros(0, dtype=np.int64)
+_EMPTY_F = np.zeros(0)
 
 
 def ballistic_update(s_m: np.ndarray, v_mps: np.ndarray, a_mps2: np.ndarray, dt_s: float
@@ -100,6 +101,7 @@ class TrafficEngine:
         # state arrays, in vid order (vehicles enter with increasing vid and are only deleted)
         self._vid = _EMPTY_I.copy()
         self._cw = np.zeros(0, dtype=np.int8)
+        self._gbase = _EMPTY_I.copy()  # carriageway * lanes (int64): group = _gbase + lane
         self._lane = np.zeros(0, dtype=np.int8)
         self._s = np.zeros(0)
         self._v = np.zeros(0)
@@ -167,6 +169,7 @@ class TrafficEngine:
         self._next_vid += k
         self._vid = np.concatenate((self._vid, vids))
         self._cw = np.concatenate((self._cw, cw))
+        self._gbase = np.concatenate((self._gbase, cw.astype(np.int64) * self._lanes))
         self._lane = np.concatenate((self._lane, np.asarray(lane, dtype=np.int8)))
         s = np.where(cw == 0, np.asarray(x_m, float), self._length_m - np.asarray(x_m, float))
         self._s = np.concatenate((self._s, s))
@@ -181,7 +184,7 @@ class TrafficEngine:
     def _obstacles(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         blk = self.config.blockage
         if blk is None or not blk.active(t_s) or blk.carriageway >= self._n_cw:
-            return np.zeros(0), np.zeros(0, dtype=np.int64)
+            return _EMPTY_F, _EMPTY_I
         lanes = np.array([ln for ln in blk.lanes if 0 <= ln < self._lanes], dtype=np.int64)
         s_b = blk.x_m if blk.carriageway == 0 else self._length_m - blk.x_m
         # an obstacle's "front" sits one vehicle length ahead so that its rear is at s_b
@@ -253,7 +256,7 @@ class TrafficEngine:
         n_obs = obs_g.size
         v_ext = np.concatenate((self._v, np.zeros(n_obs))) if n_obs else self._v
         v0_ext = np.concatenate((self._v0, np.ones(n_obs))) if n_obs else self._v0
-        group = self._cw.astype(np.int64) * lanes + self._lane
+        group = self._gbase + self._lane
 
         # phase 1: lane changes decided on the old state
         st = self._sorted_state(group, obs_s, obs_g)
@@ -300,6 +303,7 @@ class TrafficEngine:
             keep = ~gone
             self._vid = self._vid[keep]
             self._cw = self._cw[keep]
+            self._gbase = self._gbase[keep]
             self._lane = new_lane[keep]
             self._s = s_new[keep]
             self._v = v_new[keep]
@@ -316,6 +320,7 @@ class TrafficEngine:
             self._next_vid += k
             self._vid = np.concatenate((self._vid, entered))
             self._cw = np.concatenate((self._cw, np.array([i[0] for i in ins], dtype=np.int8)))
+            self._gbase = np.concatenate((self._gbase, np.array([i[0] * lanes for i in ins], dtype=np.int64)))
             self._lane = np.concatenate((self._lane, np.array([i[1] for i in ins], dtype=np.int8)))
             self._s = np.concatenate((self._s, np.array([i[2] for i in ins])))
             self._v = np.concatenate((self._v, np.array([i[3] for i in ins])))
@@ -337,7 +342,7 @@ class TrafficEngine:
         changed_mask = np.zeros(n, dtype=bool)
         changed_mask[changed] = True
         for attempt in range(4):
-            group = self._cw.astype(np.int64) * self._lanes + new_lane
+            group = self._gbase + new_lane
             st = self._sorted_state(group, obs_s, obs_g)
             order = st["order"]
             v_s = v_ext[order]
@@ -369,7 +374,7 @@ class TrafficEngine:
             self.reverted_lane_changes += int(undo.size)
         else:  # pragma: no cover - loop always breaks
             pass
-        group = self._cw.astype(np.int64) * self._lanes + new_lane
+        group = self._gbase + new_lane
         if attempt == 3:
             st = self._sorted_state(group, obs_s, obs_g)
             order = st["order"]
@@ -383,7 +388,7 @@ class TrafficEngine:
         if self._vid.size == 0:
             return
         b = self.config.mobil.b_safe_mps2
-        group = self._cw.astype(np.int64) * self._lanes + self._lane
+        group = self._gbase + self._lane
         rear = obs_s[0] - self.config.drivers.length_m
         in_lane = np.isin(group, obs_g)
         upstream = self._s <= rear

@@ -47,16 +47,17 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
         return new_lane
     # candidates: (sorted index, direction -1 right / +1 left)
     all_veh = lanes == 2 and bool(is_vehicle.all())
+    step = None  # with two lanes the target is the other lane: group ^ 1, lane 1 - lane
     if all_veh:
         # no obstacles, two lanes: candidate i is entry i, so the per-entry arrays need no gather
         c = None
-        step = 1 - 2 * lane
+        to_right = lane > 0
     elif lanes == 2:
         # every vehicle has exactly one candidate: the other lane (no concatenation needed)
         c = np.flatnonzero(is_vehicle)
         if c.size == 0:
             return new_lane
-        step = 1 - 2 * lane[c]
+        to_right = lane[c] > 0
     else:
         right = np.flatnonzero(is_vehicle & (lane > 0))
         left = np.flatnonzero(is_vehicle & (lane < lanes - 1))
@@ -64,13 +65,13 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
         if c.size == 0:
             return new_lane
         step = np.concatenate((np.full(right.size, -1), np.full(left.size, 1)))
-    to_right = step < 0
+        to_right = step < 0
     if c is None:
         g_c, s_c, v_c, v0_c, acc_c, o, ld = group, s_m, v_mps, v0_mps, acc_mps2, follow, lead
     else:
         g_c, s_c, v_c, v0_c, acc_c, o, ld = (group[c], s_m[c], v_mps[c], v0_mps[c], acc_mps2[c], follow[c],
                                              lead[c])
-    tgroup = g_c + step
+    tgroup = g_c ^ 1 if step is None else g_c + step
 
     j = np.searchsorted(key, tgroup * key_stride + s_c, side="left")
     jl = np.minimum(j, n - 1)
@@ -112,7 +113,6 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     v0[of] = v0_mps[oo]
     acc_new = idm_accel(gap, v, dv, v0, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
     a_c_new, a_n_new, a_o_new = acc_new[cn], acc_new[nf], acc_new[of]
-    gap_nl, gap_nf = gap[cn], gap[nf]
 
     nf_vehicle = has_nf if c is None else has_nf & is_vehicle[jf]
     gain = a_n_new - acc_mps2[jf]
@@ -127,12 +127,15 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
 
     bias = np.where(to_right, mobil.bias_right_mps2, -mobil.bias_right_mps2)
     score = a_c_new - acc_c + gain + bias
-    want = ((gap_nl > 0.0) & (gap_nf > 0.0) & (a_c_new >= -mobil.b_safe_mps2)
-            & (~nf_vehicle | (a_n_new >= -mobil.b_safe_mps2)) & (score > mobil.threshold_mps2))
+    # safety (positive gaps, c and n brake at most b_safe) and incentive, the c and n rows at once
+    gap_ok = gap[:2 * m] > 0.0
+    safe = acc_new[:2 * m] >= -mobil.b_safe_mps2
+    want = (gap_ok[cn] & gap_ok[nf] & safe[cn] & (~nf_vehicle | safe[nf])
+            & (score > mobil.threshold_mps2))
     if not want.any():
         return new_lane
     wc = np.flatnonzero(want) if c is None else c[want]
-    ws, wt = score[want], lane[wc] + step[want]
+    ws, wt = score[want], (1 - lane[wc] if step is None else lane[wc] + step[want])
     if lanes > 2:
         # a middle-lane vehicle may qualify both ways: keep its larger incentive
         o = np.lexsort((ws, wc))
