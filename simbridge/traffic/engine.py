@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from simbridge.traffic.idm import idm_accel
+from simbridge.traffic.idm import idm_accel_free, idm_free_term
 from simbridge.traffic.mobil import mobil_targets
 from simbridge.traffic.road import Snapshot, StepResult, TrafficConfig, road_x_m
 
@@ -228,7 +228,8 @@ class TrafficEngine:
         return {"order": order, "key": key_s, "group": g_s, "s": s[order], "is_veh": is_veh,
                 "lead": lead, "follow": follow, "n_obs": obs_g.size}
 
-    def _accelerations(self, st: dict[str, np.ndarray], v_s: np.ndarray, v0_s: np.ndarray) -> np.ndarray:
+    def _accelerations(self, st: dict[str, np.ndarray], v_s: np.ndarray, free_s: np.ndarray) -> np.ndarray:
+        """IDM accelerations of the sorted entries; ``free_s``: their free-road terms (``idm_free_term``)."""
         d = self.config.drivers
         lead = st["lead"]
         has = lead >= 0
@@ -236,7 +237,7 @@ class TrafficEngine:
         s = st["s"]
         gap = np.where(has, s[ld] - d.length_m - s, np.inf)
         # no mask on dv: with an infinite gap the IDM interaction term is 0 for any finite dv
-        acc = idm_accel(gap, v_s, v_s - v_s[ld], v0_s, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
+        acc = idm_accel_free(gap, v_s, v_s - v_s[ld], free_s, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2)
         return np.where(st["is_veh"], acc, 0.0) if st["n_obs"] else acc
 
     def step(self) -> StepResult:
@@ -256,14 +257,16 @@ class TrafficEngine:
         n_obs = obs_g.size
         v_ext = np.concatenate((self._v, np.zeros(n_obs))) if n_obs else self._v
         v0_ext = np.concatenate((self._v0, np.ones(n_obs))) if n_obs else self._v0
+        # the free-road IDM term depends on the vehicle only: computed once per step, then gathered
+        free_ext = idm_free_term(v_ext, v0_ext, d.delta)
         group = self._gbase + self._lane
 
         # phase 1: lane changes decided on the old state
         st = self._sorted_state(group, obs_s, obs_g)
         order = st["order"]
         v_s = v_ext[order]
-        v0_s = v0_ext[order]
-        acc_s = self._accelerations(st, v_s, v0_s)
+        free_s = free_ext[order]
+        acc_s = self._accelerations(st, v_s, free_s)
         changes = 0
         new_lane = self._lane
         if cfg.mobil.enabled and lanes > 1 and n > 0:
@@ -272,15 +275,15 @@ class TrafficEngine:
                 lane_s[st["is_veh"]] = self._lane[order[st["is_veh"]]]
             else:
                 lane_s = self._lane[order].astype(np.int64)
-            tgt_s = mobil_targets(st["key"], st["group"], lane_s, st["s"], v_s, v0_s, acc_s, st["is_veh"],
-                                  st["lead"], st["follow"], lanes, self._stride, d, cfg.mobil)
+            tgt_s = mobil_targets(st["key"], st["group"], lane_s, st["s"], v_s, None, acc_s, st["is_veh"],
+                                  st["lead"], st["follow"], lanes, self._stride, d, cfg.mobil, free_s=free_s)
             moved_s = tgt_s != lane_s
             if moved_s.any():
                 new_lane = self._lane.copy()
                 veh_idx = order[moved_s]
                 new_lane[veh_idx] = tgt_s[moved_s]
-                new_lane, st, v_s, v0_s, acc_s, changes = self._verify_changes(
-                    new_lane, veh_idx, obs_s, obs_g, v_ext, v0_ext)
+                new_lane, st, v_s, acc_s, changes = self._verify_changes(
+                    new_lane, veh_idx, obs_s, obs_g, v_ext, free_ext)
 
         # phase 2: accelerations (acc_s already belongs to the final configuration)
         acc = np.empty(n)
@@ -334,7 +337,7 @@ class TrafficEngine:
         return StepResult(t_s=self.t_s, entered=entered, left=left, lane_changes=changes)
 
     def _verify_changes(self, new_lane: np.ndarray, changed: np.ndarray, obs_s: np.ndarray,
-                        obs_g: np.ndarray, v_ext: np.ndarray, v0_ext: np.ndarray) -> tuple[Any, ...]:
+                        obs_g: np.ndarray, v_ext: np.ndarray, free_ext: np.ndarray) -> tuple[Any, ...]:
         """Undo simultaneous changes that are unsafe in the configuration they produce together."""
         b_safe = self.config.mobil.b_safe_mps2
         length = self.config.drivers.length_m
@@ -346,8 +349,7 @@ class TrafficEngine:
             st = self._sorted_state(group, obs_s, obs_g)
             order = st["order"]
             v_s = v_ext[order]
-            v0_s = v0_ext[order]
-            acc_s = self._accelerations(st, v_s, v0_s)
+            acc_s = self._accelerations(st, v_s, free_ext[order])
             is_veh = st["is_veh"]
             ch_s = np.zeros(order.size, dtype=bool)
             ch_s[is_veh] = changed_mask[order[is_veh]]
@@ -379,9 +381,8 @@ class TrafficEngine:
             st = self._sorted_state(group, obs_s, obs_g)
             order = st["order"]
             v_s = v_ext[order]
-            v0_s = v0_ext[order]
-            acc_s = self._accelerations(st, v_s, v0_s)
-        return new_lane, st, v_s, v0_s, acc_s, int(changed_mask.sum())
+            acc_s = self._accelerations(st, v_s, free_ext[order])
+        return new_lane, st, v_s, acc_s, int(changed_mask.sum())
 
     def _mark_exempt(self, obs_s: np.ndarray, obs_g: np.ndarray) -> None:
         """At the blockage onset: vehicles that cannot stop before it at b_safe pass it."""

@@ -60,10 +60,29 @@ def _idm_accel_delta4(s_m: np.ndarray, v_mps: np.ndarray, dv_mps: np.ndarray, v0
                       time_gap_s: float, s0_m: float, a_mps2: float, b_mps2: float) -> np.ndarray:
     """``idm_accel`` for equal-shape float arrays and delta = 4: the same operations in the same
     order (so bit-identical results), but in place in two temporaries (fewer allocations)."""
+    return idm_accel_free(s_m, v_mps, dv_mps, idm_free_term(v_mps, v0_mps), time_gap_s, s0_m, a_mps2, b_mps2,
+                          inplace=True)
+
+
+def idm_free_term(v_mps: np.ndarray, v0_mps: np.ndarray, delta: float = 4.0) -> np.ndarray:
+    """The IDM free-road term ``1 - (v/v0)^delta`` (a new array), computed as ``idm_accel`` does.
+
+    It depends on the vehicle only, so a caller that evaluates one vehicle behind several
+    leaders (or in several sorted orders) computes it once and passes it to ``idm_accel_free``."""
     r = np.divide(v_mps, v0_mps)
-    np.multiply(r, r, out=r)
-    np.multiply(r, r, out=r)
-    np.subtract(1.0, r, out=r)  # free term 1 - (v/v0)^4
+    if isinstance(delta, int | float) and delta == 4.0:
+        np.multiply(r, r, out=r)
+        np.multiply(r, r, out=r)
+        np.subtract(1.0, r, out=r)
+        return r
+    return 1.0 - np.power(r, delta)
+
+
+def idm_accel_free(s_m: np.ndarray, v_mps: np.ndarray, dv_mps: np.ndarray, free: np.ndarray,
+                   time_gap_s: float, s0_m: float, a_mps2: float, b_mps2: float,
+                   inplace: bool = False) -> np.ndarray:
+    """IDM acceleration from a precomputed free-road term ``free`` (``idm_free_term``), bit-identical
+    to ``idm_accel``; equal-shape float arrays. ``inplace``: ``free`` may be overwritten."""
     t = np.multiply(dv_mps, 0.5 / np.sqrt(a_mps2 * b_mps2))
     np.add(t, time_gap_s, out=t)
     np.multiply(v_mps, t, out=t)
@@ -71,7 +90,8 @@ def _idm_accel_delta4(s_m: np.ndarray, v_mps: np.ndarray, dv_mps: np.ndarray, v0
     np.add(t, s0_m, out=t)
     np.divide(t, np.maximum(s_m, MIN_GAP_M), out=t)  # s*/s
     np.multiply(t, t, out=t)
-    np.subtract(r, t, out=r)
+    r = free if inplace else t
+    np.subtract(free, t, out=r)
     np.multiply(r, a_mps2, out=r)
     return r
 

@@ -23,18 +23,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from simbridge.traffic.idm import idm_accel
+from simbridge.traffic.idm import idm_accel_free, idm_free_term
 from simbridge.traffic.road import DriverConfig, MobilConfig
 
 
 def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.ndarray,
-                  v_mps: np.ndarray, v0_mps: np.ndarray, acc_mps2: np.ndarray, is_vehicle: np.ndarray,
+                  v_mps: np.ndarray, v0_mps: np.ndarray | None, acc_mps2: np.ndarray, is_vehicle: np.ndarray,
                   lead: np.ndarray, follow: np.ndarray, lanes: int, key_stride: float,
-                  drivers: DriverConfig, mobil: MobilConfig) -> np.ndarray:
+                  drivers: DriverConfig, mobil: MobilConfig, free_s: np.ndarray | None = None) -> np.ndarray:
     """Return the new lane of every sorted entry (equal to ``lane`` where no change is made).
 
     ``lead``/``follow``: index of the leader/follower in the sorted arrays, -1 if none.
     ``acc_mps2``: the current IDM accelerations (0 for obstacles).
+    ``free_s``: optional free-road IDM terms ``1 - (v/v0)^delta`` of the entries (``idm.idm_free_term``)
+    if the caller has them; otherwise they are computed from ``v0_mps`` (which may then not be None).
 
     All (vehicle, direction) candidates are evaluated in one vectorised pass (with two lanes
     every vehicle has exactly one), which keeps the number of numpy calls per step small.
@@ -45,6 +47,10 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     new_lane = lane.copy()
     if n == 0 or lanes < 2:
         return new_lane
+    if free_s is None:
+        if v0_mps is None:
+            raise ValueError("mobil_targets: give v0_mps or free_s")
+        free_s = idm_free_term(v_mps, v0_mps, d.delta)
     # candidates: (sorted index, direction -1 right / +1 left)
     all_veh = lanes == 2 and bool(is_vehicle.all())
     step = None  # with two lanes the target is the other lane: group ^ 1, lane 1 - lane
@@ -67,9 +73,9 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
         step = np.concatenate((np.full(right.size, -1), np.full(left.size, 1)))
         to_right = step < 0
     if c is None:
-        g_c, s_c, v_c, v0_c, acc_c, o, ld = group, s_m, v_mps, v0_mps, acc_mps2, follow, lead
+        g_c, s_c, v_c, fr_c, acc_c, o, ld = group, s_m, v_mps, free_s, acc_mps2, follow, lead
     else:
-        g_c, s_c, v_c, v0_c, acc_c, o, ld = (group[c], s_m[c], v_mps[c], v0_mps[c], acc_mps2[c], follow[c],
+        g_c, s_c, v_c, fr_c, acc_c, o, ld = (group[c], s_m[c], v_mps[c], free_s[c], acc_mps2[c], follow[c],
                                              lead[c])
     tgroup = g_c ^ 1 if step is None else g_c + step
 
@@ -82,11 +88,11 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     ldd = np.maximum(ld, 0)
 
     # The three IDM evaluations (c behind its new leader, the new follower n behind c, the old
-    # follower o behind c's old leader) in one call on stacked inputs: rows gap, v, dv, v0. Each
+    # follower o behind c's old leader) in one call on stacked inputs: rows gap, v, dv, free. Each
     # element is computed by the same operations as separate calls would (bit-identical).
     m = s_c.size
     buf = np.empty((4, 3 * m))
-    gap, v, dv, v0 = buf
+    gap, v, dv, fr = buf
     cn, nf, of = slice(0, m), slice(m, 2 * m), slice(2 * m, 3 * m)
     tmp = s_m[jl]
     tmp -= length
@@ -95,14 +101,14 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     v[cn] = v_c
     # (with an infinite gap the IDM interaction term is 0 whatever the finite dv, so dv needs no mask)
     np.subtract(v_c, v_mps[jl], out=dv[cn])
-    v0[cn] = v0_c
+    fr[cn] = fr_c
     tmp = s_c - length
     np.subtract(tmp, s_m[jf], out=gap[nf])
     np.copyto(gap[nf], np.inf, where=~has_nf)
     v_f = v[nf]
     v_f[:] = v_mps[jf]  # (a gather and a copy: cheaper than np.take with out=)
     np.subtract(v_f, v_c, out=dv[nf])
-    v0[nf] = v0_mps[jf]
+    fr[nf] = free_s[jf]
     tmp = s_m[ldd]
     tmp -= length
     np.subtract(tmp, s_m[oo], out=gap[of])
@@ -110,8 +116,8 @@ def mobil_targets(key: np.ndarray, group: np.ndarray, lane: np.ndarray, s_m: np.
     v_o = v[of]
     v_o[:] = v_mps[oo]
     np.subtract(v_o, v_mps[ldd], out=dv[of])
-    v0[of] = v0_mps[oo]
-    acc_new = idm_accel(gap, v, dv, v0, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, d.delta)
+    fr[of] = free_s[oo]
+    acc_new = idm_accel_free(gap, v, dv, fr, d.time_gap_s, d.s0_m, d.a_mps2, d.b_mps2, inplace=True)
     a_c_new, a_n_new, a_o_new = acc_new[cn], acc_new[nf], acc_new[of]
 
     nf_vehicle = has_nf if c is None else has_nf & is_vehicle[jf]
