@@ -10,7 +10,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from simbridge.traffic.engine import TrafficEngine, ballistic_update
-from simbridge.traffic.idm import equilibrium_gap_m, equilibrium_speed_mps, idm_accel
+from simbridge.traffic.idm import (
+    equilibrium_gap_m,
+    equilibrium_speed_mps,
+    idm_accel,
+    idm_accel_free,
+    idm_free_term,
+)
 from simbridge.traffic.road import DriverConfig, MobilConfig, RoadConfig, TrafficConfig
 
 
@@ -23,6 +29,24 @@ def test_idm_accel_hand_computed() -> None:
     assert float(a) == pytest.approx(0.8024691358 - (67.3553391 / 20.0) ** 2, abs=1e-6)
     # free road: only the free term
     assert float(idm_accel(np.inf, 15.0, 0.0, 30.0, 1.5, 2.0, 1.0, 2.0)) == pytest.approx(1.0 - 1.0 / 16.0)
+
+
+_gap = st.one_of(st.floats(-10.0, 500.0), st.just(np.inf))
+
+
+@given(st.lists(st.tuples(_gap, st.floats(0.0, 50.0), st.floats(-30.0, 30.0), st.floats(15.0, 50.0)),
+                min_size=1, max_size=30), st.sampled_from([4.0, 3.0]))
+def test_array_fast_paths_equal_the_scalar_formula_bit_for_bit(rows, delta: float) -> None:
+    # the engine's in-place paths (arrays, precomputed free term) must not change a single bit
+    s, v, dv, v0 = (np.array(col, dtype=float) for col in zip(*rows, strict=True))
+    p = (1.5, 2.0, 1.0, 2.0)
+    scalar = np.array([float(idm_accel(float(a), float(b), float(c), float(e), *p, delta))
+                       for a, b, c, e in rows])
+    assert np.array_equal(idm_accel(s, v, dv, v0, *p, delta), scalar)
+    free = idm_free_term(v, v0, delta)
+    assert np.array_equal(idm_accel_free(s, v, dv, free, *p), scalar)
+    assert np.array_equal(free, idm_free_term(v, v0, delta))  # not overwritten without inplace
+    assert np.array_equal(idm_accel_free(s, v, dv, free.copy(), *p, inplace=True), scalar)
 
 
 @given(st.floats(0.5, 45.0), st.floats(0.3, 3.0), st.floats(0.5, 5.0))
