@@ -30,10 +30,10 @@ import json
 import logging
 import math
 import os
-import queue
 import random
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -277,6 +277,45 @@ class _Host:
     leaving: bool = False  # told to shut down
 
 
+WAKE_HOST = "_wake"  # host id of the waker's samples on the up key space (hosts are h1, h2, ...)
+
+
+class _Waker:
+    """Ends a blocked ``recv`` on the up channel after its deadline by putting a sample on the
+    bridge's own up key space (a local put reaches the local subscriber). A tick thread checks the
+    deadline every ``tick_s``; between waits it costs one wake-up per tick, never one per ack."""
+
+    def __init__(self, session: zenoh.Session, key: str, tick_s: float = 0.005) -> None:
+        self._session = session
+        self.key = key
+        self._tick_s = tick_s
+        self._deadline: float | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="cosim-waker", daemon=True)
+        self._thread.start()
+
+    def arm(self, deadline: float) -> None:
+        self._deadline = deadline
+
+    def disarm(self) -> None:
+        self._deadline = None
+
+    def is_wake(self, sample: zenoh.Sample) -> bool:
+        return str(sample.key_expr) == self.key
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self._tick_s):
+            deadline = self._deadline
+            if deadline is not None and time.monotonic() >= deadline:
+                self._deadline = None
+                with contextlib.suppress(Exception):
+                    self._session.put(self.key, b"")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+
 class CosimError(RuntimeError):
     """The co-simulation cannot run (no router, no host starts, ...)."""
 
@@ -299,7 +338,8 @@ class _Bridge:
         self.ready: dict[int, tuple[bool, str]] = {}
         self.acks: dict[int, dict[int, str]] = {}
         self.close_acks: dict[int, set[str]] = {}
-        self.inbox: queue.SimpleQueue[cp.Message] = queue.SimpleQueue()
+        self._up: Any = None                       # the up subscriber (a FifoChannel, pulled here)
+        self._waker: _Waker | None = None
         self.faults: list[dict[str, Any]] = []
         self.restart: set[int] = set()            # vids whose OBU died and is to be restarted
         self.no_obu: set[int] = set()              # vids whose OBU could not be (re)started
@@ -313,23 +353,41 @@ class _Bridge:
         self.python = sys.executable
 
     # ------------------------------------------------------------------ zenoh side
-    def _on_up(self, sample: zenoh.Sample) -> None:
+    def _decode_up(self, sample: zenoh.Sample) -> cp.Message | None:
         try:
-            self.inbox.put(cp.decode(sample.payload.to_bytes()))
+            return cp.decode(sample.payload.to_bytes())
         except cp.ProtocolError as exc:
             self.counters["bad_messages"] += 1
             log.warning("dropped a bad message on %s: %s", sample.key_expr, exc)
+            return None
 
     def _send(self, host: _Host, msg: cp.Message) -> None:
         host.pub.put(msg.encode())
 
     def _pump(self, timeout_s: float) -> bool:
-        """Handle one message from the hosts; False if none came within the timeout."""
-        try:
-            msg = self.inbox.get(timeout=timeout_s)
-        except queue.Empty:
+        """Handle one message from the hosts; False if none came within the timeout.
+
+        The up messages are pulled from a zenoh FIFO channel in this thread: no Python callback
+        in a zenoh thread, no GIL hand-off per ack. ``recv`` has no timeout, so a blocked wait is
+        ended by the waker thread's wake-up sample (see ``_Waker``)."""
+        sub = self._up
+        sample = sub.try_recv()
+        if sample is None:
+            waker = self._waker
+            start = time.monotonic()
+            while True:
+                waker.arm(start + timeout_s)
+                sample = sub.recv()
+                waker.disarm()
+                if not waker.is_wake(sample):
+                    break
+                if time.monotonic() - start >= timeout_s:
+                    return False
+        elif self._waker.is_wake(sample):
             return False
-        self._handle(msg)
+        msg = self._decode_up(sample)
+        if msg is not None:
+            self._handle(msg)
         return True
 
     def _handle(self, msg: cp.Message) -> None:
@@ -566,7 +624,9 @@ class _Bridge:
         self.t_s = 0.0
         self.router = Router(s.router_port)
         self.session = self.router.session
-        sub = self.session.declare_subscriber(cp.up_selector(self.run_id), self._on_up)
+        sub = self._up = self.session.declare_subscriber(cp.up_selector(self.run_id),
+                                                         zenoh.handlers.FifoChannel(1 << 16))
+        self._waker = _Waker(self.session, cp.up_key(self.run_id, WAKE_HOST))
         # A client session filters its writes by the subscribers it knows of, and learns of a new
         # one only when the router pushes the declaration to it, which may come after our next
         # step's CAN frames. With this router-side subscriber on every ivc key, a client's packet
@@ -606,6 +666,7 @@ class _Bridge:
             if bar is not None:
                 bar.close()
             self._shutdown()
+            self._waker.close()
             sub.undeclare()
             sink.undeclare()
             self.bank.close_all()
