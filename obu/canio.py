@@ -87,6 +87,27 @@ def open_bus(interface: str, channel: str, *, port: int | None = None) -> can.Bu
         raise BusOpenError(f"cannot open {interface} bus {channel!r} port {port}: {exc}") from exc
 
 
+def stop_receiving(bus: can.BusABC) -> bool:
+    """Make a ``udp_multicast`` bus send-only: its socket leaves the group and stops taking the
+    datagrams of groups other sockets joined (``IP_MULTICAST_ALL`` off), so the kernel no longer
+    queues every frame on the bus (our own sends looped back, the OBU's output) into a buffer
+    nobody reads. Sending is unchanged (python-can's wire format). False if not applicable."""
+    mc = getattr(bus, "_multicast", None)
+    sock = getattr(mc, "_socket", None)
+    group = getattr(mc, "group", None)
+    if sock is None or not isinstance(group, str) or getattr(mc, "ip_version", 4) != 4:
+        return False
+    try:
+        sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP,
+                        socket.inet_aton(group) + socket.inet_aton("0.0.0.0"))
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    except OSError as exc:
+        log.debug("bus stays a receiver too: %s", exc)
+        return False
+    return True
+
+
 def make_message(arbitration_id: int, data: bytes, timestamp_s: float = 0.0,
                  channel: str | None = None) -> can.Message:
     return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,

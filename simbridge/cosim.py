@@ -213,7 +213,7 @@ class _Buses:
         return enc
 
     def open(self, vid: int) -> Any:
-        from obu.canio import open_bus, open_recorder, udp_endpoint
+        from obu.canio import open_bus, open_recorder, stop_receiving, udp_endpoint
         from simbridge.canbus import Endpoint
 
         if vid in self._open:
@@ -222,6 +222,7 @@ class _Buses:
         self._next_slot += 1
         ep = Endpoint("udp_multicast", group, port)
         bus = open_bus(ep.interface, ep.channel, port=ep.port)
+        stop_receiving(bus)  # the bridge only writes to the vehicle buses
         rec = open_recorder(self._record_dir / f"obu-{vid}.log") if self._record_dir is not None else None
         self._open[vid] = (ep, bus, self.encoder(vid), rec)
         return ep
