@@ -20,6 +20,9 @@ log = logging.getLogger(__name__)
 INTERFACES = ("virtual", "udp_multicast", "socketcan")
 # administratively scoped IPv4 multicast block for per-vehicle groups
 BASE_GROUP = ipaddress.IPv4Address("239.77.0.0")
+# the OBUs' output buses (JamWarning, ObuStatus) in co-simulation, as on a HIL rig: slot s writes
+# on group OUT_BASE_GROUP + s, same port as its input bus (the reader turns IP_MULTICAST_ALL off)
+OUT_BASE_GROUP = ipaddress.IPv4Address("239.78.0.0")
 
 
 class BusOpenError(RuntimeError):
@@ -34,6 +37,12 @@ def udp_endpoint(slot: int, base_port: int) -> tuple[str, int]:
     if not 1024 <= port <= 65535:
         raise ValueError(f"port {port} (base {base_port} + slot {slot}) outside 1024..65535")
     return str(BASE_GROUP + slot), port
+
+
+def udp_out_endpoint(slot: int, base_port: int) -> tuple[str, int]:
+    """Group address and port of vehicle slot ``slot``'s output bus (what its OBU writes)."""
+    _group, port = udp_endpoint(slot, base_port)
+    return str(OUT_BASE_GROUP + slot), port
 
 
 def check_multicast_group(channel: str) -> str:
@@ -106,6 +115,30 @@ def stop_receiving(bus: can.BusABC) -> bool:
         log.debug("bus stays a receiver too: %s", exc)
         return False
     return True
+
+
+def hear_only_own_group(bus: can.BusABC) -> bool:
+    """Make a ``udp_multicast`` receiver take only the datagrams of the group it joined
+    (``IP_MULTICAST_ALL`` off): other groups on the same port stay out. False if not applicable."""
+    mc = getattr(bus, "_multicast", None)
+    sock = getattr(mc, "_socket", None)
+    if sock is None or getattr(mc, "ip_version", 4) != 4:
+        return False
+    try:
+        sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
+    except OSError as exc:
+        log.debug("bus hears every group on its port: %s", exc)
+        return False
+    return True
+
+
+def open_out_bus(interface: str, channel: str, *, port: int | None = None) -> can.BusABC:
+    """A bus only written to (an OBU's separate output bus): ``open_bus``, then, for
+    ``udp_multicast``, ``stop_receiving`` so that our own looped-back frames are not queued."""
+    bus = open_bus(interface, channel, port=port)
+    if interface == "udp_multicast":
+        stop_receiving(bus)
+    return bus
 
 
 def make_message(arbitration_id: int, data: bytes, timestamp_s: float = 0.0,

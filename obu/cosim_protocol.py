@@ -41,9 +41,9 @@ Process lifetime
 ----------------
 A host starts, connects to the router (a zenoh session in router mode inside simbridge) and sends
 ``Hello``. simbridge keeps a few warm hosts; when an equipped vehicle enters it sends ``Assign``
-(station, CAN channel, event-log path, OBU config tree, seed) and waits for ``Ready``; when the
-vehicle leaves it sends ``Release`` (the host closes the station's bus and log and is free for
-the next vehicle) or ``Shutdown`` (the host exits).
+(station, CAN channel, the output CAN channel the OBU writes on, event-log path, OBU config tree,
+seed) and waits for ``Ready``; when the vehicle leaves it sends ``Release`` (the host closes the
+station's buses and log and is free for the next vehicle) or ``Shutdown`` (the host exits).
 
 All messages are msgpack arrays ``[PROTOCOL_VERSION, kind, *fields]``; ``decode`` validates the
 shape and types and raises ``ProtocolError`` on anything else.
@@ -262,11 +262,15 @@ class Assign(Message):
     """bridge -> host: from now on you are ``station`` on this CAN channel."""
 
     KIND: ClassVar[str] = "assign"
-    TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "dict", "int", "float")
+    TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "int", "str", "dict", "int",
+                                        "float")
     station: int
     can_interface: str
     can_channel: str
     can_port: int
+    # the bus the OBU writes its output frames on ("" = none: on the input bus, as in a car)
+    can_out_channel: str
+    can_out_port: int
     events_path: str
     obu_tree: dict  # OBU config tree (as in config/obu.toml), validated by the host
     seed: int

@@ -80,15 +80,23 @@ class Station:
         path = Path(assign.events_path)
         path.parent.mkdir(parents=True, exist_ok=True)
         self._log: IO[str] = path.open("a", encoding="utf-8")
+        self.out_bus = None
         try:
             self.bus = canio.open_bus(assign.can_interface, assign.can_channel, port=assign.can_port)
+            if assign.can_out_channel:  # a separate output bus (simbridge reads the OBU's frames there)
+                try:
+                    self.out_bus = canio.open_out_bus(assign.can_interface, assign.can_out_channel,
+                                                      port=assign.can_out_port)
+                except Exception:
+                    self.bus.shutdown()
+                    raise
         except Exception:
             self._log.close()
             self.radio.close()
             raise
         # the wall-clock stale check is off: in lockstep simulated time waits for the barrier
         self.node = ObuNode(core, self.bus, self.radio, self.config, events=self._log,
-                            wall_stale_timeout_s=0.0)
+                            out_bus=self.out_bus, wall_stale_timeout_s=0.0)
         self.core = core
         self.open_t_s: float | None = None  # a step waiting for its cycle close
         # the cells subscribed before the current step: only their packets are surely routed here
@@ -147,6 +155,9 @@ class Station:
         self.radio.close()
         with contextlib.suppress(Exception):
             self.bus.shutdown()
+        if self.out_bus is not None:
+            with contextlib.suppress(Exception):
+                self.out_bus.shutdown()
         self._log.close()
 
 

@@ -82,11 +82,13 @@ def warning_values(pred: Any, t_s: float, x_m: float, v_mps: float, carriageway:
 
 
 class ObuNode:
-    """One OBU on one CAN bus. ``bus`` may be None (replay, tests): frames go to ``outbox``."""
+    """One OBU on one CAN bus. ``bus`` may be None (replay, tests): frames go to ``outbox``.
+    ``out_bus`` (optional, a HIL rig's separate output bus): where the OBU writes its frames;
+    it reads only from ``bus``."""
 
     def __init__(self, core: Any, bus: Any, radio: Radio, config: ObuConfig, *,
                  decoder: VehicleInputDecoder | None = None, out_encoder: ObuOutputEncoder | None = None,
-                 events: IO[str] | None = None, can_log: Any = None,
+                 events: IO[str] | None = None, can_log: Any = None, out_bus: Any = None,
                  wall_stale_timeout_s: float | None = None,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         db = None
@@ -94,6 +96,7 @@ class ObuNode:
             db = load_dbc(config.dbc_path)
         self.core = core
         self.bus = bus
+        self.out_bus = out_bus
         self.radio = radio
         self.config = config
         self.decoder = decoder if decoder is not None else VehicleInputDecoder.from_config(config, db)
@@ -230,14 +233,15 @@ class ObuNode:
 
     def _send(self, frame: tuple[int, bytes], t_s: float) -> None:
         self.frames_out += 1
-        if self.bus is None:
+        bus = self.out_bus if self.out_bus is not None else self.bus
+        if bus is None:
             self.outbox.append(frame)
             return
         from obu.canio import make_message  # the shell import stays out of replay-only use
 
         msg = make_message(frame[0], frame[1], time.time())
         try:
-            self.bus.send(msg)
+            bus.send(msg)
         except Exception as exc:  # a full socket buffer must not kill the unit; count it
             self.send_errors += 1
             log.warning("could not send frame 0x%X at t=%.3f s: %s", frame[0], t_s, exc)
@@ -286,6 +290,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can-channel",
                    help="udp_multicast: IPv4 group such as 239.77.0.1; socketcan: can0; virtual: a name")
     p.add_argument("--can-port", type=int, help="udp_multicast port (one per vehicle)")
+    p.add_argument("--can-out-channel",
+                   help="write the OBU's frames on this second bus (as on a HIL rig; default: none, "
+                        "on the input bus as in a car)")
+    p.add_argument("--can-out-port", type=int, help="udp_multicast port of --can-out-channel")
     p.add_argument("--events", help="event log (JSON lines), appended")
     p.add_argument("--config", help="OBU config TOML (default config/obu.toml)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -321,7 +329,7 @@ def make_radio(args: argparse.Namespace, config: ObuConfig) -> Radio:
 
 def main_run(args: argparse.Namespace) -> int:
     from obu.canframes import CanLayoutError
-    from obu.canio import BusOpenError, open_bus, open_recorder
+    from obu.canio import BusOpenError, open_bus, open_out_bus, open_recorder
     from obu.core import ObuCore
 
     if args.cosim_run:  # lockstep under simbridge: station, bus and log come over the protocol
@@ -356,8 +364,15 @@ def main_run(args: argparse.Namespace) -> int:
         events.close()
         log.error("cannot record the bus to %s: %s", args.can_log, exc)
         return 2
+    out_bus = None
     try:
         bus = open_bus(interface, args.can_channel, port=args.can_port)
+        if args.can_out_channel:
+            try:
+                out_bus = open_out_bus(interface, args.can_out_channel, port=args.can_out_port)
+            except BusOpenError:
+                bus.shutdown()
+                raise
     except BusOpenError as exc:
         events.close()
         if recorder is not None:
@@ -376,7 +391,7 @@ def main_run(args: argparse.Namespace) -> int:
     try:
         radio = make_radio(args, config)
         node = ObuNode(core, bus, radio, config, decoder=decoder, out_encoder=out, events=events,
-                       can_log=recorder, wall_stale_timeout_s=args.wall_stale_timeout_s)
+                       can_log=recorder, out_bus=out_bus, wall_stale_timeout_s=args.wall_stale_timeout_s)
         log.info("OBU %d on %s %s port %s", args.station_id, interface, args.can_channel, args.can_port)
         node.run(lambda: stop["flag"])
     finally:
@@ -385,6 +400,8 @@ def main_run(args: argparse.Namespace) -> int:
         if radio is not None:
             radio.close()
         bus.shutdown()
+        if out_bus is not None:
+            out_bus.shutdown()
         if recorder is not None:
             recorder.stop()
         events.close()

@@ -188,21 +188,42 @@ class RateKeeper:
 # vehicle buses
 
 
-class _Buses:
-    """One udp_multicast CAN channel per equipped vehicle, as ``simbridge/canbus.py`` lays them out
-    (group and port from ``canio.udp_endpoint``, slots never reused), with encoding split from
-    sending: the bridge encodes step k+1 while the OBUs still process step k."""
+@dataclass
+class _Channel:
+    ep: Any            # the input bus: simbridge writes the vehicle's frames
+    bus: Any
+    encoder: Any
+    recorder: Any      # candump log of both directions, or None
+    out_ep: Any        # the output bus: the OBU writes, simbridge reads
+    out_bus: Any
+    decoder: Any
 
-    def __init__(self, base_port: int, record_dir: Path | None) -> None:
+
+class _Buses:
+    """Two udp_multicast CAN channels per equipped vehicle, as on a HIL rig: the input bus
+    simbridge writes (group and port from ``canio.udp_endpoint``, slots never reused; send-only,
+    so its own frames are not echoed back) and the output bus the OBU writes its JamWarning and
+    ObuStatus frames on (``canio.udp_out_endpoint``), which simbridge reads. Encoding is split
+    from sending: the bridge encodes step k+1 while the OBUs still process step k."""
+
+    def __init__(self, base_port: int, record_dir: Path | None, frames_path: Path | None = None) -> None:
+        import selectors
+
         from obu.canframes import load_dbc
 
         self.base_port = base_port
         self._db = load_dbc()
         self._record_dir = record_dir
         self._next_slot = 0
-        self._open: dict[int, tuple[Any, Any, Any, Any]] = {}  # vid -> endpoint, bus, encoder, recorder
+        self._open: dict[int, _Channel] = {}
         self._encoders: dict[int, Any] = {}
+        self._sel = selectors.DefaultSelector()  # the output buses: one poll finds those with frames
+        self._frames = frames_path.open("a", encoding="utf-8") if frames_path is not None else None
         self.frames_sent = 0
+        self.counters: dict[str, int] = {
+            "obu_frames_received": 0, "jam_warnings": 0, "obu_status": 0, "obu_frames_rejected": 0,
+            "obu_status_speed_stale": 0, "obu_status_position_stale": 0, "obu_status_time_stale": 0}
+        self.rejected: dict[str, int] = {}
 
     def encoder(self, vid: int) -> Any:
         from obu.canframes import VehicleFrameEncoder
@@ -212,20 +233,41 @@ class _Buses:
             enc = self._encoders[vid] = VehicleFrameEncoder(self._db)
         return enc
 
-    def open(self, vid: int) -> Any:
-        from obu.canio import open_bus, open_recorder, stop_receiving, udp_endpoint
+    def open(self, vid: int) -> tuple[Any, Any]:
+        """The vehicle's (input, output) endpoints, opening both buses the first time."""
+        import selectors
+
+        from obu.canframes import ObuOutputDecoder
+        from obu.canio import (
+            hear_only_own_group,
+            open_bus,
+            open_recorder,
+            stop_receiving,
+            udp_endpoint,
+            udp_out_endpoint,
+        )
         from simbridge.canbus import Endpoint
 
         if vid in self._open:
-            return self._open[vid][0]
-        group, port = udp_endpoint(self._next_slot, self.base_port)
+            ch = self._open[vid]
+            return ch.ep, ch.out_ep
+        slot = self._next_slot
         self._next_slot += 1
-        ep = Endpoint("udp_multicast", group, port)
+        ep = Endpoint("udp_multicast", *udp_endpoint(slot, self.base_port))
+        out_ep = Endpoint("udp_multicast", *udp_out_endpoint(slot, self.base_port))
         bus = open_bus(ep.interface, ep.channel, port=ep.port)
-        stop_receiving(bus)  # the bridge only writes to the vehicle buses
+        stop_receiving(bus)  # the bridge only writes to the vehicle's input bus
+        try:
+            out_bus = open_bus(out_ep.interface, out_ep.channel, port=out_ep.port)
+        except Exception:
+            bus.shutdown()
+            raise
+        hear_only_own_group(out_bus)  # not the input group on the same port
         rec = open_recorder(self._record_dir / f"obu-{vid}.log") if self._record_dir is not None else None
-        self._open[vid] = (ep, bus, self.encoder(vid), rec)
-        return ep
+        self._open[vid] = _Channel(ep, bus, self.encoder(vid), rec, out_ep, out_bus,
+                                   ObuOutputDecoder(self._db))
+        self._sel.register(out_bus.fileno(), selectors.EVENT_READ, vid)
+        return ep, out_ep
 
     def encode(self, vid: int, t_s: float, v_mps: float, x_m: float, carriageway: int) -> list[Any]:
         """The vehicle's frames of one step (GnssTime last); ValueError if CAN cannot carry a value."""
@@ -235,29 +277,100 @@ class _Buses:
         return [make_message(fid, data, t_s) for fid, data in frames]
 
     def send(self, vid: int, msgs: list[Any]) -> None:
-        _ep, bus, _enc, rec = self._open[vid]
+        ch = self._open[vid]
+        bus, rec = ch.bus, ch.recorder
         for m in msgs:
             bus.send(m)
             if rec is not None:
                 rec.on_message_received(m)
         self.frames_sent += len(msgs)
 
-    def forget(self, vid: int) -> None:
-        self.close(vid)
+    def drain(self, t_s: float) -> int:
+        """Read what the OBUs wrote (non-blocking; one poll of all output buses), in ascending vid."""
+        ready = self._sel.select(timeout=0)
+        if not ready:
+            return 0
+        return sum(self.drain_vehicle(vid, t_s) for vid in sorted(key.data for key, _ in ready))
+
+    def drain_vehicle(self, vid: int, t_s: float) -> int:
+        """Decode and log every frame waiting on one vehicle's output bus; the number read."""
+        import can
+
+        from obu.canframes import JamWarningFrame
+
+        ch = self._open.get(vid)
+        if ch is None:
+            return 0
+        c = self.counters
+        lines: list[str] = []
+        n = 0
+        while True:
+            try:
+                msg = ch.out_bus.recv(timeout=0.0)
+            except can.CanOperationError as exc:  # a datagram that does not unpack to a frame
+                self._reject("unreadable")
+                log.warning("vehicle %d: unreadable frame on the output bus: %s", vid, exc)
+                continue
+            if msg is None:
+                break
+            n += 1
+            c["obu_frames_received"] += 1
+            if ch.recorder is not None:
+                ch.recorder.on_message_received(can.Message(
+                    arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=msg.is_extended_id,
+                    timestamp=t_s, is_rx=True))
+            frame = ch.decoder.feed(msg.arbitration_id, msg.data, msg.is_extended_id)
+            if frame is None:
+                continue
+            rec = {"t_s": t_s, "vid": vid, **asdict(frame)}
+            if isinstance(frame, JamWarningFrame):
+                c["jam_warnings"] += 1
+                rec["frame"] = "JamWarning"
+            else:
+                c["obu_status"] += 1
+                rec["frame"] = "ObuStatus"
+                c["obu_status_speed_stale"] += frame.speed_stale
+                c["obu_status_position_stale"] += frame.position_stale
+                c["obu_status_time_stale"] += frame.time_stale
+            lines.append(json.dumps(rec, sort_keys=True) + "\n")
+        rejected = ch.decoder.rejected
+        for reason, k in rejected.items():
+            if k:
+                self._reject(reason, k)
+        rejected.clear()
+        if lines and self._frames is not None:
+            self._frames.write("".join(lines))
+        return n
+
+    def _reject(self, reason: str, n: int = 1) -> None:
+        self.counters["obu_frames_rejected"] += n
+        self.rejected[reason] = self.rejected.get(reason, 0) + n
+
+    def forget(self, vid: int, t_s: float) -> None:
+        self.close(vid, t_s)
         self._encoders.pop(vid, None)
 
-    def close(self, vid: int) -> None:
-        entry = self._open.pop(vid, None)
-        if entry is None:
+    def close(self, vid: int, t_s: float) -> None:
+        if vid not in self._open:
             return
+        with contextlib.suppress(Exception):  # what the OBU wrote up to now is not lost
+            self.drain_vehicle(vid, t_s)
+        ch = self._open.pop(vid)
         with contextlib.suppress(Exception):
-            entry[1].shutdown()
-        if entry[3] is not None:
-            entry[3].stop()
+            self._sel.unregister(ch.out_bus.fileno())
+        for bus in (ch.bus, ch.out_bus):
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+        if ch.recorder is not None:
+            ch.recorder.stop()
 
-    def close_all(self) -> None:
-        for vid in list(self._open):
-            self.close(vid)
+    def close_all(self, t_s: float) -> None:
+        for vid in sorted(self._open):
+            self.close(vid, t_s)
+        self._sel.close()
+        if self._frames is not None:
+            self._frames.close()
+            self._frames = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -521,10 +634,10 @@ class _Bridge:
     # ------------------------------------------------------------------ stations
     def _assign(self, vid: int, x_m: float) -> None:
         host = self._acquire()
-        ep = self.bank.open(vid)
+        ep, out_ep = self.bank.open(vid)
         events = self.out / "events" / f"obu-{vid}.jsonl"
-        self._send(host, cp.Assign(vid, ep.interface, ep.channel, int(ep.port or 0), str(events),
-                                   self.obu_tree, self.seed, float(x_m)))
+        self._send(host, cp.Assign(vid, ep.interface, ep.channel, int(ep.port or 0), out_ep.channel,
+                                   int(out_ep.port or 0), str(events), self.obu_tree, self.seed, float(x_m)))
         self.pending_ready[vid] = host.host_id
         host.stations.add(vid)
 
@@ -555,7 +668,7 @@ class _Bridge:
 
     def _release(self, vid: int) -> None:
         hid = self.station_host.pop(vid, None)
-        self.bank.forget(vid)
+        self.bank.forget(vid, self.t_s)
         if hid is None:
             return
         host = self.hosts[hid]
@@ -635,7 +748,9 @@ class _Bridge:
         # receiver's subscription, since the receiver declared it before its ack/Ready on the
         # same link. A ring of one keeps the cost off Python.
         sink = self.session.declare_subscriber(f"{cp.IVC_PREFIX}/**", zenoh.handlers.RingChannel(1))
-        self.bank = _Buses(base_port, (self.out / "can") if s.record_can else None)
+        frames_path = self.out / "obu_frames.jsonl"
+        frames_path.unlink(missing_ok=True)  # a fresh run, as for the event logs
+        self.bank = _Buses(base_port, (self.out / "can") if s.record_can else None, frames_path)
         engine = TrafficEngine.from_scenario(self.scenario)
         n_steps = round(float(self.scenario.traffic.duration_s) / engine.dt_s)
         traj = TrajectoryRecorder(self.out, self.scenario.record_interval_s)
@@ -670,14 +785,16 @@ class _Bridge:
             self._waker.close()
             sub.undeclare()
             sink.undeclare()
-            self.bank.close_all()
+            self.bank.close_all(self.t_s)
             self.router.close()
             traj_path = traj.close()
         wall = time.perf_counter() - wall0
         counters = dict(self.counters)
         counters["frames_sent"] = self.bank.frames_sent
+        counters.update(self.bank.counters)
         info = {"mode": self.mode, "settings": asdict(s), "run_id": self.run_id, "can_base_port": base_port,
                 "router_endpoint": self.router.endpoint, "counters": counters, "faults": self.faults,
+                "obu_frames_rejected_by_reason": dict(sorted(self.bank.rejected.items())),
                 "wall_s": wall, "sim_s": engine.t_s, "rtf": engine.t_s / wall if wall > 0 else None,
                 "realtime": keeper.summary() if keeper is not None else None}
         (self.out / "cosim.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
@@ -742,13 +859,15 @@ class _Bridge:
         t_ms = self._t_ms
         if not self._expected:
             self.acks.pop(t_ms, None)
-            return
-        acks = self._wait_steps(t_ms, self._expected)
-        publishers = [(v, key) for v, key in acks.items() if key]
-        if publishers:
-            self.counters["cycles"] += 1
-            self.counters["packets_published"] += len(publishers)
-            self._close_cycle(t_ms, publishers)
+        else:
+            acks = self._wait_steps(t_ms, self._expected)
+            publishers = [(v, key) for v, key in acks.items() if key]
+            if publishers:
+                self.counters["cycles"] += 1
+                self.counters["packets_published"] += len(publishers)
+                self._close_cycle(t_ms, publishers)
+        # what the OBUs wrote in this step (before their acks): one poll, then only busy buses
+        self.bank.drain(self.t_s)
 
     def _shutdown(self) -> None:
         hosts = [h for h in self.hosts.values() if h.proc.poll() is None]

@@ -240,3 +240,41 @@ def test_obu_run_cli_refuses_bad_output_paths(tmp_path):
     r = subprocess.run([*base, "--events", str(tmp_path / "file" / "e.jsonl")],
                        cwd=root, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "cannot open the event log" in r.stderr
+
+
+def test_out_bus_takes_the_writes_and_the_input_bus_only_the_reads(request):
+    name = f"test-can-node-out-{request.node.name}"
+    vehicle, obu_in = open_bus("virtual", f"{name}-in"), open_bus("virtual", f"{name}-in")
+    obu_out, reader = open_bus("virtual", f"{name}-out"), open_bus("virtual", f"{name}-out")
+    try:
+        ev = io.StringIO()
+        node = ObuNode(ObuCore(7, CONFIG), obu_in, NullRadio(), CONFIG, events=ev, out_bus=obu_out,
+                       wall_stale_timeout_s=0)
+        # 30 m/s from x = 1000, an upstream front reported at x = 4000 (as in the test above)
+        steps = [(0.5 * k, 30.0, 1000.0 + 15.0 * k, 0) for k in range(13)]
+        msg = JamFrontMessage(origin_id=42, seq=0, front=FrontType.UPSTREAM, carriageway=0, x_m=4000.0,
+                              t_s=1.0)
+        packets = {2.5: [_packet_from_opposite(1080.0, 2.0, (msg,))]}
+        enc, out_dec = VehicleFrameEncoder(DB), ObuOutputDecoder(DB)
+        for t, v, x, c in steps:
+            send_frames(vehicle, enc.encode_step(t, v, x, c))
+            for m in drain(obu_in):
+                sample = node.decoder.feed(m.arbitration_id, m.data)
+                if sample is None:
+                    continue
+                if node.ingest(sample):
+                    node.run_cycle(sample.t_s)
+                node.deliver(sample.t_s, packets.get(sample.t_s, []))
+                node.finish(sample.t_s)
+        frames = [out_dec.feed(m.arbitration_id, m.data) for m in drain(reader)]
+        assert not drain(vehicle) and not drain(obu_in)  # nothing written on the input bus
+        assert sum(out_dec.rejected.values()) == 0 and None not in frames
+        status = [f for f in frames if isinstance(f, ObuStatusFrame)]
+        warnings = [f for f in frames if isinstance(f, JamWarningFrame)]
+        assert len(status) == 7  # t = 0, 1, ..., 6 s
+        # first prediction at the cycle t = 4 s, then t = 6 s: 2880 m / 96 s, then 2820 m / 94 s
+        assert [(w.distance_m, w.time_to_front_s) for w in warnings] == [(2880.0, 96.0), (2820.0, 94.0)]
+        assert node.frames_out == len(frames) and node.outbox == []
+    finally:
+        for b in (vehicle, obu_in, obu_out, reader):
+            b.shutdown()

@@ -78,8 +78,9 @@ def _roundtrip(msg: cp.Message) -> cp.Message:
 def test_messages_roundtrip():
     msgs = [
         cp.Hello("h1", 123, 1),
-        cp.Assign(7, "udp_multicast", "239.0.0.1", 30001, "/tmp/x/obu-7.jsonl",
+        cp.Assign(7, "udp_multicast", "239.0.0.1", 30001, "239.78.0.1", 30001, "/tmp/x/obu-7.jsonl",
                   {"ivc": {"range_m": 250.0}}, 9, 1234.5),
+        cp.Assign(8, "virtual", "v8", 0, "", 0, "/tmp/x/obu-8.jsonl", {}, 0, float("inf")),
         cp.Ready("h1", 7, True, ""),
         cp.Release(7),
         cp.StepAck("h1", 2000, ((7, "ivc/paper/0/3/7"), (9, ""))),
@@ -104,6 +105,24 @@ def test_messages_roundtrip():
 def test_bad_messages_are_protocol_errors(data):
     with pytest.raises(cp.ProtocolError):
         cp.decode(data)
+
+
+def test_assign_output_bus_fields_roundtrip_and_are_strict():
+    m = cp.Assign(7, "udp_multicast", "239.77.0.3", 30003, "239.78.0.3", 30003, "/r/obu-7.jsonl",
+                  {}, 1, 10.0)
+    back = _roundtrip(m)
+    assert (back.can_out_channel, back.can_out_port) == ("239.78.0.3", 30003)
+    fields = msgpack.unpackb(m.encode())
+    assert fields[6:8] == ["239.78.0.3", 30003]
+    # an Assign without the output bus (the old 8 fields) is not guessed at
+    old = fields[:6] + fields[8:]
+    with pytest.raises(cp.ProtocolError, match="fields"):
+        cp.decode(msgpack.packb(old))
+    for i, bad in ((6, 5), (6, None), (7, "30003"), (7, True)):
+        f = list(fields)
+        f[i] = bad
+        with pytest.raises(cp.ProtocolError, match="can_out"):
+            cp.decode(msgpack.packb(f))
 
 
 @given(st.binary(max_size=64))

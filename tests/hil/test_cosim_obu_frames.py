@@ -1,0 +1,96 @@
+"""simbridge reads back what the OBUs write, on a separate output bus per vehicle (as on a HIL
+rig): ``DIR/obu_frames.jsonl``, the counters in ``cosim.json`` and, with ``record_can``, the rx
+frames in each vehicle's candump log. A short paper run in process mode (own random ports)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import random
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from obu.canio import LogFrames
+from simbridge import cosim
+from simbridge.scenario import SCENARIO_DIR, load_scenario
+
+pytestmark = pytest.mark.hil
+
+ROOT = Path(__file__).resolve().parents[2]
+SHORT = ["road.length_m=2000", "blockage.x_m=1500", "blockage.start_s=20", "traffic.duration_s=100",
+         "equipment.alpha=0.1"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("obu-frames")
+    ports = [f"cosim.router_port={random.randint(40000, 44999)}",
+             f"cosim.can_base_port={random.randint(45000, 49000)}", "cosim.record_can=true"]
+    cosim.run_process(load_scenario(SCENARIO_DIR / "paper.toml", [*SHORT, *ports]), out, progress=False)
+    return out
+
+
+def _events(run_dir: Path) -> dict[int, list[dict]]:
+    return {int(p.name[4:-6]): [json.loads(line) for line in p.read_text().splitlines()]
+            for p in sorted((run_dir / "events").glob("obu-*.jsonl"))}
+
+
+def _frames(run_dir: Path) -> list[dict]:
+    lines = (run_dir / "obu_frames.jsonl").read_text().splitlines()
+    out = [json.loads(line) for line in lines]
+    assert all(line == json.dumps(f, sort_keys=True) for line, f in zip(lines, out, strict=True))
+    return out
+
+
+def test_status_of_every_obu_and_a_warning_for_every_prediction(run_dir):
+    events, frames = _events(run_dir), _frames(run_dir)
+    info = json.loads((run_dir / "cosim.json").read_text())
+    c = info["counters"]
+    assert not info["faults"] and c["obu_frames_rejected"] == 0
+    assert info["obu_frames_rejected_by_reason"] == {}
+    status = [f for f in frames if f["frame"] == "ObuStatus"]
+    warnings = [f for f in frames if f["frame"] == "JamWarning"]
+    assert len(status) + len(warnings) == len(frames) == c["obu_frames_received"]
+    assert (len(status), len(warnings)) == (c["obu_status"], c["jam_warnings"])
+    assert c["obu_status_speed_stale"] == sum(f["speed_stale"] for f in status) == 0
+    # every OBU wrote its status (once per second of GNSS time while on the road)
+    assert {f["vid"] for f in status} == set(events)
+    assert {p.name for p in (run_dir / "can").glob("obu-*.log")} == {f"obu-{v}.log" for v in events}
+    # warnings exactly for the vehicles that predicted, and at each prediction event a frame of
+    # that front with its message count and (quantised to 1 m) distance
+    predictions = {vid: [e for e in evs if e["kind"] == "prediction"] for vid, evs in events.items()}
+    predictions = {vid: p for vid, p in predictions.items() if p}
+    assert predictions, "the short run should predict"
+    assert {f["vid"] for f in warnings} == set(predictions)
+    by_step: dict[tuple[int, float, int], dict] = {(f["vid"], f["t_s"], f["front"]): f for f in warnings}
+    for vid, preds in predictions.items():
+        for p in preds:
+            w = by_step[(vid, p["t_s"], p["front"])]
+            assert w["messages_used"] == p["n"]
+            if p["d_hat_m"] is not None:
+                assert abs(w["distance_m"] - p["d_hat_m"]) <= 0.5 + 1e-9
+    # no warning before a vehicle's first prediction
+    for vid, preds in predictions.items():
+        assert min(f["t_s"] for f in warnings if f["vid"] == vid) == preds[0]["t_s"]
+
+
+def test_candump_logs_hold_both_directions_and_decode(run_dir):
+    frames = _frames(run_dir)
+    vid = Counter(f["vid"] for f in frames if f["frame"] == "JamWarning").most_common(1)[0][0]
+    path = run_dir / "can" / f"obu-{vid}.log"
+    msgs = list(LogFrames(path))
+    rx = Counter(m.arbitration_id for m in msgs if m.is_rx)
+    tx = Counter(m.arbitration_id for m in msgs if not m.is_rx)
+    assert set(tx) == {0x100, 0x101, 0x102}
+    mine = Counter(0x310 if f["frame"] == "JamWarning" else 0x311 for f in frames if f["vid"] == vid)
+    assert rx == mine and rx[0x310] > 0 and rx[0x311] > 0
+    assert all(a.timestamp <= b.timestamp for a, b in itertools.pairwise(msgs))
+    res = subprocess.run([sys.executable, "-m", "cantools", "decode", str(ROOT / "config" / "vehicle.dbc")],
+                         stdin=path.open("rb"), capture_output=True, check=True, timeout=60)
+    text = res.stdout.decode()
+    assert text.count("JamWarning(") == rx[0x310] and text.count("ObuStatus(") == rx[0x311]
+    assert "VehicleSpeed(" in text
