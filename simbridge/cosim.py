@@ -322,7 +322,9 @@ class _Buses:
             frame = ch.decoder.feed(msg.arbitration_id, msg.data, msg.is_extended_id)
             if frame is None:
                 continue
-            rec = {"t_s": t_s, "vid": vid, **asdict(frame)}
+            rec = {"t_s": t_s, "vid": vid}
+            for name in frame.__slots__:  # (not dataclasses.asdict: its deep copy costs ~5 us a frame)
+                rec[name] = getattr(frame, name)
             if isinstance(frame, JamWarningFrame):
                 c["jam_warnings"] += 1
                 rec["frame"] = "JamWarning"
