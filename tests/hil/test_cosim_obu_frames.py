@@ -94,3 +94,41 @@ def test_candump_logs_hold_both_directions_and_decode(run_dir):
     text = res.stdout.decode()
     assert text.count("JamWarning(") == rx[0x310] and text.count("ObuStatus(") == rx[0x311]
     assert "VehicleSpeed(" in text
+
+
+def test_obu_run_writes_on_its_can_out_channel(tmp_path):
+    import signal
+    import time
+
+    from obu.canframes import ObuOutputDecoder, ObuStatusFrame, VehicleFrameEncoder
+    from obu.canio import drain, hear_only_own_group, open_bus, send_frames
+
+    port = random.randint(50000, 59000)
+    base = [sys.executable, "-m", "obu", "run", "--station-id", "5", "--events", str(tmp_path / "e.jsonl"),
+            "--can-interface", "udp_multicast", "--can-channel", "239.77.200.1", "--can-port", str(port)]
+    bad = subprocess.run([*base, "--can-out-channel", "10.0.0.1", "--can-out-port", str(port)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "IPv4 multicast" in bad.stderr
+    vehicle = open_bus("udp_multicast", "239.77.200.1", port=port)
+    hear_only_own_group(vehicle)
+    reader = open_bus("udp_multicast", "239.78.200.1", port=port)
+    hear_only_own_group(reader)
+    proc = subprocess.Popen([*base, "--can-out-channel", "239.78.200.1", "--can-out-port", str(port),
+                             "--wall-stale-timeout-s", "0"], cwd=ROOT)
+    try:
+        enc, dec = VehicleFrameEncoder(), ObuOutputDecoder(max_delta_counter=16)
+        out, on_input, k = [], [], 0
+        deadline = time.monotonic() + 60.0
+        while len(out) < 3 and time.monotonic() < deadline:
+            send_frames(vehicle, enc.encode_step(0.5 * k, 25.0, 100.0 + 12.5 * k, 0))
+            k += 1
+            time.sleep(0.02)
+            out += [dec.feed(m.arbitration_id, m.data) for m in drain(reader)]
+            on_input += [m for m in drain(vehicle) if m.arbitration_id in dec.ids]
+        assert len(out) >= 3 and all(isinstance(f, ObuStatusFrame) for f in out)
+        assert on_input == []  # nothing written on the input bus
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        vehicle.shutdown()
+        reader.shutdown()
