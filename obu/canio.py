@@ -160,12 +160,40 @@ def send_frames(bus: can.BusABC, frames: Iterable[tuple[int, bytes]], *, timesta
     return n
 
 
+def recv_nowait(bus: can.BusABC) -> can.Message | None:
+    """One waiting frame or None, without blocking.
+
+    python-can's udp_multicast ``recv`` waits with ``select.select``, which fails for a file
+    descriptor above 1023 (FD_SETSIZE): a process holding hundreds of vehicle buses (simbridge at
+    100 % equipment) gets there. For that interface the datagram is read with a non-blocking
+    ``recv`` on the bus's own socket and unpacked by python-can's own wire-format function; every
+    other interface uses ``bus.recv(timeout=0)``. A datagram that is not a frame raises
+    ``can.CanOperationError``, as python-can does.
+    """
+    mc = getattr(bus, "_multicast", None)
+    sock = getattr(mc, "_socket", None)
+    if sock is None:
+        return bus.recv(timeout=0.0)
+    from can.interfaces.udp_multicast.utils import unpack_message
+
+    try:
+        data = sock.recv(getattr(mc, "max_buffer", 4096), socket.MSG_DONTWAIT)
+    except (BlockingIOError, InterruptedError):
+        return None
+    except OSError as exc:
+        raise can.CanOperationError(f"failed to receive on the udp_multicast socket: {exc}") from exc
+    try:
+        return unpack_message(data, check=True)
+    except Exception as exc:  # msgpack or field errors: not a frame of python-can's wire format
+        raise can.CanOperationError(f"not a python-can udp_multicast frame: {exc}") from exc
+
+
 def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
-    """Every frame already waiting on the bus, without blocking."""
+    """Every frame already waiting on the bus, without blocking (``recv_nowait``: any fd number)."""
     out: list[can.Message] = []
     while len(out) < max_frames:
         try:
-            msg = bus.recv(timeout=0.0)
+            msg = recv_nowait(bus)
         except can.CanOperationError as exc:  # e.g. a datagram that does not unpack to a frame
             log.warning("dropped an unreadable frame: %s", exc)
             continue

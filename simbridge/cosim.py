@@ -297,6 +297,7 @@ class _Buses:
         import can
 
         from obu.canframes import JamWarningFrame
+        from obu.canio import recv_nowait
 
         ch = self._open.get(vid)
         if ch is None:
@@ -306,7 +307,7 @@ class _Buses:
         n = 0
         while True:
             try:
-                msg = ch.out_bus.recv(timeout=0.0)
+                msg = recv_nowait(ch.out_bus)  # no select(): fds above 1023 at 100 % equipment
             except can.CanOperationError as exc:  # a datagram that does not unpack to a frame
                 self._reject("unreadable")
                 log.warning("vehicle %d: unreadable frame on the output bus: %s", vid, exc)

@@ -1,0 +1,78 @@
+"""canio.recv_nowait: reads udp_multicast frames without select(), also on file descriptors > 1023."""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+
+import can
+import pytest
+
+from obu import canio
+
+pytestmark = pytest.mark.hil
+
+
+def _pair():
+    group, port = canio.udp_endpoint(random.randrange(200, 60000), 1024 + random.randrange(0, 4000))
+    return (canio.open_bus("udp_multicast", group, port=port),
+            canio.open_bus("udp_multicast", group, port=port))
+
+
+def _wait_frame(bus, tries: int = 200):
+    for _ in range(tries):
+        m = canio.recv_nowait(bus)
+        if m is not None:
+            return m
+        time.sleep(0.005)
+    return None
+
+
+def test_frames_none_and_garbage():
+    a, b = _pair()
+    try:
+        assert canio.recv_nowait(b) is None
+        a.send(canio.make_message(0x310, b"\x01\x02\x03"))
+        m = _wait_frame(b)
+        assert m is not None and m.arbitration_id == 0x310 and bytes(m.data) == b"\x01\x02\x03"
+        mc = a._multicast
+        mc._socket.sendto(b"\xc1 not msgpack", (mc.group, mc.port))
+        with pytest.raises(can.CanOperationError):
+            for _ in range(200):
+                canio.recv_nowait(b)
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_works_where_python_can_recv_cannot(tmp_path):
+    """Push the buses' sockets above FD_SETSIZE (1024), where select.select refuses them."""
+    filler = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
+    try:
+        a, b = _pair()
+        try:
+            assert b._multicast._socket.fileno() >= 1024
+            with pytest.raises((ValueError, can.CanOperationError)):
+                b.recv(timeout=0.0)  # python-can's own path: select() on a high fd
+            a.send(canio.make_message(0x311, b"\x07"))
+            m = _wait_frame(b)
+            assert m is not None and m.arbitration_id == 0x311
+        finally:
+            a.shutdown()
+            b.shutdown()
+    finally:
+        for fd in filler:
+            os.close(fd)
+
+
+def test_virtual_bus_uses_python_can_recv():
+    ch = f"nowait-{random.random()}"
+    a, b = canio.open_bus("virtual", ch), canio.open_bus("virtual", ch)
+    try:
+        a.send(canio.make_message(0x100, b"\x00"))
+        assert canio.recv_nowait(b).arbitration_id == 0x100
+        assert canio.recv_nowait(b) is None
+    finally:
+        a.shutdown()
+        b.shutdown()
