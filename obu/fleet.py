@@ -371,10 +371,10 @@ class LockstepHost:
         reason = "shutdown"
         while self._running:
             ready = self._sel.select(timeout=0.25)
+            if self._parent_gone():  # also while frames still arrive (not only on a quiet poll)
+                reason = "parent gone"
+                break
             if not ready:
-                if self._parent_gone():
-                    reason = "parent gone"
-                    break
                 if time.monotonic() - self._last_heard > self.opts.idle_timeout_s:
                     reason = "idle timeout"
                     break
@@ -401,6 +401,7 @@ class LockstepHost:
                     self._handle(msg)
         if reason != "shutdown":
             log.warning("host %s: exiting: %s", self.opts.host_id, reason)
+            _exit_hard_after(HARD_EXIT_AFTER_S)  # nobody is left to wait for a slow close
         self.close(reason)
         return 0 if reason == "shutdown" else 3
 
@@ -461,17 +462,35 @@ def run_host(opts: HostOptions) -> int:
         if os.getppid() != opts.parent_pid:
             log.error("parent %d already gone", opts.parent_pid)
             return 3
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(SystemExit(3)))
+    # Until the host is up, SIGTERM (also the parent-death signal) keeps its default action: the
+    # process may be inside zenoh's connect, where a Python handler would only run after it
+    # returned, which with a dead router can take longer than the 5 s allowed.
     try:
         host = LockstepHost(opts)
     except (RadioError, cp.ProtocolError) as exc:
         log.error("%s", exc)
         return 2
+
+    def on_term(*_: object) -> None:
+        _exit_hard_after(HARD_EXIT_AFTER_S)
+        raise SystemExit(3)
+
+    signal.signal(signal.SIGTERM, on_term)
     try:
         return host.serve()
     except SystemExit:
         host.close("terminated")
         return 3
+
+
+HARD_EXIT_AFTER_S = 2.0  # a clean close (logs flushed, session closed) gets this long, then os._exit
+
+
+def _exit_hard_after(delay_s: float) -> None:
+    """Leave the process after ``delay_s`` even if a close blocks (zenoh with its router gone)."""
+    timer = threading.Timer(delay_s, os._exit, args=(3,))
+    timer.daemon = True
+    timer.start()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
