@@ -46,7 +46,7 @@ import zenoh
 from obu import cosim_protocol as cp
 from obu.config import ConfigError, default_obu_tree
 from obu.radio import Router
-from simbridge.inprocess import RunResult
+from simbridge.inprocess import RunResult, StepBar
 
 log = logging.getLogger(__name__)
 
@@ -758,7 +758,7 @@ class _Bridge:
         n_steps = round(float(self.scenario.traffic.duration_s) / engine.dt_s)
         traj = TrajectoryRecorder(self.out, self.scenario.record_interval_s)
         keeper = RateKeeper(engine.dt_s / s.realtime_factor) if s.mode == "realtime" else None
-        bar = _Progress(n_steps, f"{self.mode} run") if self.progress else None
+        bar = StepBar(n_steps, f"{self.mode} run") if self.progress else None
         log.info("co-simulation %s (%s): router %s, CAN base port %d, %d steps", self.mode, s.mode,
                  self.router.endpoint, base_port, n_steps)
         try:
@@ -893,22 +893,6 @@ class _Bridge:
             with contextlib.suppress(Exception):
                 h.pub.undeclare()
             h.log_file.close()
-
-
-class _Progress:
-    def __init__(self, total: int, label: str) -> None:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self._p = Progress(TextColumn(f"[bold]{label}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
-                           TimeRemainingColumn())
-        self._task = self._p.add_task(label, total=total)
-        self._p.start()
-
-    def update(self, done: int) -> None:
-        self._p.update(self._task, completed=done)
-
-    def close(self) -> None:
-        self._p.stop()
 
 
 def run_process(scenario: Any, out_dir: str | Path, *, progress: bool = True) -> RunResult:

@@ -236,7 +236,7 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True) 
     return result
 
 
-class _Bar:
+class StepBar:
     """A rich progress bar over steps."""
 
     def __init__(self, total: int, label: str) -> None:
@@ -254,5 +254,5 @@ class _Bar:
         self._p.stop()
 
 
-def _progress(enabled: bool, total: int, label: str = "in-process run") -> _Bar | None:
-    return _Bar(total, label) if enabled else None
+def _progress(enabled: bool, total: int, label: str = "in-process run") -> StepBar | None:
+    return StepBar(total, label) if enabled else None
