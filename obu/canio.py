@@ -18,6 +18,8 @@ import can
 log = logging.getLogger(__name__)
 
 INTERFACES = ("virtual", "udp_multicast", "socketcan")
+# every udp_multicast bus of the project: multicast TTL 0, so no CAN datagram leaves this host
+UDP_HOP_LIMIT = 0
 # administratively scoped IPv4 multicast block for per-vehicle groups
 BASE_GROUP = ipaddress.IPv4Address("239.77.0.0")
 # the OBUs' output buses (JamWarning, ObuStatus) in co-simulation, as on a HIL rig: slot s writes
@@ -86,7 +88,8 @@ def open_bus(interface: str, channel: str, *, port: int | None = None) -> can.Bu
             if port is None or not 1024 <= int(port) <= 65535:
                 raise BusOpenError(f"udp_multicast needs a port in 1024..65535, got {port!r}")
             # hop_limit=0: the datagrams never leave this host; fd=False: classic CAN only
-            bus = can.Bus(interface="udp_multicast", channel=group, port=int(port), hop_limit=0, fd=False)
+            bus = can.Bus(interface="udp_multicast", channel=group, port=int(port), hop_limit=UDP_HOP_LIMIT,
+                          fd=False)
             _enlarge_receive_buffer(bus)
             return bus
         return can.Bus(interface="socketcan", channel=channel)

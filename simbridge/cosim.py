@@ -8,7 +8,8 @@ and, in lockstep, the same event logs as ``run_inprocess`` for the same scenario
 
 The radio is zenoh: simbridge opens a zenoh session in router mode listening on one loopback
 port (there is no zenohd to install); every OBU host is a client of it. The CAN buses are
-python-can ``udp_multicast`` channels (``simbridge/canbus.py``), one per vehicle. The lockstep
+python-can ``udp_multicast`` channels (``simbridge/canbus.py``), one per vehicle, all opened by
+``obu.canio.open_bus`` with ``hop_limit=0`` (nothing leaves this host). The lockstep
 protocol is documented in ``obu/cosim_protocol.py``; this module is its bridge side:
 
     per step: engine.step -> leave: Release -> enter: Assign + wait Ready -> CAN frames

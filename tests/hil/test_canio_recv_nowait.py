@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+import socket
 import time
 
 import can
@@ -76,3 +77,19 @@ def test_virtual_bus_uses_python_can_recv():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_every_udp_multicast_bus_has_hop_limit_zero():
+    """Nothing may leave this machine: the multicast TTL of input and output buses is 0."""
+    slot, base = random.randrange(200, 20000), 1024 + random.randrange(0, 4000)
+    group, port = canio.udp_endpoint(slot, base)
+    out_group, out_port = canio.udp_out_endpoint(slot, base)
+    buses = [canio.open_bus("udp_multicast", group, port=port),
+             canio.open_out_bus("udp_multicast", out_group, port=out_port)]
+    try:
+        for bus in buses:
+            ttl = bus._multicast._socket.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL)
+            assert ttl == canio.UDP_HOP_LIMIT == 0
+    finally:
+        for bus in buses:
+            bus.shutdown()

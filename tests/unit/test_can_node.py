@@ -215,6 +215,7 @@ def test_obu_run_cli_refuses_bad_bus_and_config(tmp_path):
 
     root = Path(__file__).resolve().parent.parent.parent
     base = [sys.executable, "-m", "obu", "run", "--station-id", "1", "--events", str(tmp_path / "e.jsonl")]
+    # a unicast address is refused before any socket opens (buses are multicast with hop_limit=0 only)
     r = subprocess.run([*base, "--can-interface", "udp_multicast", "--can-channel", "10.1.2.3",
                         "--can-port", "50000"], cwd=root, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "IPv4 multicast" in r.stderr

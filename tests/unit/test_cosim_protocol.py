@@ -76,6 +76,7 @@ def _roundtrip(msg: cp.Message) -> cp.Message:
 
 
 def test_messages_roundtrip():
+    # pure encode/decode: no bus is opened here (hop_limit=0 is obu.canio's, tested in tests/hil)
     msgs = [
         cp.Hello("h1", 123, 1),
         cp.Assign(7, "udp_multicast", "239.0.0.1", 30001, "239.78.0.1", 30001, "/tmp/x/obu-7.jsonl",
