@@ -55,6 +55,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--duration-s", type=float, default=300.0)
     p.add_argument("--fleet-hosts", type=int, default=2, help="obu fleet processes for fleet_full")
+    p.add_argument("--modes", default="process,fleet,inprocess,fleet_full",
+                   help="comma-separated subset of the four runs (default all)")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     rtf: dict[str, float] = {}
@@ -65,6 +67,8 @@ def main() -> int:
         ("inprocess", "inprocess", 0.03, []),
         ("fleet_full", "fleet", 1.0, [f"cosim.fleet_hosts={args.fleet_hosts}"]),
     ):
+        if key not in args.modes.split(","):
+            continue
         r, i = _run(mode, alpha, args.duration_s, extra)
         rtf[key] = round(r, 2)
         info[key] = i
