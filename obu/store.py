@@ -20,6 +20,7 @@ only on the order of the calls, so it is deterministic.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from heapq import heapify, heappop, heappush
 
 from obu.events import Dropped
 from obu.model import JamFrontMessage
@@ -34,9 +35,17 @@ class MessageStore:
 
     Each message is kept with its 26 encoded packet bytes, so the packet's message block is
     one ``b"".join`` and a message is never re-encoded.
+
+    Eviction uses a heap of (eviction rank, identity) entries, pruned lazily (an entry whose
+    identity is gone is skipped), so a full store costs O(log n) per new message instead of a
+    sort; a new message that would be evicted at once is refused before it is stored. The result
+    (what is stored, in which order, what is dropped, the counters) is that of adding all new
+    messages of a packet and evicting the lowest-ranked excess (``tests/unit/test_store.py``
+    checks it against that rule).
     """
 
-    __slots__ = ("_capacity", "_ids", "_max_age_s", "_msgs", "_own_id", "_recs", "counters", "version")
+    __slots__ = ("_capacity", "_heap", "_ids", "_max_age_s", "_msgs", "_own_id", "_recs", "counters",
+                 "version")
 
     def __init__(self, own_id: int, capacity: int, max_age_s: float) -> None:
         if capacity < 1:
@@ -47,6 +56,9 @@ class MessageStore:
         self._msgs: dict[int, JamFrontMessage] = {}
         self._recs: dict[int, bytes] = {}  # same keys, same order as _msgs
         self._ids: set[int] = set()  # the same keys again: fast subset tests (set vs set, in C)
+        # (*eviction rank, identity); None until the store first fills (a store below capacity
+        # never evicts, so it pays nothing for the heap)
+        self._heap: list[tuple[bool, float, int, int, int]] | None = None
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
         self.version = 0  # incremented on every change
 
@@ -93,12 +105,10 @@ class MessageStore:
         if ident in self._msgs:
             self.counters["duplicate"] += 1
             return []
-        self._msgs[ident] = msg
-        self._recs[ident] = encode_messages((msg,))
-        self._ids.add(ident)
+        self._store(ident, msg, encode_messages((msg,)))
         self.counters["stored_own"] += 1
         self.version += 1
-        return self._enforce_capacity(t_s, new_ids=())
+        return self._enforce_capacity(t_s)
 
     def receive(self, t_s: float, ids: Sequence[int], message_at: Callable[[int], JamFrontMessage],
                 record_at: Callable[[int], bytes] | None, own_x_m: float | None,
@@ -119,53 +129,98 @@ class MessageStore:
             return [], []
         new_idx = [i for i, k in enumerate(ids) if k not in msgs]
         self.counters["duplicate"] += len(ids) - len(new_idx)
-        added: list[JamFrontMessage] = []
+        added: dict[int, JamFrontMessage] = {}  # stored from this packet and still there
+        handled: set[int] = set()  # stored (or refused for capacity) from this packet
+        dropped: list[Dropped] = []
         max_age = self._max_age_s
-        recs = self._recs
+        capacity = self._capacity
+        counters = self.counters
+        own = self._own_id
         for i in new_idx:
             ident = ids[i]
-            if ident in msgs:  # the same identity twice in one packet
-                self.counters["duplicate"] += 1
+            if ident in msgs or ident in handled:  # the same identity twice in one packet
+                counters["duplicate"] += 1
                 continue
             m = message_at(i)
             if t_s - m.t_s > max_age:
-                self.counters["expired"] += 1
-            elif self._is_passed(m, own_x_m, own_carriageway):
-                self.counters["passed"] += 1
-            else:
-                msgs[ident] = m
-                recs[ident] = record_at(i) if record_at is not None else encode_messages((m,))
-                self._ids.add(ident)
-                added.append(m)
-        if not added:
+                counters["expired"] += 1
+                continue
+            if self._is_passed(m, own_x_m, own_carriageway):
+                counters["passed"] += 1
+                continue
+            handled.add(ident)
+            if len(msgs) >= capacity:
+                low = self._lowest()
+                if low is not None and (m.origin_id == own, m.t_s, m.origin_id, m.seq) < low[:4]:
+                    counters["capacity"] += 1  # it would be the one evicted: refused on arrival
+                    continue
+            self._store(ident, m, record_at(i) if record_at is not None else encode_messages((m,)))
+            added[ident] = m
+            if len(msgs) > capacity:
+                victim_id, victim = self._pop_lowest()
+                counters["capacity"] += 1
+                if added.pop(victim_id, None) is None:  # stored before this packet: an event
+                    dropped.append(Dropped(t_s, "capacity", victim.origin_id, victim.seq))
+        # (stored messages are evicted in ascending rank: each was the lowest when it went, and
+        # the others stored before the packet were there then; so ``dropped`` is in the order a
+        # sort of the whole store would give)
+        if not added and not dropped:
             return [], []
         self.version += 1
-        if len(msgs) <= self._capacity:
-            self.counters["stored_received"] += len(added)
-            return added, []
-        dropped = self._enforce_capacity(t_s, {key_id(m.origin_id, m.seq) for m in added})
-        added = [m for m in added if key_id(m.origin_id, m.seq) in msgs]
-        self.counters["stored_received"] += len(added)
-        return added, dropped
+        counters["stored_received"] += len(added)
+        return list(added.values()), dropped
+
+    def _store(self, ident: int, m: JamFrontMessage, record: bytes) -> None:
+        self._msgs[ident] = m
+        self._recs[ident] = record
+        self._ids.add(ident)
+        if self._heap is not None:
+            heappush(self._heap, (m.origin_id == self._own_id, m.t_s, m.origin_id, m.seq, ident))
+        elif len(self._msgs) > self._capacity:
+            self._rebuild_heap()
+
+    def _rebuild_heap(self) -> None:
+        own = self._own_id
+        self._heap = [(m.origin_id == own, m.t_s, m.origin_id, m.seq, i) for i, m in self._msgs.items()]
+        heapify(self._heap)
+
+    def _lowest(self) -> tuple[bool, float, int, int, int] | None:
+        """The heap entry of the stored message evicted first (stale entries dropped on the way)."""
+        if self._heap is None:
+            self._rebuild_heap()
+        heap, msgs = self._heap, self._msgs
+        while heap:
+            top = heap[0]
+            m = msgs.get(top[4])
+            if m is not None and m.t_s == top[1]:
+                return top
+            heappop(heap)
+        return None
+
+    def _pop_lowest(self) -> tuple[int, JamFrontMessage]:
+        top = self._lowest()
+        assert top is not None and self._heap is not None  # only called on an over-full store
+        heappop(self._heap)
+        ident = top[4]
+        m = self._msgs[ident]
+        self._remove(ident)
+        return ident, m
 
     def _remove(self, ident: int) -> None:
         del self._msgs[ident]
         del self._recs[ident]
         self._ids.discard(ident)
+        if self._heap is not None and len(self._heap) > 2 * len(self._msgs) + 64:
+            self._rebuild_heap()  # lazily pruned: rebuilt now and then
 
-    def _enforce_capacity(self, t_s: float, new_ids: Sequence[int] | set[int]) -> list[Dropped]:
-        excess = len(self._msgs) - self._capacity
-        if excess <= 0:
-            return []
-        victims = sorted(self._msgs.values(), key=self._evict_rank)[:excess]
+    def _enforce_capacity(self, t_s: float) -> list[Dropped]:
         dropped: list[Dropped] = []
-        for m in victims:
-            ident = key_id(m.origin_id, m.seq)
-            self._remove(ident)
+        while len(self._msgs) > self._capacity:
+            _ident, m = self._pop_lowest()
             self.counters["capacity"] += 1
-            if ident not in new_ids:  # refused on arrival: counted only, no event
-                dropped.append(Dropped(t_s, "capacity", m.origin_id, m.seq))
-        self.version += 1
+            dropped.append(Dropped(t_s, "capacity", m.origin_id, m.seq))
+        if dropped:
+            self.version += 1
         return dropped
 
     def prune(self, t_s: float, own_x_m: float | None, own_carriageway: int) -> list[Dropped]:

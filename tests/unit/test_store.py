@@ -213,3 +213,92 @@ def test_property_prune_matches_the_rules(items, own_x: float, own_cw: int, t_no
     expected = [Dropped(t_now, r, x.origin_id, x.seq) for x in kept_before if (r := reason(x)) is not None]
     assert dropped == expected
     assert s.messages() == [x for x in kept_before if reason(x) is None]
+
+
+class _SortingStore:
+    """The capacity rule written the plain way (add every new message of a packet, then sort the
+    whole store and evict the lowest-ranked excess): the oracle of the heap-based store."""
+
+    def __init__(self, own: int, capacity: int, max_age_s: float) -> None:
+        self.own, self.capacity, self.max_age_s = own, capacity, max_age_s
+        self.msgs: dict[int, JamFrontMessage] = {}
+        self.counters = dict.fromkeys(("stored_own", "stored_received", "duplicate", "expired", "passed",
+                                       "capacity"), 0)
+
+    def _evict(self, t: float, new: set[int]) -> list[Dropped]:
+        excess = len(self.msgs) - self.capacity
+        if excess <= 0:
+            return []
+        rank = lambda x: (x.origin_id == self.own, x.t_s, x.origin_id, x.seq)  # noqa: E731
+        out = []
+        for v in sorted(self.msgs.values(), key=rank)[:excess]:
+            k = key_id(v.origin_id, v.seq)
+            del self.msgs[k]
+            self.counters["capacity"] += 1
+            if k not in new:
+                out.append(Dropped(t, "capacity", v.origin_id, v.seq))
+        return out
+
+    def add_own(self, t: float, msg: JamFrontMessage) -> list[Dropped]:
+        k = key_id(msg.origin_id, msg.seq)
+        if k in self.msgs:
+            self.counters["duplicate"] += 1
+            return []
+        self.msgs[k] = msg
+        self.counters["stored_own"] += 1
+        return self._evict(t, set())
+
+    def receive(self, t: float, msgs: list[JamFrontMessage], own_x: float, own_cw: int):
+        added = []
+        for x in msgs:
+            k = key_id(x.origin_id, x.seq)
+            if k in self.msgs:
+                self.counters["duplicate"] += 1
+            elif t - x.t_s > self.max_age_s:
+                self.counters["expired"] += 1
+            elif x.carriageway == own_cw and x.origin_id != self.own and (
+                    x.x_m < own_x if own_cw == 0 else x.x_m > own_x):
+                self.counters["passed"] += 1
+            else:
+                self.msgs[k] = x
+                added.append(x)
+        dropped = self._evict(t, {key_id(x.origin_id, x.seq) for x in added})
+        added = [x for x in added if key_id(x.origin_id, x.seq) in self.msgs]
+        self.counters["stored_received"] += len(added)
+        return added, dropped
+
+
+_ops = st.lists(st.one_of(
+    st.tuples(st.just("own"), st.integers(0, 30), st.floats(0, 900)),
+    st.tuples(st.just("rx"), st.lists(st.tuples(st.integers(0, 12), st.integers(0, 4), st.floats(0, 900),
+                                                st.integers(0, 1), st.floats(0, 5000)), max_size=12),
+              st.floats(0, 900)),
+    st.tuples(st.just("prune"), st.floats(0, 5000), st.integers(0, 1))), max_size=40)
+
+
+@settings(max_examples=300, deadline=None)
+@given(ops=_ops, capacity=st.integers(1, 8), own_x=st.floats(0, 5000), own_cw=st.integers(0, 1))
+def test_heap_store_equals_the_sorting_rule(ops, capacity, own_x, own_cw) -> None:
+    """Same stored messages in the same order, same returns and counters, call by call (churn,
+    ties, identities repeated within a packet, own messages, expiry and passed positions)."""
+    ref = _SortingStore(OWN, capacity, 600.0)
+    s = MessageStore(OWN, capacity, 600.0)
+    t = 0.0
+    for op in ops:
+        if op[0] == "own":
+            t = max(t, op[2])
+            msg = m(OWN, op[1], 100.0, t)
+            assert s.add_own(t, msg) == ref.add_own(t, msg)
+        elif op[0] == "rx":
+            t = max(t, op[2])
+            msgs = [m(o if o != OWN else OWN + 1, q, x, min(mt, t), cw) for o, q, mt, cw, x in op[1]]
+            assert receive(s, t, msgs, own_x, own_cw) == ref.receive(t, msgs, own_x, own_cw)
+        else:
+            own_x, own_cw = op[1], op[2]
+            got = s.prune(t, own_x, own_cw)
+            for d in got:  # prune is not under test here: the oracle follows it
+                del ref.msgs[key_id(d.origin_id, d.seq)]
+                ref.counters[d.reason] += 1
+        assert s.messages() == list(ref.msgs.values())
+        for name, n in ref.counters.items():
+            assert s.counters[name] == n, name
