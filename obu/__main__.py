@@ -11,6 +11,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "run": ("obu.node", "main_run", "run one OBU on a CAN bus and the zenoh radio"),
     "fleet": ("obu.fleet", "main_fleet", "host many OBUs in one process on the same protocol"),
     "replay": ("obu.replay", "main_replay", "run the OBU core over a recorded candump .log"),
+    "zygote": ("obu.zygote", "main_zygote", "fork server for OBU processes (used by simbridge)"),
 }
 
 

@@ -23,6 +23,7 @@ def run_subcommands(prog: str, description: str | None, subcommands: dict[str, t
         module.add_arguments(p)
         p.set_defaults(_func=getattr(module, func_name))
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(),
+    # force: a process forked by ``obu zygote`` has the zygote's handler already
+    logging.basicConfig(level=args.log_level.upper(), force=True,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     return int(args._func(args) or 0)

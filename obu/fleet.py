@@ -200,7 +200,7 @@ class _FleetRadio:
         self._sub.undeclare()
 
 
-def _set_parent_death_signal() -> None:
+def set_parent_death_signal() -> None:
     """Linux: get SIGTERM when the parent dies (belt and braces with the ppid check)."""
     with contextlib.suppress(Exception):
         libc = ctypes.CDLL(None, use_errno=True)
@@ -458,7 +458,7 @@ def options_from_args(args: argparse.Namespace, *, fleet: bool, capacity: int) -
 def run_host(opts: HostOptions) -> int:
     """Entry of a host process (``obu fleet`` or ``obu run`` in co-simulation)."""
     if opts.parent_pid:
-        _set_parent_death_signal()
+        set_parent_death_signal()
         if os.getppid() != opts.parent_pid:
             log.error("parent %d already gone", opts.parent_pid)
             return 3

@@ -32,6 +32,8 @@ import logging
 import math
 import os
 import random
+import select
+import signal
 import subprocess
 import sys
 import threading
@@ -66,6 +68,7 @@ class CosimSettings:
     can_base_port: int = 0          # first udp_multicast port; 0: random in 20000..40000
     warm_pool: int = 3              # process mode: idle pre-started OBU processes kept ready
     recycle_hosts: bool = True      # process mode: a process whose vehicle left takes the next one
+    zygote: bool = True             # process mode: fork OBU processes from ``obu zygote`` (pre-loaded)
     restart_killed: bool = False    # an OBU process that dies is replaced (its log is appended)
     fleet_hosts: int = 1            # fleet mode: number of ``obu fleet`` processes
     step_timeout_s: float = 10.0    # wait for the step acks, then count a fault and go on
@@ -381,10 +384,135 @@ class _Buses:
 # hosts
 
 
+class _Zygote:
+    """simbridge's side of ``obu zygote`` (``obu/zygote.py``): fork requests on its stdin, replies
+    (pids, exit codes) read without blocking from its stdout."""
+
+    def __init__(self, python: str, cwd: str, env: dict[str, str], log_file: IO[bytes]) -> None:
+        self.proc = subprocess.Popen(
+            [python, "-m", "obu", "--log-level", "WARNING", "zygote", "--parent-pid", str(os.getpid())],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log_file, cwd=cwd, env=env)
+        os.set_blocking(self.proc.stdout.fileno(), False)
+        self._buf = b""
+        self.exited: dict[int, int] = {}
+        self._pids: dict[str, int | str] = {}
+        self._next = 0
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def pump(self) -> None:
+        """Take every reply waiting on the pipe."""
+        while True:
+            try:
+                chunk = os.read(self.proc.stdout.fileno(), 65536)
+            except BlockingIOError:
+                break
+            except OSError:
+                chunk = b""
+            if not chunk:
+                break
+            self._buf += chunk
+        while b"\n" in self._buf:
+            line, self._buf = self._buf.split(b"\n", 1)
+            try:
+                rep = json.loads(line)
+                if "exit" in rep:
+                    self.exited[int(rep["exit"])] = int(rep["code"])
+                elif isinstance(rep.get("pid"), int):
+                    self._pids[str(rep["tag"])] = rep["pid"]
+                else:
+                    self._pids[str(rep.get("tag"))] = str(rep.get("error", "no pid"))
+            except (ValueError, KeyError, TypeError):
+                log.warning("zygote: unreadable reply %r", line[:200])
+
+    def fork(self, argv: list[str], log_path: Path, timeout_s: float) -> _ForkedProc:
+        self._next += 1
+        tag = str(self._next)
+        req = json.dumps({"tag": tag, "argv": argv, "log": str(log_path)}) + "\n"
+        try:
+            self.proc.stdin.write(req.encode())
+            self.proc.stdin.flush()
+        except OSError as exc:
+            raise CosimError(f"the OBU zygote is gone: {exc}") from exc
+        deadline = time.monotonic() + timeout_s
+        while tag not in self._pids:
+            if time.monotonic() > deadline or not self.alive():
+                raise CosimError("the OBU zygote did not fork within "
+                                 f"{timeout_s} s (alive: {self.alive()})")
+            select.select([self.proc.stdout], [], [], 0.05)
+            self.pump()
+        pid = self._pids.pop(tag)
+        if isinstance(pid, str):
+            raise CosimError(f"the OBU zygote could not fork: {pid}")
+        return _ForkedProc(pid, self)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        with contextlib.suppress(OSError):
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+        with contextlib.suppress(OSError):
+            self.proc.stdout.close()
+
+
+class _ForkedProc:
+    """The part of ``subprocess.Popen`` simbridge uses, for a process forked by the zygote (the
+    zygote reaps it and reports its exit code; if the zygote itself is gone, its children have
+    been sent SIGTERM by their parent-death signal, and one that no longer exists is done)."""
+
+    def __init__(self, pid: int, zygote: _Zygote) -> None:
+        self.pid = pid
+        self._zygote = zygote
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            z = self._zygote
+            z.pump()
+            if self.pid in z.exited:
+                self.returncode = z.exited.pop(self.pid)
+            elif not z.alive():
+                try:
+                    os.kill(self.pid, 0)
+                except ProcessLookupError:
+                    self.returncode = -signal.SIGTERM
+                except OSError:
+                    pass
+        return self.returncode
+
+    def _signal(self, sig: int) -> None:
+        # only while the zygote has not reported it: after that the pid may be someone else's
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        self._signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self._signal(signal.SIGKILL)
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout or 0.0)
+            time.sleep(0.01)
+        return self.returncode  # type: ignore[return-value]
+
+
 @dataclass
 class _Host:
     host_id: str
-    proc: subprocess.Popen
+    proc: subprocess.Popen | _ForkedProc
     capacity: int
     pub: Any
     log_file: IO[bytes]
@@ -469,6 +597,10 @@ class _Bridge:
         }
         self._n_hosts = 0
         self.python = sys.executable
+        self._zygote: _Zygote | None = None
+        self._zygote_log: IO[bytes] | None = None
+        self._zygotes_started = 0
+        self._zygote_off = False
 
     # ------------------------------------------------------------------ zenoh side
     def _decode_up(self, sample: zenoh.Sample) -> cp.Message | None:
@@ -547,29 +679,70 @@ class _Bridge:
         self._n_hosts += 1
         host_id = f"h{self._n_hosts}"
         s = self.settings
+        zygote = self._zygote_for_spawn()
+        parent = zygote.pid if zygote is not None else os.getpid()
         common = ["--zenoh-endpoint", self.router.endpoint, "--cosim-run", self.run_id,
                   "--host-id", host_id, "--road", s.road, "--margin-m", str(s.margin_m),
                   "--close-timeout-s", str(s.close_timeout_s), "--idle-timeout-s", str(s.idle_timeout_s),
-                  "--parent-pid", str(os.getpid())]
+                  "--parent-pid", str(parent)]
         if self.fleet:
-            cmd = [self.python, "-m", "obu", "--log-level", "WARNING", "fleet", *common]
+            argv = ["--log-level", "WARNING", "fleet", *common]
             capacity = 100_000
         else:
-            cmd = [self.python, "-m", "obu", "--log-level", "WARNING", "run", *common]
+            argv = ["--log-level", "WARNING", "run", *common]
             capacity = 1
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
-        log_file = (logs / f"host-{host_id}.log").open("ab")
-        env = dict(os.environ)
-        env.setdefault("PYTHONUNBUFFERED", "1")
-        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=env, cwd=str(Path(__file__).resolve().parent.parent))
+        log_path = logs / f"host-{host_id}.log"
+        log_file = log_path.open("ab")
+        proc: subprocess.Popen | _ForkedProc | None = None
+        if zygote is not None:
+            try:
+                proc = zygote.fork(argv, log_path, self.settings.ready_timeout_s)
+            except CosimError as exc:  # no fork server: start processes directly from now on
+                self._fault("zygote_failed", error=str(exc), t_s=self.t_s)
+                self._zygote_off = True
+                argv[argv.index("--parent-pid") + 1] = str(os.getpid())
+        if proc is None:
+            proc = subprocess.Popen([self.python, "-m", "obu", *argv], stdout=log_file,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env=self._child_env(), cwd=self._child_cwd)
         pub = self.session.declare_publisher(cp.down_key(self.run_id, host_id),
                                              congestion_control=zenoh.CongestionControl.BLOCK)
         host = _Host(host_id, proc, capacity, pub, log_file, time.monotonic())
         self.hosts[host_id] = host
         self.counters["hosts_started"] += 1
         return host
+
+    _child_cwd = str(Path(__file__).resolve().parent.parent)
+
+    def _child_env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        return env
+
+    def _zygote_for_spawn(self) -> _Zygote | None:
+        """Process mode with ``zygote = true``: the fork server, started on first use (and again
+        if it died); None: start the host with ``python -m obu``."""
+        if self.fleet or not self.settings.zygote or self._zygote_off:
+            return None
+        z = self._zygote
+        if z is not None and z.alive():
+            return z
+        if z is not None:
+            self._fault("zygote_died", returncode=z.proc.returncode, t_s=self.t_s)
+            if self._zygotes_started >= 3:  # it keeps dying: start processes directly
+                self._zygote_off = True
+                return None
+            z.close()
+        if self._zygote_log is not None:
+            self._zygote_log.close()
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        self._zygote_log = (logs / "zygote.log").open("ab")
+        self._zygote = _Zygote(self.python, self._child_cwd, self._child_env(), self._zygote_log)
+        self._zygotes_started += 1
+        return self._zygote
 
     def _alive(self, host: _Host) -> bool:
         return not host.dead and host.proc.poll() is None
@@ -894,6 +1067,11 @@ class _Bridge:
             with contextlib.suppress(Exception):
                 h.pub.undeclare()
             h.log_file.close()
+        if self._zygote is not None:
+            self._zygote.close()
+            self._zygote = None
+        if self._zygote_log is not None:
+            self._zygote_log.close()
 
 
 def run_process(scenario: Any, out_dir: str | Path, *, progress: bool = True) -> RunResult:

@@ -18,16 +18,23 @@ pytestmark = pytest.mark.hil
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _children(pid: int) -> list[int]:
-    out = []
+def _descendants(pid: int) -> list[int]:
+    """Children, grandchildren, ...: in process mode the OBU processes are forked by ``obu zygote``."""
+    parent_of: dict[int, int] = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
                 stat = (d / "stat").read_text()
             except OSError:
                 continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d.name))
+            parent_of[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    out: list[int] = []
+    frontier = [pid]
+    while frontier:
+        p = frontier.pop()
+        kids = [c for c, pp in parent_of.items() if pp == p]
+        out.extend(kids)
+        frontier.extend(kids)
     return out
 
 
@@ -57,7 +64,7 @@ def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
         deadline = time.monotonic() + 60
         # wait until OBU hosts run and stations exist (event logs appear)
         while time.monotonic() < deadline:
-            kids = _children(sim.pid)
+            kids = _descendants(sim.pid)
             if kids and len(list((tmp_path / "events").glob("obu-*.jsonl"))) >= 2:
                 break
             assert sim.poll() is None, "simbridge ended early"

@@ -1,0 +1,152 @@
+"""Fork server for OBU processes (shell): ``obu zygote``.
+
+Starting ``python -m obu run`` costs about 0.2 s of CPU (the interpreter, python-can, cantools,
+zenoh, msgpack), which in process mode is paid once per OBU process. The zygote pays it once: it
+imports what an OBU process needs, opens nothing (no zenoh session, no bus, no thread: a fork of
+it is safe) and forks one child per request, which then runs ``obu <argv>`` exactly as the
+command line would, with its output in the given log file.
+
+Protocol (JSON lines; the client is ``simbridge.cosim``):
+- stdin, one request a line: ``{"tag": str, "argv": [str, ...], "log": path}``;
+- stdout, one reply a line: ``{"tag": str, "pid": int}`` when forked (``"error"`` if not), and
+  ``{"exit": pid, "code": int}`` when a child has ended (negative code: killed by that signal).
+
+Lifetime: the zygote exits at EOF on stdin or when its parent dies (parent-death signal and a
+ppid check); each child has its own parent-death signal on the zygote, so when simbridge dies the
+zygote goes and takes every OBU process with it, as a directly started one would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import select
+import signal
+import sys
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+def _preload() -> None:
+    """Import everything an OBU process imports, so that the forked child finds it loaded."""
+    import can  # noqa: F401
+    import cantools  # noqa: F401
+    import msgpack  # noqa: F401
+    import zenoh  # noqa: F401
+
+    import obu.__main__
+    import obu.fleet
+    import obu.node  # noqa: F401
+    from obu.canframes import load_dbc
+
+    load_dbc()  # cantools' parser modules too
+
+
+def _exit_code(status: int) -> int:
+    return os.waitstatus_to_exitcode(status)
+
+
+def _child(argv: list[str], log_path: str, zygote_pid: int) -> None:
+    """In the forked child: become ``obu <argv>``; never returns."""
+    code = 70
+    try:
+        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+        os.close(null)
+        from obu.fleet import set_parent_death_signal
+
+        set_parent_death_signal()
+        if os.getppid() != zygote_pid:  # the zygote died between fork and here
+            os._exit(3)
+        sys.argv = ["obu", *argv]
+        from obu.__main__ import main
+
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:  # the traceback goes to the child's log, as with a started process
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    finally:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+
+
+def _reply(out: Any, obj: dict[str, Any]) -> None:
+    out.write(json.dumps(obj) + "\n")
+    out.flush()
+
+
+def serve(parent_pid: int) -> int:
+    """The zygote loop; returns when stdin closes or the parent is gone."""
+    from obu.fleet import set_parent_death_signal
+
+    if parent_pid:
+        set_parent_death_signal()
+        if os.getppid() != parent_pid:
+            return 3
+    _preload()
+    me = os.getpid()
+    out = sys.stdout
+    stdin_fd = sys.stdin.fileno()
+    buf = b""
+    children: set[int] = set()
+    while True:
+        ready, _, _ = select.select([stdin_fd], [], [], 0.1)
+        while children:  # reap whoever ended (also between requests)
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                break
+            if pid == 0:
+                break
+            children.discard(pid)
+            _reply(out, {"exit": pid, "code": _exit_code(status)})
+        if parent_pid and os.getppid() != parent_pid:
+            return 3
+        if not ready:
+            continue
+        chunk = os.read(stdin_fd, 65536)
+        if not chunk:
+            return 0
+        buf += chunk
+        while b"\n" in buf:
+            line, buf = buf.split(b"\n", 1)
+            try:
+                req = json.loads(line)
+                tag, argv, log_path = str(req["tag"]), [str(a) for a in req["argv"]], str(req["log"])
+            except (ValueError, KeyError, TypeError) as exc:
+                _reply(out, {"tag": None, "error": f"bad request: {exc}"})
+                continue
+            try:
+                pid = os.fork()
+            except OSError as exc:
+                _reply(out, {"tag": tag, "error": f"fork: {exc}"})
+                continue
+            if pid == 0:
+                _child(argv, log_path, me)
+            children.add(pid)
+            _reply(out, {"tag": tag, "pid": pid})
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--parent-pid", type=int, default=0, help="exit when this parent is gone")
+
+
+def main_zygote(args: argparse.Namespace) -> int:
+    """``obu zygote``: a fork server for OBU processes (requests on stdin, see the module)."""
+    return serve(args.parent_pid)

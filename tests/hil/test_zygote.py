@@ -1,0 +1,93 @@
+"""``obu zygote``: forked children behave as started ``obu`` processes; exits are reported; bad
+requests are answered, not fatal; the zygote ends with its stdin."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.hil
+
+ROOT = Path(__file__).resolve().parents[2]
+LOG = ROOT / "tests" / "data" / "jam_profile.log"
+
+
+class _Zygote:
+    def __init__(self, tmp_path: Path) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "obu", "--log-level", "WARNING", "zygote",
+                                      "--parent-pid", str(os.getpid())], cwd=ROOT, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=(tmp_path / "zygote.log").open("wb"))
+        self._buf = b""
+
+    def send(self, line: bytes) -> None:
+        self.proc.stdin.write(line + b"\n")
+        self.proc.stdin.flush()
+
+    def reply(self, timeout_s: float = 20.0) -> dict:
+        deadline = time.monotonic() + timeout_s
+        while b"\n" not in self._buf:
+            left = deadline - time.monotonic()
+            assert left > 0, "no reply from the zygote"
+            if select.select([self.proc.stdout], [], [], left)[0]:
+                chunk = os.read(self.proc.stdout.fileno(), 65536)
+                assert chunk, "the zygote closed its stdout"
+                self._buf += chunk
+        line, self._buf = self._buf.split(b"\n", 1)
+        return json.loads(line)
+
+    def close(self) -> int:
+        self.proc.stdin.close()
+        return self.proc.wait(timeout=10)
+
+
+def test_forked_child_runs_like_the_command_line(tmp_path):
+    direct = tmp_path / "direct.jsonl"
+    subprocess.run([sys.executable, "-m", "obu", "--log-level", "WARNING", "replay", str(LOG),
+                    "--events", str(direct)], cwd=ROOT, check=True, timeout=60)
+    z = _Zygote(tmp_path)
+    try:
+        forked = tmp_path / "forked.jsonl"
+        z.send(json.dumps({"tag": "a", "argv": ["--log-level", "WARNING", "replay", str(LOG), "--events",
+                                                 str(forked)], "log": str(tmp_path / "a.log")}).encode())
+        got = z.reply()
+        assert got["tag"] == "a" and isinstance(got["pid"], int)
+        assert z.reply() == {"exit": got["pid"], "code": 0}
+        assert forked.read_bytes() == direct.read_bytes() and direct.stat().st_size > 0
+        # a failing command: its exit code and its traceback-free error in its own log
+        z.send(json.dumps({"tag": "b", "argv": ["replay", str(tmp_path / "missing.log")],
+                           "log": str(tmp_path / "b.log")}).encode())
+        pid_b = z.reply()["pid"]
+        done = z.reply()
+        assert done["exit"] == pid_b and done["code"] != 0
+        assert "missing.log" in (tmp_path / "b.log").read_text()
+    finally:
+        assert z.close() == 0
+
+
+def test_bad_requests_are_answered_and_kills_reported(tmp_path):
+    z = _Zygote(tmp_path)
+    try:
+        for bad in (b"not json", b"{}", b'{"tag": "x", "argv": 5, "log": "/tmp/x"}'):
+            z.send(bad)
+            assert "error" in z.reply()
+        # an OBU on a virtual bus with no frames runs until stopped: kill it, see the signal
+        z.send(json.dumps({"tag": "k", "argv": ["run", "--can-interface", "virtual", "--can-channel",
+                                                 f"zygote-test-{os.getpid()}", "--station-id", "1",
+                                                 "--events", str(tmp_path / "k.jsonl")],
+                           "log": str(tmp_path / "k.log")}).encode())
+        pid = z.reply()["pid"]
+        time.sleep(0.5)
+        assert Path(f"/proc/{pid}").exists()
+        os.kill(pid, signal.SIGKILL)
+        assert z.reply() == {"exit": pid, "code": -signal.SIGKILL}
+        assert (tmp_path / "k.log").read_text().count("OBU 1 on virtual") == 1
+    finally:
+        assert z.close() == 0
