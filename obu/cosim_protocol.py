@@ -209,12 +209,23 @@ class Message:
 
     def encode(self) -> bytes:
         values = []
-        for f in fields(self):  # type: ignore[arg-type]
-            v = getattr(self, f.name)
+        for name in _field_names(type(self)):
+            v = getattr(self, name)
             if isinstance(v, tuple):  # tuples of pairs go over the wire as lists
                 v = [list(p) if isinstance(p, tuple) else p for p in v]
             values.append(v)
         return msgpack.packb([PROTOCOL_VERSION, self.KIND, *values], use_bin_type=True)
+
+
+_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    """A message class's field names, looked up once (``dataclasses.fields`` per call is slow)."""
+    names = _NAMES.get(cls)
+    if names is None:
+        names = _NAMES[cls] = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+    return names
 
 
 def decode(data: bytes) -> Message:
@@ -231,7 +242,7 @@ def decode(data: bytes) -> Message:
     cls = _KINDS.get(kind) if isinstance(kind, str) else None
     if cls is None:
         raise ProtocolError(f"unknown message kind {kind!r}")
-    names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    names = _field_names(cls)
     if len(values) != len(names):
         raise ProtocolError(f"{kind}: {len(values)} fields, expected {len(names)}")
     for i, (name, typ, v) in enumerate(zip(names, cls.TYPES, values, strict=True)):

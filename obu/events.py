@@ -124,8 +124,14 @@ EVENT_TYPES: dict[str, type] = {cls.kind: cls for cls in
                                 (Detection, Sent, Received, Rejected, Dropped, Prediction, Fault)}
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}  # per event class (dataclasses.fields per call is slow)
+
+
 def event_to_dict(event: Event) -> dict[str, Any]:
-    d: dict[str, Any] = {f.name: getattr(event, f.name) for f in fields(event)}
+    names = _FIELD_NAMES.get(type(event))
+    if names is None:
+        names = _FIELD_NAMES[type(event)] = tuple(f.name for f in fields(event))
+    d: dict[str, Any] = {name: getattr(event, name) for name in names}
     d["kind"] = event.kind
     if isinstance(event, Prediction):
         d["keys"] = [list(k) for k in event.keys]
