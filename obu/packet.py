@@ -278,12 +278,22 @@ class PacketView:
     _block: bytes
     _idset: list[frozenset[int]] = field(default_factory=list, compare=False, repr=False)
     _built: dict[int, JamFrontMessage] = field(default_factory=dict, compare=False, repr=False)
+    _index: list[dict[int, int]] = field(default_factory=list, compare=False, repr=False)
 
     def idset(self) -> frozenset[int]:
         """The identities as a frozenset, built once per view (shared by all receiving cores)."""
         if not self._idset:
             self._idset.append(frozenset(self.ids))
         return self._idset[0]
+
+    def index_of(self) -> dict[int, int]:
+        """identity -> its position in the packet (the first, if repeated), built once per view."""
+        if not self._index:
+            index: dict[int, int] = {}
+            for i, ident in enumerate(self.ids):
+                index.setdefault(ident, i)
+            self._index.append(index)
+        return self._index[0]
 
     @property
     def keys(self) -> tuple[tuple[int, int], ...]:

@@ -112,14 +112,16 @@ class MessageStore:
 
     def receive(self, t_s: float, ids: Sequence[int], message_at: Callable[[int], JamFrontMessage],
                 record_at: Callable[[int], bytes] | None, own_x_m: float | None,
-                own_carriageway: int, idset: frozenset[int] | None = None
+                own_carriageway: int, idset: frozenset[int] | None = None,
+                index_of: dict[int, int] | None = None,
                 ) -> tuple[list[JamFrontMessage], list[Dropped]]:
         """Store the unknown messages of an accepted packet.
 
         ``ids`` are the packet's identities (``key_id``), ``message_at(i)`` builds message i and
         ``record_at(i)`` gives its encoded bytes (None: encode here); both are only called for
         unknown identities, so a packet of known messages costs one dict lookup each.
-        ``idset``: optionally the same identities as a frozenset (a faster all-known test).
+        ``idset``: optionally the same identities as a frozenset (a faster all-known test), and
+        ``index_of`` identity -> position (then the unknown ones are found by a set difference).
         Returns the newly stored messages and the Dropped events of evicted stored messages.
         """
         msgs = self._msgs
@@ -127,7 +129,10 @@ class MessageStore:
         if idset.issubset(self._ids) if idset is not None else all(map(msgs.__contains__, ids)):
             self.counters["duplicate"] += len(ids)
             return [], []
-        new_idx = [i for i, k in enumerate(ids) if k not in msgs]
+        if index_of is not None and idset is not None and len(idset) == len(ids):
+            new_idx = sorted(map(index_of.__getitem__, idset.difference(self._ids)))
+        else:  # (also a packet that repeats an identity: each occurrence counts)
+            new_idx = [i for i, k in enumerate(ids) if k not in msgs]
         self.counters["duplicate"] += len(ids) - len(new_idx)
         added: dict[int, JamFrontMessage] = {}  # stored from this packet and still there
         handled: set[int] = set()  # stored (or refused for capacity) from this packet

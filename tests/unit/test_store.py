@@ -277,8 +277,9 @@ _ops = st.lists(st.one_of(
 
 
 @settings(max_examples=300, deadline=None)
-@given(ops=_ops, capacity=st.integers(1, 8), own_x=st.floats(0, 5000), own_cw=st.integers(0, 1))
-def test_heap_store_equals_the_sorting_rule(ops, capacity, own_x, own_cw) -> None:
+@given(ops=_ops, capacity=st.integers(1, 8), own_x=st.floats(0, 5000), own_cw=st.integers(0, 1),
+       with_sets=st.booleans())
+def test_heap_store_equals_the_sorting_rule(ops, capacity, own_x, own_cw, with_sets) -> None:
     """Same stored messages in the same order, same returns and counters, call by call (churn,
     ties, identities repeated within a packet, own messages, expiry and passed positions)."""
     ref = _SortingStore(OWN, capacity, 600.0)
@@ -292,7 +293,13 @@ def test_heap_store_equals_the_sorting_rule(ops, capacity, own_x, own_cw) -> Non
         elif op[0] == "rx":
             t = max(t, op[2])
             msgs = [m(o if o != OWN else OWN + 1, q, x, min(mt, t), cw) for o, q, mt, cw, x in op[1]]
-            assert receive(s, t, msgs, own_x, own_cw) == ref.receive(t, msgs, own_x, own_cw)
+            ids = [key_id(*x.key) for x in msgs]
+            index = {}
+            for i, k in enumerate(ids):
+                index.setdefault(k, i)
+            sets = (frozenset(ids), index) if with_sets else (None, None)  # the fast path of a view
+            got = s.receive(t, ids, msgs.__getitem__, None, own_x, own_cw, *sets)
+            assert got == ref.receive(t, msgs, own_x, own_cw)
         else:
             own_x, own_cw = op[1], op[2]
             got = s.prune(t, own_x, own_cw)
