@@ -17,6 +17,7 @@ valid speed and position; staleness is judged on GNSS time, never on a clock.
 from __future__ import annotations
 
 import math
+import os
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -102,8 +103,26 @@ CAR_CHECKSUMS: dict[str, Callable[[int, bytes | bytearray], bool]] = {"toyota": 
 R_CAR_CHECKSUM = "car_checksum"
 
 
+_DBC_CACHE: dict[tuple[tuple[str, int, int], ...], Database] = {}
+
+
 def load_dbc(*paths: str | Path) -> Database:
-    """Load one or more DBC files into one database (e.g. vehicle.dbc plus a car's speed message)."""
+    """Load one or more DBC files into one database (e.g. vehicle.dbc plus a car's speed message).
+
+    Parsed once per process and set of files (keyed by path, size and modification time, so an
+    edited file is read again): an OBU host opens one station per vehicle, and a process forked by
+    ``obu zygote`` finds the default DBC parsed already. The database is only read, never changed.
+    """
+    key: list[tuple[str, int, int]] = []
+    for p in paths or (DEFAULT_DBC_PATH,):
+        try:
+            st = os.stat(p)
+        except OSError:
+            key = []
+            break  # not there: let the loader below raise its clear error
+        key.append((os.path.abspath(p), st.st_size, st.st_mtime_ns))
+    if key and tuple(key) in _DBC_CACHE:
+        return _DBC_CACHE[tuple(key)]
     db = cantools.database.Database()
     for p in paths or (DEFAULT_DBC_PATH,):
         try:
@@ -112,6 +131,8 @@ def load_dbc(*paths: str | Path) -> Database:
             raise CanLayoutError(f"{p}: no such DBC file") from exc
         except Exception as exc:  # cantools raises its own ParseError and others
             raise CanLayoutError(f"{p}: not a valid DBC file: {exc}") from exc
+    if key:
+        _DBC_CACHE[tuple(key)] = db
     return db
 
 

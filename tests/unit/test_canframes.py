@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -363,3 +364,18 @@ def test_layout_checks_of_own_and_foreign_messages(tmp_path):
     assert dec.feed(300, bytes((0x10, 0x27, 5, 0x99))) is None  # 100.00 km/h, any CRC/counter
     assert dec.feed(300, bytes((0x10, 0x27, 5, 0x99))) is None  # same counter again: not checked
     assert dec.rejected_total == 0 and dec.accepted == 2
+
+
+def test_load_dbc_parses_once_and_again_after_an_edit(tmp_path) -> None:
+    from obu.canframes import DEFAULT_DBC_PATH, load_dbc
+
+    assert load_dbc() is load_dbc(DEFAULT_DBC_PATH)  # parsed once per process
+    copy = tmp_path / "vehicle.dbc"
+    text = DEFAULT_DBC_PATH.read_text()
+    copy.write_text(text)
+    first = load_dbc(copy)
+    assert load_dbc(copy) is first
+    copy.write_text(text.replace("VehicleSpeed", "VehicleSpeedX"))
+    os.utime(copy, ns=(1, 1))  # a different modification time, whatever the clock's resolution
+    edited = load_dbc(copy)
+    assert edited is not first and edited.get_message_by_name("VehicleSpeedX")
