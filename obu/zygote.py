@@ -68,6 +68,7 @@ def _child(argv: list[str], log_path: str, zygote_pid: int) -> None:
         set_parent_death_signal()
         if os.getppid() != zygote_pid:  # the zygote died between fork and here
             os._exit(3)
+        _set_thread_name(f"obu-{argv[argv.index('--host-id') + 1]}" if "--host-id" in argv[:-1] else "obu")
         sys.argv = ["obu", *argv]
         from obu.__main__ import main
 
@@ -84,6 +85,14 @@ def _child(argv: list[str], log_path: str, zygote_pid: int) -> None:
             sys.stdout.flush()
             sys.stderr.flush()
         os._exit(code)
+
+
+def _set_thread_name(name: str) -> None:
+    """The name ps/top show (the command line stays the zygote's): Linux prctl(PR_SET_NAME)."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
 
 
 def _reply(out: Any, obj: dict[str, Any]) -> None:

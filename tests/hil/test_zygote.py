@@ -85,7 +85,7 @@ def test_bad_requests_are_answered_and_kills_reported(tmp_path):
                            "log": str(tmp_path / "k.log")}).encode())
         pid = z.reply()["pid"]
         time.sleep(0.5)
-        assert Path(f"/proc/{pid}").exists()
+        assert Path(f"/proc/{pid}/comm").read_text().strip() == "obu"  # what ps and top show
         os.kill(pid, signal.SIGKILL)
         assert z.reply() == {"exit": pid, "code": -signal.SIGKILL}
         assert (tmp_path / "k.log").read_text().count("OBU 1 on virtual") == 1
