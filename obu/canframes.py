@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import cantools
 from cantools.database import Database, Message
+from cantools.database.conversion import IdentityConversion, LinearConversion, LinearIntegerConversion
 
 from obu.model import kmh_to_mps, mps_to_kmh
 
@@ -81,9 +82,20 @@ def crc8_sae_j1850(data: bytes | bytearray, start: int = 0xFF, xor_out: int = 0x
     return crc ^ xor_out
 
 
+_CRC_AFTER_ID: dict[int, int] = {}  # data id -> CRC state after its two bytes (computed once)
+
+
 def e2e_crc(data_id: int, data: bytes | bytearray) -> int:
-    """The frame CRC: over the data id (low, high byte) and every payload byte but byte 0."""
-    return crc8_sae_j1850(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(data[1:]))
+    """The frame CRC: over the data id (low, high byte) and every payload byte but byte 0
+    (= ``crc8_sae_j1850(id_lo, id_hi, data[1:])``; the state after the id bytes is cached)."""
+    crc = _CRC_AFTER_ID.get(data_id)
+    if crc is None:
+        crc = _CRC_AFTER_ID[data_id] = crc8_sae_j1850(
+            bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)), xor_out=0)
+    table = _CRC8_TABLE
+    for i in range(1, len(data)):
+        crc = table[crc ^ data[i]]
+    return crc ^ 0xFF
 
 
 def toyota_checksum_ok(arbitration_id: int, data: bytes | bytearray) -> bool:
@@ -191,13 +203,25 @@ class _CompiledLayout:
             raw = (word >> start) & mask
             if signed and raw >> (length - 1):
                 raw -= 1 << length
-            out[name] = conversion.raw_to_scaled(raw, False)
+            kind = type(conversion)
+            if kind is IdentityConversion:  # cantools' own arithmetic, inlined (hot path)
+                out[name] = raw
+            elif kind is LinearConversion or kind is LinearIntegerConversion:
+                out[name] = raw * conversion.scale + conversion.offset
+            else:
+                out[name] = conversion.raw_to_scaled(raw, False)
         return out
 
     def encode(self, values: dict[str, Any]) -> bytes:
         word = 0
         for name, start, length, mask, signed, conversion in self._fields:
-            raw = conversion.numeric_scaled_to_raw(values[name])
+            kind = type(conversion)
+            if kind is IdentityConversion and not conversion.is_float:  # inlined, as cantools
+                raw = round(values[name])
+            elif kind is LinearConversion and not conversion.is_float:
+                raw = round((values[name] - conversion.offset) / conversion.scale)
+            else:
+                raw = conversion.numeric_scaled_to_raw(values[name])
             lo, hi = (-(1 << (length - 1)), (1 << (length - 1)) - 1) if signed else (0, mask)
             if not lo <= raw <= hi:
                 raise ValueError(f"{name}: raw value {raw} does not fit in {length} bits")

@@ -58,3 +58,36 @@ def test_big_endian_or_float_layouts_fall_back_to_cantools(tmp_path):
     dbc.write_text('VERSION ""\n\nBU_: A\n\nBO_ 100 Be: 8 A\n SG_ S : 7|16@0+ (1,0) [0|65535] "" A\n\n')
     be = load_dbc(dbc).get_message_by_name("Be")
     assert _CompiledLayout.compile(be) is None
+
+
+def _scaled_strategy(sig):
+    lo, hi = ((-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed
+              else (0, (1 << sig.length) - 1))
+    a = sig.conversion.raw_to_scaled(lo, False)
+    b = sig.conversion.raw_to_scaled(hi, False)
+    return st.floats(min(a, b), max(a, b), allow_nan=False)
+
+
+@pytest.mark.parametrize("name", MESSAGES)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_compiled_encode_rounds_any_value_as_cantools(name, data):
+    """Values between the steps (a speed of 27.3456 km/h) are rounded exactly as cantools does."""
+    msg = DB.get_message_by_name(name)
+    layout = _CompiledLayout.compile(msg)
+    values = {s.name: data.draw(_scaled_strategy(s), label=s.name) for s in msg.signals}
+    try:
+        expected = msg.encode(values, strict=False, padding=False)
+    except Exception:  # a value that rounds past the last raw step: both refuse it
+        with pytest.raises(ValueError):
+            layout.encode(values)
+        return
+    assert layout.encode(values) == expected
+
+
+@settings(max_examples=300, deadline=None)
+@given(data_id=st.integers(0, 0xFFFF), data=st.binary(min_size=1, max_size=8))
+def test_e2e_crc_is_the_crc_over_id_and_payload(data_id, data):
+    from obu.canframes import crc8_sae_j1850, e2e_crc
+
+    assert e2e_crc(data_id, data) == crc8_sae_j1850(bytes((data_id & 0xFF, data_id >> 8)) + data[1:])
