@@ -297,7 +297,7 @@ class ObuCore:
             message_at = p.message
             record_at = p.record
             idset = p.idset() if len(ids) > 16 else None
-            index_of = p.index_of() if idset is not None else None
+            index_of = p.index_of if idset is not None else None
         else:
             idset = index_of = None
             ids = tuple(key_id(m.origin_id, m.seq) for m in p.messages)

@@ -113,7 +113,7 @@ class MessageStore:
     def receive(self, t_s: float, ids: Sequence[int], message_at: Callable[[int], JamFrontMessage],
                 record_at: Callable[[int], bytes] | None, own_x_m: float | None,
                 own_carriageway: int, idset: frozenset[int] | None = None,
-                index_of: dict[int, int] | None = None,
+                index_of: Callable[[], dict[int, int]] | None = None,
                 ) -> tuple[list[JamFrontMessage], list[Dropped]]:
         """Store the unknown messages of an accepted packet.
 
@@ -121,7 +121,8 @@ class MessageStore:
         ``record_at(i)`` gives its encoded bytes (None: encode here); both are only called for
         unknown identities, so a packet of known messages costs one dict lookup each.
         ``idset``: optionally the same identities as a frozenset (a faster all-known test), and
-        ``index_of`` identity -> position (then the unknown ones are found by a set difference).
+        ``index_of()`` identity -> position (then the unknown ones are found by a set difference;
+        called only when the packet holds unknown messages).
         Returns the newly stored messages and the Dropped events of evicted stored messages.
         """
         msgs = self._msgs
@@ -130,7 +131,7 @@ class MessageStore:
             self.counters["duplicate"] += len(ids)
             return [], []
         if index_of is not None and idset is not None and len(idset) == len(ids):
-            new_idx = sorted(map(index_of.__getitem__, idset.difference(self._ids)))
+            new_idx = sorted(map(index_of().__getitem__, idset.difference(self._ids)))
         else:  # (also a packet that repeats an identity: each occurrence counts)
             new_idx = [i for i, k in enumerate(ids) if k not in msgs]
         self.counters["duplicate"] += len(ids) - len(new_idx)

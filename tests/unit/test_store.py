@@ -297,7 +297,7 @@ def test_heap_store_equals_the_sorting_rule(ops, capacity, own_x, own_cw, with_s
             index = {}
             for i, k in enumerate(ids):
                 index.setdefault(k, i)
-            sets = (frozenset(ids), index) if with_sets else (None, None)  # the fast path of a view
+            sets = (frozenset(ids), index.copy) if with_sets else (None, None)  # a view's fast path
             got = s.receive(t, ids, msgs.__getitem__, None, own_x, own_cw, *sets)
             assert got == ref.receive(t, msgs, own_x, own_cw)
         else:
