@@ -263,6 +263,7 @@ class _FrameSender:
         self._layouts = {n: _CompiledLayout.compile(m) for n, m in self._msgs.items()}
         # (signal, lo, hi) per message: our own range check is far cheaper than cantools' strict mode
         self._ranges = {n: [(sig.name, *_limits(sig)) for sig in m.signals] for n, m in self._msgs.items()}
+        self._frame_ids = {n: m.frame_id for n, m in self._msgs.items()}  # (a cantools property)
 
     def encode(self, name: str, values: dict[str, Any]) -> tuple[int, bytes]:
         msg, prot = self._msgs[name], self._prot[name]
@@ -284,9 +285,10 @@ class _FrameSender:
                              else msg.encode(values, strict=False, padding=False))
         except Exception as exc:  # cantools EncodeError, or a raw value beyond its bits
             raise ValueError(f"cannot encode {name}: {exc}") from exc
+        frame_id = self._frame_ids[name]
         if prot.has_crc:
-            data[0] = e2e_crc(msg.frame_id, data)
-        return msg.frame_id, bytes(data)
+            data[0] = e2e_crc(frame_id, data)
+        return frame_id, bytes(data)
 
 
 class _FrameChecker:
