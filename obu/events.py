@@ -140,7 +140,26 @@ def event_to_dict(event: Event) -> dict[str, Any]:
 
 def to_json(event: Event) -> str:
     """One deterministic line: sorted keys, compact, floats as ``repr`` (shortest exact)."""
+    kind = type(event)
+    # the two events of every received packet, written directly: the same bytes as json.dumps
+    # (tests), used only for plain ints and finite floats; anything else takes the general path
+    if kind is Received:
+        t, x = event.t_s, event.sender_x_m  # type: ignore[union-attr]
+        ints = (event.n_messages, event.n_new, event.sender_id)  # type: ignore[union-attr]
+        if (type(t) is float and type(x) is float and -_INF < t < _INF and -_INF < x < _INF
+                and all(type(i) is int for i in ints)):
+            return (f'{{"kind":"received","n_messages":{ints[0]},"n_new":{ints[1]},'
+                    f'"sender_id":{ints[2]},"sender_x_m":{x!r},"t_s":{t!r}}}')
+    elif kind is Dropped:
+        t = event.t_s  # type: ignore[union-attr]
+        o, q, r = event.origin_id, event.seq, event.reason  # type: ignore[union-attr]
+        if type(t) is float and -_INF < t < _INF and type(o) is int and type(q) is int and r in _PLAIN:
+            return f'{{"kind":"dropped","origin_id":{o},"reason":"{r}","seq":{q},"t_s":{t!r}}}'
     return json.dumps(event_to_dict(event), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+_INF = float("inf")
+_PLAIN = frozenset(("capacity", "expired", "passed"))  # reasons that need no JSON escaping
 
 
 class EventFormatError(ValueError):

@@ -382,3 +382,25 @@ def test_property_bytes_view_and_packet_paths_agree(packets, capacity: int) -> N
     assert cores[0].messages() == cores[1].messages() == cores[2].messages()
     assert cores[0].counters == cores[1].counters == cores[2].counters
     assert cores[0].stored_count <= capacity
+
+
+@settings(max_examples=400, deadline=None)
+@given(t=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5)),
+       x=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5)),
+       a=st.one_of(st.integers(-2**40, 2**40), st.booleans()), b=st.integers(0, 300),
+       reason=st.sampled_from(["capacity", "expired", "passed", 'we"ird\\', "é"]))
+def test_event_lines_written_directly_equal_json_dumps(t, x, a, b, reason):
+    """Received and Dropped lines are formatted by hand: byte for byte json.dumps (sorted keys,
+    compact, repr floats), and a value json.dumps refuses (NaN, inf) is refused the same way."""
+    import json
+
+    from obu.events import Dropped, Received, event_to_dict, to_json
+
+    for e in (Received(t, a, x, b, b // 2), Dropped(t, reason, a, b)):
+        try:
+            ref = json.dumps(event_to_dict(e), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        except ValueError:
+            with pytest.raises(ValueError):
+                to_json(e)
+            continue
+        assert to_json(e) == ref
