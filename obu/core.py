@@ -298,8 +298,9 @@ class ObuCore:
             record_at = p.record
             idset = p.idset() if len(ids) > 16 else None
             index_of = p.index_of if idset is not None else None
+            recset = p.recset if idset is not None else None
         else:
-            idset = index_of = None
+            idset = index_of = recset = None
             ids = tuple(key_id(m.origin_id, m.seq) for m in p.messages)
             message_at = p.messages.__getitem__
             record_at = None
@@ -309,7 +310,8 @@ class ObuCore:
             return []
         c["packets_accepted"] += 1
         t = _t_ms(t_s) / 1000.0
-        added, dropped = self._store.receive(t, ids, message_at, record_at, own_x, own_cw, idset, index_of)
+        added, dropped = self._store.receive(t, ids, message_at, record_at, own_x, own_cw, idset, index_of,
+                                             recset)
         for m in added:
             if m.carriageway == own_cw and m.front != FrontType.DUMMY:
                 self._new_fronts.add(m.front)

@@ -162,42 +162,52 @@ class Station:
 
 
 class _FleetRadio:
-    """The fleet host's one subscription to the whole road, buffered like a ZenohRadio."""
+    """The fleet host's one subscription to the whole road, buffered like a ZenohRadio.
+
+    Samples wait in a zenoh FIFO channel and are pulled by the host's own thread when a cycle
+    closes: at full equipment a host gets ~500 packets per cycle, and a Python callback would
+    hand the GIL to a zenoh thread for each of them."""
 
     def __init__(self, session: zenoh.Session, road: str) -> None:
         self._collector = cp.CycleCollector()
-        self._cond = threading.Condition()
-        self._sub = session.declare_subscriber(cp.ivc_road_selector(road), self._on_sample)
+        self._sub = session.declare_subscriber(cp.ivc_road_selector(road),
+                                               zenoh.handlers.FifoChannel(FLEET_CHANNEL_SAMPLES))
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        att = sample.attachment
-        cycle = cp.parse_cycle_tag(att.to_bytes() if att is not None else None)
-        with self._cond:
-            self._collector.add(str(sample.key_expr), sample.payload.to_bytes(), cycle)
-            self._cond.notify_all()
+    def _pull(self) -> None:
+        add = self._collector.add
+        try_recv = self._sub.try_recv
+        while (sample := try_recv()) is not None:
+            att = sample.attachment
+            add(str(sample.key_expr), sample.payload.to_bytes(),
+                cp.parse_cycle_tag(att.to_bytes() if att is not None else None))
 
     @property
     def bad_keys(self) -> int:
-        with self._cond:
-            return self._collector.bad_keys
+        return self._collector.bad_keys
 
     def wait_for(self, senders: set[int], timeout_s: float, abort: Any = None,
                  cycle_ms: int | None = None) -> set[int]:
+        """The senders whose packet has not come after ``timeout_s`` (or when ``abort()``)."""
         deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                missing = self._collector.missing(senders, cycle_ms)
-                remaining = deadline - time.monotonic()
-                if not missing or remaining <= 0 or (abort is not None and abort()):
-                    return missing
-                self._cond.wait(min(remaining, 0.25))
+        pause_s = 0.0001
+        while True:
+            self._pull()
+            missing = self._collector.missing(senders, cycle_ms)
+            if not missing or time.monotonic() >= deadline or (abort is not None and abort()):
+                return missing
+            time.sleep(pause_s)  # packets in flight come within a millisecond or so
+            pause_s = min(2 * pause_s, 0.005)
 
     def take(self, cycle_ms: int | None = None) -> list[tuple[int, str, bytes]]:
-        with self._cond:
-            return self._collector.take(cycle_ms)
+        self._pull()
+        return self._collector.take(cycle_ms)
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+# room for the packets of several cycles at full equipment (a full channel would stall zenoh)
+FLEET_CHANNEL_SAMPLES = 1 << 16
 
 
 def set_parent_death_signal() -> None:

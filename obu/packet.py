@@ -87,6 +87,12 @@ def _xts_struct(n: int) -> struct.Struct:
 
 
 @lru_cache(maxsize=_CHUNK + 1)
+def _records_struct(n: int) -> struct.Struct:
+    # each record as one 26-byte string
+    return struct.Struct("<" + f"{MESSAGE_BYTES}s" * n)
+
+
+@lru_cache(maxsize=_CHUNK + 1)
 def _ids_struct(n: int) -> struct.Struct:
     # the first 8 bytes of each record (origin_id, seq) read as one little-endian u64: the id
     return struct.Struct("<" + "Q18x" * n)
@@ -279,12 +285,19 @@ class PacketView:
     _idset: list[frozenset[int]] = field(default_factory=list, compare=False, repr=False)
     _built: dict[int, JamFrontMessage] = field(default_factory=dict, compare=False, repr=False)
     _index: list[dict[int, int]] = field(default_factory=list, compare=False, repr=False)
+    _recset: list[frozenset[bytes]] = field(default_factory=list, compare=False, repr=False)
 
     def idset(self) -> frozenset[int]:
         """The identities as a frozenset, built once per view (shared by all receiving cores)."""
         if not self._idset:
             self._idset.append(frozenset(self.ids))
         return self._idset[0]
+
+    def recset(self) -> frozenset[bytes]:
+        """The 26-byte records as a frozenset, built once per view."""
+        if not self._recset:
+            self._recset.append(frozenset(_unpack_block(_records_struct, self._block, len(self.ids))))
+        return self._recset[0]
 
     def index_of(self) -> dict[int, int]:
         """identity -> its position in the packet (the first, if repeated), built once per view."""

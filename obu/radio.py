@@ -121,7 +121,7 @@ class ZenohRadio:
         self._drop_later: set[int] = set()
         self._collector = cp.CycleCollector()
         self._cond = threading.Condition()
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._key_exprs: dict[str, zenoh.KeyExpr] = {}
         self.last_key = ""  # the key of the last publish ("" after take_key)
         self.published = 0
         self.received = 0
@@ -178,15 +178,15 @@ class ZenohRadio:
         if self._follow_publish:
             self.move(x_m)
         key = self.key_for(x_m, carriageway)
-        pub = self._publishers.get(key)
-        if pub is None:
-            if len(self._publishers) >= 4:  # keys change as the vehicle moves; keep a few
-                for old in self._publishers.values():
-                    old.undeclare()
-                self._publishers.clear()
-            pub = self._publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
-        pub.put(payload, attachment=cp.cycle_tag(round(t_s * 1000.0)))
+        expr = self._key_exprs.get(key)
+        if expr is None:
+            if len(self._key_exprs) >= 4:  # keys change as the vehicle moves; keep a few
+                self._key_exprs.clear()
+            expr = self._key_exprs[key] = zenoh.KeyExpr(key)
+        # a plain put, not a declared publisher: the key changes every few cycles, and declaring
+        # and undeclaring a publisher costs about three puts (bench: same put cost either way)
+        self.session.put(expr, payload, attachment=cp.cycle_tag(round(t_s * 1000.0)),
+                         congestion_control=zenoh.CongestionControl.BLOCK)
         self.last_key = key
         self.published += 1
 
@@ -228,10 +228,8 @@ class ZenohRadio:
     def close(self) -> None:
         for sub in self._subs.values():
             sub.undeclare()
-        for pub in self._publishers.values():
-            pub.undeclare()
         self._subs.clear()
-        self._publishers.clear()
+        self._key_exprs.clear()
         if self._owns_session and not self.session.is_closed():
             self.session.close()
 

@@ -15,12 +15,23 @@ Rules (paper section 2.1, transversal hopping only):
 Refusals on arrival are only counted; removals of stored messages are also returned as
 ``Dropped`` events. Iteration order (the packet order) is insertion order, which depends
 only on the order of the calls, so it is deterministic.
+
+Verdict memo: with every vehicle equipped, a receiver gets ~100 packets per cycle that carry,
+besides the messages it knows, ~50 it refuses each time (positions it has passed, messages
+older than everything in its full store): the same verdicts, over and over. They are
+remembered per identity *with the record bytes they were made for* and reused only for the
+same bytes, so the memo changes no result (``tests/unit/test_store.py`` checks it against the
+plain rule): ``expired`` stays so while time advances; ``passed`` while the own position does
+not move back (then it may turn ``expired``); ``capacity`` while the store stays full (then the
+lowest rank only rises; it may turn ``passed`` or ``expired``): a store below capacity drops
+these. A step back in time, position or carriageway empties the memo.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from heapq import heapify, heappop, heappush
+from math import inf
 
 from obu.events import Dropped
 from obu.model import JamFrontMessage
@@ -44,8 +55,8 @@ class MessageStore:
     checks it against that rule).
     """
 
-    __slots__ = ("_capacity", "_heap", "_ids", "_max_age_s", "_msgs", "_own_id", "_recs", "counters",
-                 "version")
+    __slots__ = ("_capacity", "_heap", "_ids", "_max_age_s", "_memo", "_msgs", "_own_id", "_recs",
+                 "counters", "version")
 
     def __init__(self, own_id: int, capacity: int, max_age_s: float) -> None:
         if capacity < 1:
@@ -61,6 +72,7 @@ class MessageStore:
         self._heap: list[tuple[bool, float, int, int, int]] | None = None
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
         self.version = 0  # incremented on every change
+        self._memo = _VerdictMemo(own_id, max_age_s, memo_limit=16 * capacity + 4096)
 
     def __len__(self) -> int:
         return len(self._msgs)
@@ -114,6 +126,7 @@ class MessageStore:
                 record_at: Callable[[int], bytes] | None, own_x_m: float | None,
                 own_carriageway: int, idset: frozenset[int] | None = None,
                 index_of: Callable[[], dict[int, int]] | None = None,
+                recset: Callable[[], frozenset[bytes]] | None = None,
                 ) -> tuple[list[JamFrontMessage], list[Dropped]]:
         """Store the unknown messages of an accepted packet.
 
@@ -122,7 +135,9 @@ class MessageStore:
         unknown identities, so a packet of known messages costs one dict lookup each.
         ``idset``: optionally the same identities as a frozenset (a faster all-known test), and
         ``index_of()`` identity -> position (then the unknown ones are found by a set difference;
-        called only when the packet holds unknown messages).
+        called only when the packet holds unknown messages). ``recset()``: the packet's records
+        as a frozenset of bytes (with ``record_at``, ``idset`` and ``index_of``: the verdict memo
+        of the module docstring is used).
         Returns the newly stored messages and the Dropped events of evicted stored messages.
         """
         msgs = self._msgs
@@ -130,17 +145,37 @@ class MessageStore:
         if idset.issubset(self._ids) if idset is not None else all(map(msgs.__contains__, ids)):
             self.counters["duplicate"] += len(ids)
             return [], []
+        counters = self.counters
+        memo = self._memo
+        capacity = self._capacity
+        use_memo = (own_x_m is not None and recset is not None and record_at is not None
+                    and index_of is not None)
+        if use_memo:
+            memo.advance(t_s, own_x_m, own_carriageway)  # type: ignore[arg-type]
         if index_of is not None and idset is not None and len(idset) == len(ids):
-            new_idx = sorted(map(index_of().__getitem__, idset.difference(self._ids)))
+            unknown = idset.difference(self._ids)
+            n_unknown = len(unknown)
+            if use_memo and memo.known:
+                hits = unknown & memo.known
+                # a verdict holds only for the bytes it was made for: each hit's record in this
+                # packet must be the remembered one (memo identities are never stored, so the
+                # packet records found in the memo belong to hits, one each)
+                if hits and len(recset() & memo.recs) == len(hits):  # type: ignore[misc]
+                    n_expired = len(hits & memo.expired)
+                    n_passed = len(hits & memo.passed)
+                    counters["expired"] += n_expired
+                    counters["passed"] += n_passed
+                    counters["capacity"] += len(hits) - n_expired - n_passed
+                    unknown -= hits
+            new_idx = sorted(map(index_of().__getitem__, unknown))
+            counters["duplicate"] += len(ids) - n_unknown
         else:  # (also a packet that repeats an identity: each occurrence counts)
             new_idx = [i for i, k in enumerate(ids) if k not in msgs]
-        self.counters["duplicate"] += len(ids) - len(new_idx)
+            counters["duplicate"] += len(ids) - len(new_idx)
         added: dict[int, JamFrontMessage] = {}  # stored from this packet and still there
         handled: set[int] = set()  # stored (or refused for capacity) from this packet
         dropped: list[Dropped] = []
         max_age = self._max_age_s
-        capacity = self._capacity
-        counters = self.counters
         own = self._own_id
         for i in new_idx:
             ident = ids[i]
@@ -150,15 +185,21 @@ class MessageStore:
             m = message_at(i)
             if t_s - m.t_s > max_age:
                 counters["expired"] += 1
+                if use_memo:
+                    memo.remember(ident, record_at(i), _EXPIRED, m)  # type: ignore[misc]
                 continue
             if self._is_passed(m, own_x_m, own_carriageway):
                 counters["passed"] += 1
+                if use_memo:
+                    memo.remember(ident, record_at(i), _PASSED, m)  # type: ignore[misc]
                 continue
             handled.add(ident)
             if len(msgs) >= capacity:
                 low = self._lowest()
                 if low is not None and (m.origin_id == own, m.t_s, m.origin_id, m.seq) < low[:4]:
                     counters["capacity"] += 1  # it would be the one evicted: refused on arrival
+                    if use_memo:
+                        memo.remember(ident, record_at(i), _CAPACITY, m)  # type: ignore[misc]
                     continue
             self._store(ident, m, record_at(i) if record_at is not None else encode_messages((m,)))
             added[ident] = m
@@ -177,6 +218,8 @@ class MessageStore:
         return list(added.values()), dropped
 
     def _store(self, ident: int, m: JamFrontMessage, record: bytes) -> None:
+        if ident in self._memo.known:  # another copy of a refused identity: no verdict for it now
+            self._memo.forget(ident)
         self._msgs[ident] = m
         self._recs[ident] = record
         self._ids.add(ident)
@@ -218,6 +261,8 @@ class MessageStore:
         self._ids.discard(ident)
         if self._heap is not None and len(self._heap) > 2 * len(self._msgs) + 64:
             self._rebuild_heap()  # lazily pruned: rebuilt now and then
+        if len(self._msgs) < self._capacity and self._memo.capacity:
+            self._memo.drop_capacity()  # not full: the lowest rank may fall, capacity verdicts go
 
     def _enforce_capacity(self, t_s: float) -> list[Dropped]:
         dropped: list[Dropped] = []
@@ -251,3 +296,99 @@ class MessageStore:
         if dropped:
             self.version += 1
         return dropped
+
+
+_EXPIRED, _PASSED, _CAPACITY = 0, 1, 2
+
+
+class _VerdictMemo:
+    """Refusal verdicts of one store (see the module docstring), each by identity with the record
+    bytes it was made for. ``known`` holds every identity with a verdict, ``recs`` their records,
+    ``expired``/``passed``/``capacity`` the identities by verdict. Verdicts change as time and
+    position advance: a passed or capacity verdict turns ``expired`` when its message becomes
+    older than ``max_age_s`` (heap by message time); a capacity verdict about a position on the
+    own carriageway turns ``passed`` when the vehicle gets past it (heap by position in the
+    driving direction). Heap entries of forgotten verdicts are skipped when they come up.
+    """
+
+    __slots__ = ("_cw", "_limit", "_max_age_s", "_own_id", "_sx", "_t", "_t_heap", "_x_heap", "capacity",
+                 "expired", "known", "passed", "rec", "recs")
+
+    def __init__(self, own_id: int, max_age_s: float, memo_limit: int) -> None:
+        self._own_id = own_id
+        self._max_age_s = max_age_s
+        self._limit = memo_limit
+        self._t = -inf  # the time and position the verdicts hold for
+        self._sx = -inf  # own position in the driving direction (x on carriageway 0, -x on 1)
+        self._cw = -1
+        self.clear()
+
+    def clear(self) -> None:
+        self.rec: dict[int, bytes] = {}
+        self.recs: set[bytes] = set()
+        self.known: set[int] = set()
+        self.expired: set[int] = set()
+        self.passed: set[int] = set()
+        self.capacity: set[int] = set()
+        self._t_heap: list[tuple[float, int, bytes]] = []
+        self._x_heap: list[tuple[float, int, bytes]] = []
+
+    def advance(self, t_s: float, own_x_m: float, own_carriageway: int) -> None:
+        """Bring the verdicts to this time and position; a step back forgets them all."""
+        sx = own_x_m if own_carriageway == 0 else -own_x_m
+        if t_s < self._t or sx < self._sx or own_carriageway != self._cw:
+            if self.known:
+                self.clear()
+            self._t, self._sx, self._cw = t_s, sx, own_carriageway
+            return
+        if t_s == self._t and sx == self._sx:
+            return
+        self._t, self._sx = t_s, sx
+        rec = self.rec
+        th = self._t_heap
+        max_age = self._max_age_s
+        while th and t_s - th[0][0] > max_age:  # the expiry test of MessageStore.receive
+            _t, ident, r = heappop(th)
+            if rec.get(ident) == r and (ident in self.passed or ident in self.capacity):
+                self.passed.discard(ident)
+                self.capacity.discard(ident)
+                self.expired.add(ident)
+        xh = self._x_heap
+        while xh and xh[0][0] < sx:  # the passed test of MessageStore._is_passed
+            _x, ident, r = heappop(xh)
+            if ident in self.capacity and rec.get(ident) == r:
+                self.capacity.discard(ident)
+                self.passed.add(ident)
+
+    def remember(self, ident: int, record: bytes, verdict: int, m: JamFrontMessage) -> None:
+        if ident in self.known:
+            self.forget(ident)
+        elif len(self.known) >= self._limit:
+            self.clear()  # a memo only: forgetting changes no result
+        self.rec[ident] = record
+        self.recs.add(record)
+        self.known.add(ident)
+        if verdict == _EXPIRED:
+            self.expired.add(ident)
+            return
+        heappush(self._t_heap, (m.t_s, ident, record))
+        if verdict == _PASSED:
+            self.passed.add(ident)
+            return
+        self.capacity.add(ident)
+        if m.carriageway == self._cw and m.origin_id != self._own_id:
+            heappush(self._x_heap, (m.x_m if self._cw == 0 else -m.x_m, ident, record))
+
+    def forget(self, ident: int) -> None:
+        record = self.rec.pop(ident, None)
+        if record is None:
+            return
+        self.recs.discard(record)
+        self.known.discard(ident)
+        self.expired.discard(ident)
+        self.passed.discard(ident)
+        self.capacity.discard(ident)
+
+    def drop_capacity(self) -> None:
+        for ident in list(self.capacity):
+            self.forget(ident)

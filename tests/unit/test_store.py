@@ -309,3 +309,106 @@ def test_heap_store_equals_the_sorting_rule(ops, capacity, own_x, own_cw, with_s
         assert s.messages() == list(ref.msgs.values())
         for name, n in ref.counters.items():
             assert s.counters[name] == n, name
+
+
+_universe = st.lists(st.tuples(st.integers(1, 14).filter(lambda o: o != OWN), st.integers(0, 3),
+                               st.floats(0, 5000), st.floats(0, 1500), st.integers(0, 1)),
+                     min_size=1, max_size=40, unique_by=lambda u: (u[0], u[1]))
+_memo_ops = st.lists(st.one_of(
+    st.tuples(st.just("rx"), st.lists(st.tuples(st.integers(0, 39), st.integers(0, 9)), max_size=20),
+              st.floats(0, 60)),
+    st.tuples(st.just("move"), st.floats(-50, 400)),
+    st.tuples(st.just("prune")),
+    st.tuples(st.just("own"), st.integers(0, 30)),
+    st.tuples(st.just("turn"))), max_size=60)
+
+
+@settings(max_examples=300, deadline=None)
+@given(universe=_universe, ops=_memo_ops, capacity=st.integers(1, 10), own_x=st.floats(0, 5000))
+def test_verdict_memo_changes_no_result(universe, ops, capacity, own_x) -> None:
+    """The verdict memo (real packet views: same messages again and again, as on a road) against
+    the plain rule, call by call: expiry as time goes on, passed positions as the vehicle moves,
+    capacity refusals while the store is full, a step back, a turn, and now and then another copy
+    of an identity with other contents (a verdict is only reused for the same bytes)."""
+    ref = _SortingStore(OWN, capacity, 600.0)
+    s = MessageStore(OWN, capacity, 600.0)
+    t, own_cw = 0.0, 0
+    for op in ops:
+        if op[0] == "rx":
+            t += op[2]
+            msgs = []
+            for k, variant in op[1]:
+                o, q, x, mt, cw = universe[k % len(universe)]
+                if variant == 9:  # another copy of the identity: other position and time
+                    x, mt = 5000.0 - x, mt / 2
+                msgs.append(m(o, q, x, mt, cw))
+            if not msgs:
+                continue
+            view = decode_packet_view(encode_packet(Packet(VERSION, 99, 1 - own_cw, 0.0, t, tuple(msgs))))
+            got = s.receive(t, view.ids, view.message, view.record, own_x, own_cw, view.idset(),
+                            view.index_of, view.recset)
+            assert got == ref.receive(t, msgs, own_x, own_cw)
+        elif op[0] == "move":
+            own_x += op[1] if own_cw == 0 else -op[1]  # mostly on, now and then a step back
+        elif op[0] == "turn":
+            own_cw = 1 - own_cw
+        elif op[0] == "own":
+            msg = m(OWN, op[1], own_x, t, own_cw)
+            assert s.add_own(t, msg) == ref.add_own(t, msg)
+        else:
+            for d in s.prune(t, own_x, own_cw):
+                del ref.msgs[key_id(d.origin_id, d.seq)]
+                ref.counters[d.reason] += 1
+        assert s.messages() == list(ref.msgs.values())
+        for name, n in ref.counters.items():
+            assert s.counters[name] == n, name
+
+
+def test_verdict_memo_is_used_and_reused_only_for_the_same_bytes() -> None:
+    s = MessageStore(OWN, 2, 600.0)
+    fresh = [m(1, 0, x=5000.0, t=10.0), m(2, 0, x=5000.0, t=11.0)]
+    behind = [m(3, q, x=10.0, t=5.0) for q in range(20)]
+    old = [m(4, q, x=6000.0, t=1.0) for q in range(20)]
+
+    def send(msgs: list[JamFrontMessage], t: float, own_x: float = 100.0):
+        view = decode_packet_view(encode_packet(Packet(VERSION, 99, 1, 0.0, t, tuple(msgs))))
+        built: list[int] = []
+        message = view.message
+
+        def message_at(i: int) -> JamFrontMessage:
+            built.append(i)
+            return message(i)
+
+        s.receive(t, view.ids, message_at, view.record, own_x, 0, view.idset(), view.index_of, view.recset)
+        return built
+
+    send(fresh, 20.0)  # the store is full now
+    assert len(send(behind + old, 20.0)) == 40  # each verdict made once ...
+    assert send(behind + old, 21.0) == []  # ... then remembered
+    assert s.counters["passed"] == 40 and s.counters["capacity"] == 40
+    # old messages refused for capacity become passed once the vehicle is past them ...
+    assert send(old, 22.0, own_x=7000.0) == [] and s.counters["passed"] == 60
+    # ... and everything becomes expired with time
+    assert send(behind + old, 700.0, own_x=7000.0) == [] and s.counters["expired"] == 40
+    # another copy of a remembered identity with other contents is judged on its own (the
+    # packet then takes the plain path) and may be stored
+    other = m(3, 0, x=9000.0, t=690.0)
+    assert len(send([other] + behind[1:], 701.0, own_x=7000.0)) == 20
+    assert s.get((3, 0)) == other
+    assert send(behind[1:], 702.0, own_x=7000.0) == []
+
+
+def test_capacity_verdicts_go_when_the_store_is_no_longer_full() -> None:
+    s = MessageStore(OWN, 2, 600.0)
+
+    def send(msgs: list[JamFrontMessage], t: float, own_x: float) -> list[JamFrontMessage]:
+        view = decode_packet_view(encode_packet(Packet(VERSION, 99, 1, 0.0, t, tuple(msgs))))
+        return s.receive(t, view.ids, view.message, view.record, own_x, 0, view.idset(), view.index_of,
+                         view.recset)[0]
+
+    near, far, old = m(1, 0, x=500.0, t=10.0), m(2, 0, x=5000.0, t=11.0), m(3, 0, x=6000.0, t=1.0)
+    assert send([near, far], 20.0, 100.0) == [near, far]
+    assert send([old], 20.0, 100.0) == [] and s.counters["capacity"] == 1  # full: refused
+    assert send([old], 21.0, 100.0) == [] and s.counters["capacity"] == 2  # (remembered)
+    assert [d.reason for d in s.prune(22.0, 600.0, 0)] == ["passed"]  # near is behind now
+    assert send([old], 23.0, 600.0) == [old]  # room again: stored
