@@ -127,12 +127,18 @@ EVENT_TYPES: dict[str, type] = {cls.kind: cls for cls in
 _FIELD_NAMES: dict[type, tuple[str, ...]] = {}  # per event class (dataclasses.fields per call is slow)
 
 
-def event_to_dict(event: Event) -> dict[str, Any]:
+def _fields_dict(event: Event) -> dict[str, Any]:
     names = _FIELD_NAMES.get(type(event))
     if names is None:
         names = _FIELD_NAMES[type(event)] = tuple(f.name for f in fields(event))
     d: dict[str, Any] = {name: getattr(event, name) for name in names}
     d["kind"] = event.kind
+    return d
+
+
+def event_to_dict(event: Event) -> dict[str, Any]:
+    """The event as plain data (a Prediction's keys as lists of [origin_id, seq])."""
+    d = _fields_dict(event)
     if isinstance(event, Prediction):
         d["keys"] = [list(k) for k in event.keys]
     return d
@@ -155,7 +161,8 @@ def to_json(event: Event) -> str:
         o, q, r = event.origin_id, event.seq, event.reason  # type: ignore[union-attr]
         if type(t) is float and -_INF < t < _INF and type(o) is int and type(q) is int and r in _PLAIN:
             return f'{{"kind":"dropped","origin_id":{o},"reason":"{r}","seq":{q},"t_s":{t!r}}}'
-    return json.dumps(event_to_dict(event), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    # (tuples encode as JSON arrays: a Prediction's keys need no conversion to lists)
+    return json.dumps(_fields_dict(event), sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 _INF = float("inf")

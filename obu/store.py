@@ -157,10 +157,10 @@ class MessageStore:
             n_unknown = len(unknown)
             if use_memo and memo.known:
                 hits = unknown & memo.known
-                # a verdict holds only for the bytes it was made for: each hit's record in this
-                # packet must be the remembered one (memo identities are never stored, so the
-                # packet records found in the memo belong to hits, one each)
-                if hits and len(recset() & memo.recs) == len(hits):  # type: ignore[misc]
+                # a verdict holds only for the bytes it was made for: each hit's remembered record
+                # must be in this packet (a record holds its identity, and the packet has one
+                # record per identity, so then that record is the packet's)
+                if hits and recset().issuperset(map(memo.rec.__getitem__, hits)):  # type: ignore[misc]
                     n_expired = len(hits & memo.expired)
                     n_passed = len(hits & memo.passed)
                     counters["expired"] += n_expired
@@ -303,7 +303,7 @@ _EXPIRED, _PASSED, _CAPACITY = 0, 1, 2
 
 class _VerdictMemo:
     """Refusal verdicts of one store (see the module docstring), each by identity with the record
-    bytes it was made for. ``known`` holds every identity with a verdict, ``recs`` their records,
+    bytes it was made for (``rec``). ``known`` holds every identity with a verdict,
     ``expired``/``passed``/``capacity`` the identities by verdict. Verdicts change as time and
     position advance: a passed or capacity verdict turns ``expired`` when its message becomes
     older than ``max_age_s`` (heap by message time); a capacity verdict about a position on the
@@ -312,7 +312,7 @@ class _VerdictMemo:
     """
 
     __slots__ = ("_cw", "_limit", "_max_age_s", "_own_id", "_sx", "_t", "_t_heap", "_x_heap", "capacity",
-                 "expired", "known", "passed", "rec", "recs")
+                 "expired", "known", "passed", "rec")
 
     def __init__(self, own_id: int, max_age_s: float, memo_limit: int) -> None:
         self._own_id = own_id
@@ -325,7 +325,6 @@ class _VerdictMemo:
 
     def clear(self) -> None:
         self.rec: dict[int, bytes] = {}
-        self.recs: set[bytes] = set()
         self.known: set[int] = set()
         self.expired: set[int] = set()
         self.passed: set[int] = set()
@@ -366,7 +365,6 @@ class _VerdictMemo:
         elif len(self.known) >= self._limit:
             self.clear()  # a memo only: forgetting changes no result
         self.rec[ident] = record
-        self.recs.add(record)
         self.known.add(ident)
         if verdict == _EXPIRED:
             self.expired.add(ident)
@@ -383,7 +381,6 @@ class _VerdictMemo:
         record = self.rec.pop(ident, None)
         if record is None:
             return
-        self.recs.discard(record)
         self.known.discard(ident)
         self.expired.discard(ident)
         self.passed.discard(ident)

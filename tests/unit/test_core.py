@@ -404,3 +404,16 @@ def test_event_lines_written_directly_equal_json_dumps(t, x, a, b, reason):
                 to_json(e)
             continue
         assert to_json(e) == ref
+
+
+def test_prediction_line_equals_json_dumps_of_its_dict() -> None:
+    """A Prediction's keys go to json.dumps as tuples (arrays in JSON), the same bytes as lists."""
+    import json
+
+    from obu.events import Prediction, event_from_json, event_to_dict, to_json
+
+    p = Prediction(12.5, 1, 1000.25, 10.0, -4.1, 3, ((1, 0), (2, 7), (4294967295, 3)), 900.0, 30.0, 0,
+                   100.0, None, 1.5, None)
+    ref = json.dumps(event_to_dict(p), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    assert to_json(p) == ref and '"keys":[[1,0],[2,7],[4294967295,3]]' in ref
+    assert event_from_json(ref) == p

@@ -393,7 +393,7 @@ def test_verdict_memo_is_used_and_reused_only_for_the_same_bytes() -> None:
     # another copy of a remembered identity with other contents is judged on its own (the
     # packet then takes the plain path) and may be stored
     other = m(3, 0, x=9000.0, t=690.0)
-    assert len(send([other] + behind[1:], 701.0, own_x=7000.0)) == 20
+    assert len(send([other, *behind[1:]], 701.0, own_x=7000.0)) == 20
     assert s.get((3, 0)) == other
     assert send(behind[1:], 702.0, own_x=7000.0) == []
 
