@@ -292,6 +292,10 @@ class ObuCore:
                                        _t_ms(p.sender_t_s)) < prob:
             c["lost"] += 1
             return []
+        if p.sender_carriageway == own_cw:  # MessageStore.accepts_sender, inlined (hot path)
+            c["wrong_direction_packets"] += 1
+            self._store.counters["wrong_direction"] += len(p.ids if isinstance(p, PacketView) else p.messages)
+            return []
         if isinstance(p, PacketView):
             ids = p.ids
             message_at = p.message
@@ -304,10 +308,6 @@ class ObuCore:
             ids = tuple(key_id(m.origin_id, m.seq) for m in p.messages)
             message_at = p.messages.__getitem__
             record_at = None
-        if p.sender_carriageway == own_cw:  # MessageStore.accepts_sender, inlined (hot path)
-            c["wrong_direction_packets"] += 1
-            self._store.counters["wrong_direction"] += len(ids)
-            return []
         c["packets_accepted"] += 1
         t = _t_ms(t_s) / 1000.0
         added, dropped = self._store.receive(t, ids, message_at, record_at, own_x, own_cw, idset, index_of,

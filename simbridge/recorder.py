@@ -44,6 +44,10 @@ SCHEMA = pa.schema([
     ("a_mps2", pa.float32()),
     ("equipped", pa.bool_()),
 ])
+# dictionary encoding only where values repeat: pyarrow's default tries it on the float columns
+# too, which costs more than half of a part's write time for nothing (bench: 76 -> 28 ms per
+# 250,000 rows, and a smaller file)
+_WRITE_OPTIONS = {"use_dictionary": ["t_s", "vid", "carriageway", "lane", "equipped"]}
 _NP_TYPES = {"t_s": np.float64, "vid": np.int64, "carriageway": np.int8, "lane": np.int8,
              "x_m": np.float64, "v_mps": np.float64, "a_mps2": np.float32, "equipped": np.bool_}
 
@@ -114,7 +118,7 @@ class TrajectoryRecorder:
         table = pa.Table.from_pydict(cols, schema=SCHEMA)
         final = self._parts / f"part-{self._n_parts:05d}.parquet"
         tmp = final.with_suffix(".tmp")
-        pq.write_table(table, tmp)
+        pq.write_table(table, tmp, **_WRITE_OPTIONS)
         os.replace(tmp, final)
         self._n_parts += 1
         self.rows_written += table.num_rows
@@ -127,7 +131,7 @@ class TrajectoryRecorder:
             return self.path
         self.flush()
         tmp = self.path.with_suffix(".parquet.tmp")
-        with pq.ParquetWriter(tmp, SCHEMA) as writer:
+        with pq.ParquetWriter(tmp, SCHEMA, **_WRITE_OPTIONS) as writer:
             for part in sorted(self._parts.glob("part-*.parquet")):
                 writer.write_table(pq.read_table(part, schema=SCHEMA))
         os.replace(tmp, self.path)
