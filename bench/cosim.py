@@ -10,6 +10,12 @@ goes to a temporary folder. The LAST line printed is one JSON object:
 
 ``peak_rss_mb`` is the largest resident set of simbridge or of any one OBU host process.
 Targets (issue 5): process >= 50, inprocess >= 5 x process, fleet_full >= 2.
+
+Each run is made in a fresh Python process (``--one MODE``), as a user would start it: a run
+made after a co-simulation in the same interpreter shares it with that run's leftovers (zenoh's
+runtime threads, a larger heap for the garbage collector), which cost the in-process run ~5 %.
+The modules every mode imports on its first run (pyarrow's recorder, the traffic engine) are
+imported before the clock starts, in every mode alike.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import json
 import logging
 import random
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -26,6 +33,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import simbridge.recorder  # (imported before the clock starts, see above)
+import simbridge.traffic.engine  # noqa: F401
 from simbridge import cosim
 from simbridge.inprocess import run_inprocess
 from simbridge.scenario import SCENARIO_DIR, load_scenario
@@ -51,32 +60,54 @@ def _run(mode: str, alpha: float, duration_s: float, extra: list[str]) -> tuple[
                                  "wall_s": round(wall, 2)}
 
 
+RUNS = (  # key, run mode, equipment rate
+    ("process", "process", 0.03),
+    ("fleet", "fleet", 0.03),
+    ("inprocess", "inprocess", 0.03),
+    ("fleet_full", "fleet", 1.0),
+)
+
+
+def _peak_rss_mb() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return round(max(own, kids), 1)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--duration-s", type=float, default=300.0)
     p.add_argument("--fleet-hosts", type=int, default=2, help="obu fleet processes for fleet_full")
     p.add_argument("--modes", default="process,fleet,inprocess,fleet_full",
                    help="comma-separated subset of the four runs (default all)")
+    p.add_argument("--one", choices=[key for key, _, _ in RUNS],
+                   help="make only this run, here, and print its JSON line (used by the bench itself)")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.one:
+        _key, mode, alpha = next(r for r in RUNS if r[0] == args.one)
+        extra = [f"cosim.fleet_hosts={args.fleet_hosts}"] if args.one == "fleet_full" else []
+        r, i = _run(mode, alpha, args.duration_s, extra)
+        print(json.dumps({"rtf": r, "info": i, "peak_rss_mb": _peak_rss_mb()}))
+        return 0
     rtf: dict[str, float] = {}
     info: dict[str, dict] = {}
-    for key, mode, alpha, extra in (
-        ("process", "process", 0.03, []),
-        ("fleet", "fleet", 0.03, []),
-        ("inprocess", "inprocess", 0.03, []),
-        ("fleet_full", "fleet", 1.0, [f"cosim.fleet_hosts={args.fleet_hosts}"]),
-    ):
+    peak = 0.0
+    for key, _mode, _alpha in RUNS:
         if key not in args.modes.split(","):
             continue
-        r, i = _run(mode, alpha, args.duration_s, extra)
-        rtf[key] = round(r, 2)
-        info[key] = i
-        print(f"{key:11s} rtf {r:8.2f}  {i}", flush=True)
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-    print(json.dumps({"rtf": rtf, "peak_rss_mb": round(max(own, kids), 1), "duration_s": args.duration_s,
-                      "runs": info}, sort_keys=True))
+        cmd = [sys.executable, __file__, "--one", key, "--duration-s", str(args.duration_s),
+               "--fleet-hosts", str(args.fleet_hosts)]
+        out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout  # stderr shows
+        one = json.loads(out.strip().splitlines()[-1])
+        rtf[key] = round(one["rtf"], 2)
+        info[key] = one["info"]
+        peak = max(peak, one["peak_rss_mb"])
+        print(f"{key:11s} rtf {one['rtf']:8.2f}  {one['info']}", flush=True)
+    if "process" in rtf and "inprocess" in rtf:
+        info["inprocess_over_process"] = round(rtf["inprocess"] / rtf["process"], 2)
+    print(json.dumps({"rtf": rtf, "peak_rss_mb": peak, "duration_s": args.duration_s, "runs": info},
+                     sort_keys=True))
     return 0
 
 
