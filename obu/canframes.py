@@ -178,11 +178,18 @@ class _CompiledLayout:
     float or multiplexed signals), and the caller then uses cantools itself.
     """
 
-    __slots__ = ("_fields", "length")
+    __slots__ = ("_fields", "decode", "encode", "length")
 
     def __init__(self, fields: tuple[tuple[str, int, int, int, bool, Any], ...], length: int) -> None:
         self._fields = fields  # (name, start bit, length, mask, signed, cantools conversion)
         self.length = length
+        # the codec of this one layout, written out and compiled once (as dataclasses writes its
+        # methods): the arithmetic of the loop over signals, without the loop, the lookups and
+        # the conversion-kind tests per call
+        self.encode: Callable[[dict[str, Any]], bytes] = _generate(_encode_source(fields, length), fields,
+                                                                   "encode")
+        self.decode: Callable[[bytes | bytearray], dict[str, Any]] = _generate(_decode_source(fields), fields,
+                                                                               "decode")
 
     @staticmethod
     def compile(msg: Message) -> _CompiledLayout | None:
@@ -196,37 +203,53 @@ class _CompiledLayout:
                            sig.conversion))
         return _CompiledLayout(tuple(fields), msg.length)
 
-    def decode(self, data: bytes | bytearray) -> dict[str, Any]:
-        word = int.from_bytes(data, "little")
-        out: dict[str, Any] = {}
-        for name, start, length, mask, signed, conversion in self._fields:
-            raw = (word >> start) & mask
-            if signed and raw >> (length - 1):
-                raw -= 1 << length
-            kind = type(conversion)
-            if kind is IdentityConversion:  # cantools' own arithmetic, inlined (hot path)
-                out[name] = raw
-            elif kind is LinearConversion or kind is LinearIntegerConversion:
-                out[name] = raw * conversion.scale + conversion.offset
-            else:
-                out[name] = conversion.raw_to_scaled(raw, False)
-        return out
 
-    def encode(self, values: dict[str, Any]) -> bytes:
-        word = 0
-        for name, start, length, mask, signed, conversion in self._fields:
-            kind = type(conversion)
-            if kind is IdentityConversion and not conversion.is_float:  # inlined, as cantools
-                raw = round(values[name])
-            elif kind is LinearConversion and not conversion.is_float:
-                raw = round((values[name] - conversion.offset) / conversion.scale)
-            else:
-                raw = conversion.numeric_scaled_to_raw(values[name])
-            lo, hi = (-(1 << (length - 1)), (1 << (length - 1)) - 1) if signed else (0, mask)
-            if not lo <= raw <= hi:
-                raise ValueError(f"{name}: raw value {raw} does not fit in {length} bits")
-            word |= (raw & mask) << start
-        return word.to_bytes(self.length, "little")
+def _encode_source(fields: tuple[tuple[str, int, int, int, bool, Any], ...], length: int) -> str:
+    lines = ["def encode(values):", "    word = 0"]
+    for i, (name, start, n_bits, mask, signed, conv) in enumerate(fields):
+        kind = type(conv)
+        if kind is IdentityConversion and not conv.is_float:  # cantools' own arithmetic, inlined
+            lines.append(f"    raw = round(values[{name!r}])")
+        elif kind is LinearConversion and not conv.is_float:
+            lines.append(f"    raw = round((values[{name!r}] - offset_{i}) / scale_{i})")
+        else:  # (LinearIntegerConversion divides exactly where it can: its own method)
+            lines.append(f"    raw = conversion_{i}.numeric_scaled_to_raw(values[{name!r}])")
+        lo, hi = (-(1 << (n_bits - 1)), (1 << (n_bits - 1)) - 1) if signed else (0, mask)
+        fits = f"does not fit in {n_bits} bits"
+        lines += [f"    if not {lo} <= raw <= {hi}:",  # (the signal name: from the namespace)
+                  f"        raise ValueError(f'{{name_{i}}}: raw value {{raw}} {fits}')",
+                  f"    word |= (raw & {mask}) << {start}"]
+    lines.append(f"    return word.to_bytes({length}, 'little')")
+    return "\n".join(lines)
+
+
+def _decode_source(fields: tuple[tuple[str, int, int, int, bool, Any], ...]) -> str:
+    lines = ["def decode(data):", "    word = int.from_bytes(data, 'little')"]
+    items = []
+    for i, (name, start, n_bits, mask, signed, conv) in enumerate(fields):
+        lines.append(f"    raw_{i} = (word >> {start}) & {mask}")
+        if signed:
+            lines += [f"    if raw_{i} >> {n_bits - 1}:", f"        raw_{i} -= {1 << n_bits}"]
+        kind = type(conv)
+        if kind is IdentityConversion:
+            items.append(f"{name!r}: raw_{i}")
+        elif kind is LinearConversion or kind is LinearIntegerConversion:
+            items.append(f"{name!r}: raw_{i} * scale_{i} + offset_{i}")
+        else:
+            items.append(f"{name!r}: conversion_{i}.raw_to_scaled(raw_{i}, False)")
+    lines.append("    return {" + ", ".join(items) + "}")
+    return "\n".join(lines)
+
+
+def _generate(source: str, fields: tuple[tuple[str, int, int, int, bool, Any], ...], name: str) -> Any:
+    namespace: dict[str, Any] = {}
+    for i, (*_, conv) in enumerate(fields):  # floats and objects by reference, never by repr
+        namespace[f"conversion_{i}"] = conv
+        namespace[f"name_{i}"] = fields[i][0]
+        namespace[f"scale_{i}"] = getattr(conv, "scale", 1)
+        namespace[f"offset_{i}"] = getattr(conv, "offset", 0)
+    exec(compile(source, f"<compiled CAN layout {name}>", "exec"), namespace)
+    return namespace[name]
 
 
 @dataclass(frozen=True, slots=True)
