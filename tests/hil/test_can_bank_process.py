@@ -17,7 +17,12 @@ from typing import Any
 
 import pytest
 
+from obu.canio import UDP_HOP_LIMIT
 from tests.hil.test_can_obu_process import ROOT, netns_available
+
+# every udp_multicast bus in this file is opened by obu.canio with hop_limit=UDP_HOP_LIMIT:
+# multicast TTL 0, nothing leaves this machine
+assert UDP_HOP_LIMIT == 0
 
 VIDS = (4, 9)
 STEPS = 40  # 20 s of GNSS time

@@ -7,6 +7,11 @@ import random
 import pytest
 
 from obu import canio
+from obu.canio import UDP_HOP_LIMIT
+
+# every udp_multicast bus in this file is opened by obu.canio with hop_limit=UDP_HOP_LIMIT:
+# multicast TTL 0, nothing leaves this machine
+assert UDP_HOP_LIMIT == 0
 
 pytestmark = pytest.mark.hil
 

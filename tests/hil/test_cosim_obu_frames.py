@@ -14,9 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from obu.canio import LogFrames
+from obu.canio import UDP_HOP_LIMIT, LogFrames
 from simbridge import cosim
 from simbridge.scenario import SCENARIO_DIR, load_scenario
+
+# every udp_multicast bus in this file is opened by obu.canio with hop_limit=UDP_HOP_LIMIT:
+# multicast TTL 0, nothing leaves this machine
+assert UDP_HOP_LIMIT == 0
 
 pytestmark = pytest.mark.hil
 

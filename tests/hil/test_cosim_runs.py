@@ -17,11 +17,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from obu.canio import UDP_HOP_LIMIT
 from obu.config import load_obu_config
 from simbridge import cosim
 from simbridge.inprocess import run_inprocess
 from simbridge.recorder import read_trajectories, trajectory_arrays
 from simbridge.scenario import SCENARIO_DIR, load_scenario
+
+# every udp_multicast bus in this file is opened by obu.canio with hop_limit=UDP_HOP_LIMIT:
+# multicast TTL 0, nothing leaves this machine
+assert UDP_HOP_LIMIT == 0
 
 pytestmark = pytest.mark.hil
 

@@ -5,11 +5,15 @@ from __future__ import annotations
 import pytest
 
 from obu.canframes import ObuStatusFrame, VehicleInputDecoder
-from obu.canio import BusOpenError, LogFrames, drain, open_bus, udp_endpoint
+from obu.canio import UDP_HOP_LIMIT, BusOpenError, LogFrames, drain, open_bus, udp_endpoint
 from obu.config import load_obu_config
 from obu.core import ObuCore
 from obu.node import NullRadio, ObuNode
 from simbridge.canbus import Endpoint, VehicleBusBank
+
+# every udp_multicast bus in this file is opened by obu.canio with hop_limit=UDP_HOP_LIMIT:
+# multicast TTL 0, nothing leaves this machine
+assert UDP_HOP_LIMIT == 0
 
 CONFIG = load_obu_config()
 
