@@ -178,10 +178,10 @@ class _CompiledLayout:
     float or multiplexed signals), and the caller then uses cantools itself.
     """
 
-    __slots__ = ("_fields", "decode", "encode", "length")
+    __slots__ = ("decode", "encode", "length")
 
     def __init__(self, fields: tuple[tuple[str, int, int, int, bool, Any], ...], length: int) -> None:
-        self._fields = fields  # (name, start bit, length, mask, signed, cantools conversion)
+        # fields: (name, start bit, length, mask, signed, cantools conversion) per signal
         self.length = length
         # the codec of this one layout, written out and compiled once (as dataclasses writes its
         # methods): the arithmetic of the loop over signals, without the loop, the lookups and

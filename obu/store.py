@@ -155,8 +155,8 @@ class MessageStore:
         if index_of is not None and idset is not None and len(idset) == len(ids):
             unknown = idset.difference(self._ids)
             n_unknown = len(unknown)
-            if use_memo and memo.known:
-                hits = unknown & memo.known
+            if use_memo and memo.rec:
+                hits = memo.rec.keys() & unknown  # (C: iterates the smaller side)
                 # a verdict holds only for the bytes it was made for: each hit's remembered record
                 # must be in this packet (a record holds its identity, and the packet has one
                 # record per identity, so then that record is the packet's)
@@ -218,7 +218,7 @@ class MessageStore:
         return list(added.values()), dropped
 
     def _store(self, ident: int, m: JamFrontMessage, record: bytes) -> None:
-        if ident in self._memo.known:  # another copy of a refused identity: no verdict for it now
+        if ident in self._memo.rec:  # another copy of a refused identity: no verdict for it now
             self._memo.forget(ident)
         self._msgs[ident] = m
         self._recs[ident] = record
@@ -303,7 +303,7 @@ _EXPIRED, _PASSED, _CAPACITY = 0, 1, 2
 
 class _VerdictMemo:
     """Refusal verdicts of one store (see the module docstring), each by identity with the record
-    bytes it was made for (``rec``). ``known`` holds every identity with a verdict,
+    bytes it was made for (``rec``, so its keys are every identity with a verdict),
     ``expired``/``passed``/``capacity`` the identities by verdict. Verdicts change as time and
     position advance: a passed or capacity verdict turns ``expired`` when its message becomes
     older than ``max_age_s`` (heap by message time); a capacity verdict about a position on the
@@ -312,7 +312,7 @@ class _VerdictMemo:
     """
 
     __slots__ = ("_cw", "_limit", "_max_age_s", "_own_id", "_sx", "_t", "_t_heap", "_x_heap", "capacity",
-                 "expired", "known", "passed", "rec")
+                 "expired", "passed", "rec")
 
     def __init__(self, own_id: int, max_age_s: float, memo_limit: int) -> None:
         self._own_id = own_id
@@ -325,7 +325,6 @@ class _VerdictMemo:
 
     def clear(self) -> None:
         self.rec: dict[int, bytes] = {}
-        self.known: set[int] = set()
         self.expired: set[int] = set()
         self.passed: set[int] = set()
         self.capacity: set[int] = set()
@@ -336,7 +335,7 @@ class _VerdictMemo:
         """Bring the verdicts to this time and position; a step back forgets them all."""
         sx = own_x_m if own_carriageway == 0 else -own_x_m
         if t_s < self._t or sx < self._sx or own_carriageway != self._cw:
-            if self.known:
+            if self.rec:
                 self.clear()
             self._t, self._sx, self._cw = t_s, sx, own_carriageway
             return
@@ -360,12 +359,11 @@ class _VerdictMemo:
                 self.passed.add(ident)
 
     def remember(self, ident: int, record: bytes, verdict: int, m: JamFrontMessage) -> None:
-        if ident in self.known:
+        if ident in self.rec:
             self.forget(ident)
-        elif len(self.known) >= self._limit:
+        elif len(self.rec) >= self._limit:
             self.clear()  # a memo only: forgetting changes no result
         self.rec[ident] = record
-        self.known.add(ident)
         if verdict == _EXPIRED:
             self.expired.add(ident)
             return
@@ -381,7 +379,6 @@ class _VerdictMemo:
         record = self.rec.pop(ident, None)
         if record is None:
             return
-        self.known.discard(ident)
         self.expired.discard(ident)
         self.passed.discard(ident)
         self.capacity.discard(ident)
