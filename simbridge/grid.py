@@ -1,6 +1,6 @@
 """The propagation grid, ``[experiment] kind = "propagation-grid"`` (issue 13).
 
-One propagation point (``runner.propagation_point``: a run, the tau samples, both laws' KS test)
+One propagation point (``propagation_run.propagation_point``: a run, the tau samples, both laws' KS test)
 for every range R in ``grid_range_m``, user distance r_u in ``grid_r_u_m``, equipment rate in
 ``alphas`` and relay rule in ``relay_rules``; each in ``R<R>-ru<r_u>/alpha-<a>[-strict]/``.
 Writes ``grid.csv`` and ``grid.md`` (one row per point), ``summary.json``,
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,8 @@ def grid_points(exp: dict[str, Any]) -> list[tuple[float, float]]:
 
 def point_row(r: dict[str, Any], e: dict[str, Any], range_m: float, r_u_m: float, rule: str,
               p_reject: float) -> dict[str, Any]:
-    """One table row from a point's result ``r``, its ``runner.rule_entry`` ``e`` and its measured traffic."""
+    """One table row from a point's result ``r``, its ``propagation_run.rule_entry`` ``e`` and its
+    measured traffic."""
     s = r["summary"]
     tr = list(s["transmitters"].values())
     sp = list(s["speed_sample"].values())
@@ -65,30 +66,27 @@ def point_row(r: dict[str, Any], e: dict[str, Any], range_m: float, r_u_m: float
 def run_grid(scenario_path: str, overrides: list[str], out_dir: Path, mode: str, exp: dict[str, Any], *,
              point: Callable[..., dict[str, Any]], entry: Callable[[dict[str, Any]], dict[str, Any]],
              progress: bool = True, figures: bool = True) -> dict[str, Any]:
-    """``point``/``entry``: ``runner.propagation_point`` and ``runner.rule_entry`` (passed in, so
-    this module does not import the runner that dispatches to it)."""
+    """``point``/``entry``: ``propagation_run.propagation_point`` and ``propagation_run.rule_entry``
+    (passed in, so that a test can hand in its own)."""
     from simbridge.analysis.runfolder import write_json
     from simbridge.scenario import load_scenario
 
     points = grid_points(exp)
     p_reject = float(exp["p_reject"])
     alphas = exp["alphas"] or [load_scenario(scenario_path, overrides).alpha]
-    rows: list[dict[str, Any]] = []
-    for range_m, r_u_m in points:
-        sets = [*overrides, f"obu.ivc.range_m={range_m}"]
-        sub = out_dir / f"R{range_m:g}-ru{r_u_m:g}"
-        point_exp = dict(exp, r_u_m=r_u_m)
-        base = load_scenario(scenario_path, sets)
-        for a in alphas:
-            for rule in exp["relay_rules"]:
-                r = point(scenario_path, sets, sub, mode, point_exp, float(a), rule, base=base,
-                          progress=progress)
-                row = point_row(r, entry(r), range_m, r_u_m, rule, p_reject)
-                row["folder"] = f"{sub.name}/{row['folder']}"
-                rows.append(row)
-                log.info("grid R = %g m, r_u = %g m, alpha = %g, %s: n = %d, KS paper %.3f (p %.2g), "
-                         "extended %.3f (p %.2g)", range_m, r_u_m, a, rule, row["n"], row["ks_paper"],
-                         row["p_paper"], row["ks_extended"], row["p_extended"])
+    ranges, r_us = sorted({r for r, _ in points}), sorted({ru for _, ru in points})
+    jobs = []  # rule by rule, so that a grid stopped early has whole tables of its first rule
+    for rule in exp["relay_rules"]:
+        for range_m in ranges:
+            sets = [*overrides, f"obu.ivc.range_m={range_m}"]
+            base = load_scenario(scenario_path, sets)
+            jobs.extend((range_m, float(a), rule, sets, base) for a in alphas)
+    rows = []
+    for job, by_r_u in zip(jobs, _run_jobs(scenario_path, out_dir, mode, exp, jobs, r_us, point, progress),
+                           strict=True):
+        rows.extend(_point_row(job, r_u_m, by_r_u[r_u_m], entry, p_reject) for r_u_m in r_us)
+    order = {rule: i for i, rule in enumerate(exp["relay_rules"])}
+    rows.sort(key=lambda r: (order[r["rule"]], r["range_m"], r["r_u_m"], r["alpha"]))
     write_tables(out_dir, rows)
     summary = {"experiment": "propagation-grid", "p_reject": p_reject, "points": rows,
                "relay_shortening": relay_shortening(rows),
@@ -104,6 +102,85 @@ def run_grid(scenario_path: str, overrides: list[str], out_dir: Path, mode: str,
                               gf.tau95_grid(rows, out_dir / "fig4_tau95_grid.png").name]
     write_json(out_dir / "summary.json", summary)
     return summary
+
+
+def _run_jobs(scenario_path: str, out_dir: Path, mode: str, exp: dict[str, Any], jobs: list[tuple],
+              r_us: list[float], point: Callable[..., dict[str, Any]],
+              progress: bool) -> Iterator[dict[float, dict[str, Any]]]:
+    """Each job's results by r_u, in job order. A job is one run per (R, alpha, rule), long enough
+    for the largest r_u; every r_u is analysed on it (r_u does not change the run). ``exp["workers"]``
+    > 1 runs that many jobs at once in processes (each is a whole run with its own folder and seed)."""
+    def call(job: tuple, show: bool) -> tuple[tuple, dict[str, Any]]:
+        range_m, a, rule, sets, base = job
+        also = {ru: out_dir / f"R{range_m:g}-ru{ru:g}" for ru in r_us[:-1]}
+        return ((point, scenario_path, sets, out_dir / f"R{range_m:g}-ru{r_us[-1]:g}", mode,
+                 dict(exp, r_u_m=r_us[-1]), a, rule), {"base": base, "progress": show, "also_r_u": also})
+
+    reused = ((i, _reusable(out_dir, j, r_us, dict(exp, r_u_m=r_us[-1])) if exp["reuse"] else None)
+              for i, j in enumerate(jobs))
+    done = {i: r for i, r in reused if r is not None}
+    todo = [j for i, j in enumerate(jobs) if i not in done]
+    log.info("grid: %d runs (x %d r_u), %d to run, %d reused", len(jobs), len(r_us), len(todo), len(done))
+    workers = min(int(exp["workers"]), len(todo))
+    if workers <= 1:
+        results = (_slim(*args, **kw) for args, kw in (call(j, progress) for j in todo))
+        yield from _merge(len(jobs), done, results)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(_slim, *args, **kw) for args, kw in (call(j, False) for j in todo)]
+        yield from _merge(len(jobs), done, (f.result() for f in futures))
+
+
+def _merge(n: int, done: dict[int, Any], results: Iterator[Any]) -> Iterator[Any]:
+    for i in range(n):
+        yield done[i] if i in done else next(results)
+
+
+def _reusable(out_dir: Path, job: tuple, r_us: list[float],
+              exp: dict[str, Any]) -> dict[float, dict[str, Any]] | None:
+    """The job's earlier results if every r_u folder has a complete summary of a run of the same
+    settings (``exp``: the one the run was made with)."""
+    import json
+
+    from simbridge.propagation_run import point_sets, run_sets
+
+    range_m, a, rule, sets, base = job
+    want = run_sets(point_sets(base, sets, exp, a, rule))
+    folder = f"alpha-{a:g}" + ("" if rule == "relay" else f"-{rule}")
+    out = {}
+    for r_u_m in r_us:
+        try:
+            path = out_dir / f"R{range_m:g}-ru{r_u_m:g}" / folder / "summary.json"
+            s = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        if (not isinstance(s, dict) or run_sets(s.get("scenario_sets", [])) != want or s.get("alpha") != a
+                or s.get("relay") != (rule == "relay") or s.get("r_u_m") != r_u_m
+                or "transmitter_holders" not in s):
+            return None
+        out[r_u_m] = {"summary": s, "folder": folder}
+    return out
+
+
+def _slim(point: Callable[..., dict[str, Any]], *args: Any, **kw: Any) -> dict[float, dict[str, Any]]:
+    """A job's results by r_u without their samples (all the table needs; they stay in the folders)."""
+    r = point(*args, **kw)
+    out = {float(ru): {"summary": x["summary"], "folder": x["folder"]} for ru, x in r["also"].items()}
+    out[float(args[4]["r_u_m"])] = {"summary": r["summary"], "folder": r["folder"]}
+    return out
+
+
+def _point_row(job: tuple, r_u_m: float, r: dict[str, Any],
+               entry: Callable[[dict[str, Any]], dict[str, Any]], p_reject: float) -> dict[str, Any]:
+    range_m, a, rule, _sets, _base = job
+    row = point_row(r, entry(r), range_m, r_u_m, rule, p_reject)
+    row["folder"] = f"R{range_m:g}-ru{r_u_m:g}/{row['folder']}"
+    log.info("grid R = %g m, r_u = %g m, alpha = %g, %s: n = %d, KS paper %.3f (p %.2g), "
+             "extended %.3f (p %.2g)", range_m, r_u_m, a, rule, row["n"], row["ks_paper"],
+             row["p_paper"], row["ks_extended"], row["p_extended"])
+    return row
 
 
 def relay_tau95_estimate(*, r_u_m: float, range_m: float, lambda_tr_per_m: float, v_tr_mps: float,

@@ -27,10 +27,11 @@ from pathlib import Path
 from typing import Any
 
 from obu.core.config import ConfigError
+from simbridge.modes import MODES, result_info, run_mode
+from simbridge.propagation_run import RELAY_RULES, propagation_point, rule_entry, run_propagation
 
 log = logging.getLogger(__name__)
 
-MODES = ("inprocess", "process", "fleet")
 KINDS = ("paper", "propagation", "propagation-grid", "none")
 
 # [experiment] keys and their defaults
@@ -57,8 +58,9 @@ EXPERIMENT_DEFAULTS: dict[str, Any] = {
     "grid_range_m": [150.0, 400.0],
     "grid_r_u_m": [1000.0, 2000.0],
     "p_reject": 0.005,
+    "workers": 1,  # points run at once (processes); the grid's points are independent
+    "reuse": False,  # a grid point whose folder has a summary of the same settings is not run again
 }
-RELAY_RULES = {"strict": False, "relay": True}
 
 
 def experiment_settings(scenario: Any) -> dict[str, Any]:
@@ -82,6 +84,11 @@ def experiment_settings(scenario: Any) -> dict[str, Any]:
     if (not isinstance(rules, list) or not rules or len(set(rules)) != len(rules)
             or any(r not in RELAY_RULES for r in rules)):
         raise ConfigError(f"[experiment] relay_rules = {rules!r}: a list of distinct {sorted(RELAY_RULES)}")
+    w = exp["workers"]
+    if isinstance(w, bool) or not isinstance(w, int) or not 1 <= w <= 64:
+        raise ConfigError(f"[experiment] workers = {w!r} is not an integer in [1, 64]")
+    if not isinstance(exp["reuse"], bool):
+        raise ConfigError(f"[experiment] reuse = {exp['reuse']!r} is not true or false")
     if exp["speed_kind"] not in ("passage", "instant"):
         raise ConfigError(f"[experiment] speed_kind = {exp['speed_kind']!r}: use passage or instant")
     if exp["alphas"] is not None:
@@ -98,30 +105,6 @@ def default_mode() -> str:
     except ImportError:
         return "inprocess"
     return "process" if hasattr(cosim, "run_process") else "inprocess"
-
-
-def run_mode(mode: str, scenario: Any, out_dir: Path, *, progress: bool = True, observer: Any = None) -> Any:
-    """Run one scenario in ``mode``; returns the mode's RunResult (``observer``: the live view's)."""
-    if mode == "inprocess":
-        from simbridge.inprocess import run_inprocess
-
-        return run_inprocess(scenario, out_dir, progress=progress, observer=observer)
-    if mode not in ("process", "fleet"):
-        raise ConfigError(f"mode {mode!r}: use one of {', '.join(MODES)}")
-    try:
-        from simbridge import cosim
-    except ImportError as exc:
-        raise ConfigError(f"mode {mode!r} needs simbridge/cosim/, which is not available: {exc}") from exc
-    func = getattr(cosim, f"run_{mode}", None)
-    if func is None:
-        raise ConfigError(f"simbridge.cosim has no run_{mode}()")
-    return func(scenario, out_dir, progress=progress, observer=observer)
-
-
-def _result_info(result: Any, mode: str) -> dict[str, Any]:
-    wall, sim = (float(getattr(result, k, math.nan)) for k in ("wall_s", "sim_s"))
-    return {"mode": mode, "wall_s": wall, "sim_s": sim,
-            "rtf": sim / wall if wall and math.isfinite(wall) and wall > 0 else None}
 
 
 # --- paper scenario ---------------------------------------------------------------------------
@@ -214,142 +197,6 @@ def write_paper_tables(out_dir: Path, res: Any) -> list[Path]:
 # --- propagation ------------------------------------------------------------------------------
 
 
-def propagation_duration_s(scenario: Any, alpha: float, exp: dict[str, Any]) -> float:
-    """Run length for ``min_messages`` observable dummy messages at ``alpha`` (x 1.25 for the
-    Poisson spread), plus the warm-up and the analytic horizon at the estimated traffic."""
-    from simbridge.analysis.propagation import analytic_quantile
-
-    t = scenario.traffic
-    lanes = t.road.lanes
-    inflow = list(t.inflow_veh_h_lane)[: t.road.carriageways]
-    rate_per_s = sum(q * lanes for q in inflow) * alpha / 3600.0
-    if rate_per_s <= 0:
-        raise ConfigError("propagation: no inflow, no messages")
-    v = float(exp["v_tr_estimate_kmh"]) / 3.6
-    rho = min(inflow) * lanes / 3600.0 / v
-    cfg = scenario.obu_config()
-    horizon = analytic_quantile(float(exp["horizon_q"]), r_u_m=float(exp["r_u_m"]), range_m=cfg.range_m,
-                                v_tr_mps=v, lambda_tr_per_m=alpha * rho)
-    d = float(exp["warmup_s"]) + 1.25 * int(exp["min_messages"]) / rate_per_s + 1.2 * horizon
-    step = scenario.record_interval_s * max(1, round(10.0 / scenario.record_interval_s))
-    return math.ceil(d / step) * step
-
-
-def run_propagation(scenario_path: str, overrides: list[str], out_dir: Path, mode: str, exp: dict[str, Any],
-                    *, progress: bool = True, figures: bool = True) -> dict[str, Any]:
-    """One run per alpha and relay rule (``alpha-<a>/`` for relay = true, ``alpha-<a>-strict/``
-    for false). Per alpha the summary keeps today's keys (``ks``, ``any_holder``, ...) from the
-    relay run (the only rule's run if one), and adds per rule (``strict``, ``relay``) the laws'
-    KS tests of the transmitter holders (``rule_entry``)."""
-    from simbridge.analysis.runfolder import write_json
-    from simbridge.scenario import load_scenario
-
-    base = load_scenario(scenario_path, overrides)
-    cfg = base.obu_config()
-    if cfg.dummy_at_x_m is None:
-        raise ConfigError("propagation experiment needs [obu.detector] dummy_at_x_m")
-    alphas = exp["alphas"] or [base.alpha]
-    rules = list(exp["relay_rules"])
-    main_rule = "relay" if "relay" in rules else rules[0]
-    results = []
-    per_alpha: dict[str, Any] = {}
-    for a in alphas:
-        by_rule = {rule: propagation_point(scenario_path, overrides, out_dir, mode, exp, float(a), rule,
-                                           base=base, progress=progress) for rule in rules}
-        results.append(by_rule[main_rule])
-        entry = dict(by_rule[main_rule]["summary"])
-        entry["relay_rule_of_these_keys"] = main_rule
-        for rule, r in by_rule.items():
-            entry[rule] = rule_entry(r)
-        per_alpha[f"{a:g}"] = entry
-    summary = {
-        "experiment": "propagation", "r_u_m": float(exp["r_u_m"]), "range_m": cfg.range_m,
-        "cycle_s": cfg.cycle_s, "dummy_at_x_m": cfg.dummy_at_x_m, "ks_target": float(exp["ks_target"]),
-        "all_ks_within_target": all(s["ks_within_target"] for s in per_alpha.values()),
-        "min_messages": int(exp["min_messages"]),
-        "all_n_at_least_min_messages": all(s["n"] >= int(exp["min_messages"]) for s in per_alpha.values()),
-        "relay_rules": rules,
-        "alphas": per_alpha,
-        "rule": ("tau = first time t >= t_store at which a vehicle that stored the message is within R of "
-                 "the point r_u upstream (origin carriageway) of the generation point, minus the generation "
-                 "time; positions from the trajectories (linear interpolation). Only messages generated "
-                 "after warmup_s and at least horizon_s (analytic horizon_q quantile) before the end are "
-                 "used; those not available within horizon_s count as tau > horizon_s. Per relay rule "
-                 "(strict, relay) the holders are the origin and every opposite-carriageway holder."),
-    }
-    if figures:
-        from simbridge.analysis import figures as fg
-
-        summary["figures"] = [fg.propagation_cdfs(results, out_dir / "fig4_tau_cdf.png").name,
-                              fg.tau95_sensitivity(out_dir / "fig4_tau95_sensitivity.png").name]
-    write_json(out_dir / "summary.json", summary)
-    return summary
-
-
-def propagation_point(scenario_path: str, overrides: list[str], out_dir: Path, mode: str, exp: dict[str, Any],
-                      alpha: float, rule: str, *, base: Any = None, progress: bool = False) -> dict[str, Any]:
-    """Run and analyse one (alpha, relay rule) in ``out_dir/alpha-<a>[-strict]/``."""
-    from simbridge.analysis.channel_load import load_of_run
-    from simbridge.analysis.propagation import analyse_propagation
-    from simbridge.analysis.runfolder import load_run, write_json
-    from simbridge.scenario import load_scenario
-
-    base = base if base is not None else load_scenario(scenario_path, overrides)
-    extra = [f"equipment.alpha={alpha}", f"obu.ivc.relay={'true' if RELAY_RULES[rule] else 'false'}"]
-    if exp["auto_duration"]:
-        extra.append(f"traffic.duration_s={propagation_duration_s(base, alpha, exp)}")
-    sc = load_scenario(scenario_path, [*overrides, *extra])
-    cfg = sc.obu_config()
-    sub = out_dir / (f"alpha-{alpha:g}" + ("" if rule == "relay" else f"-{rule}"))
-    log.info("propagation: alpha = %g, relay rule %s, %.0f s simulated, mode %s -> %s", alpha, rule,
-             sc.traffic.duration_s, mode, sub)
-    result = run_mode(mode, sc, sub, progress=progress)
-    run = load_run(sub)
-    r = analyse_propagation(run.traj, run.logs, r_u_m=float(exp["r_u_m"]), range_m=cfg.range_m,
-                            alpha=alpha, road_length_m=sc.road.length_m,
-                            warmup_s=float(exp["warmup_s"]), max_age_s=cfg.max_age_s,
-                            horizon_q=float(exp["horizon_q"]), compare_laws=True,
-                            speed_kind=str(exp["speed_kind"]), relay=cfg.relay)
-    r["summary"]["run"] = _result_info(result, mode)
-    r["summary"]["duration_s"] = sc.traffic.duration_s
-    r["summary"]["relay"] = cfg.relay
-    r["summary"]["channel_load"] = load_of_run(run, sc)
-    r["summary"]["ks_within_target"] = r["summary"]["ks"] <= float(exp["ks_target"])
-    r["folder"] = sub.name
-    write_json(sub / "summary.json", r["summary"])
-    _write_taus(sub / "tau_samples.csv", r)
-    return r
-
-
-def rule_entry(r: dict[str, Any]) -> dict[str, Any]:
-    """One relay rule's numbers: tau of the transmitter holders (origin and every
-    opposite-carriageway holder) against the paper's law and the extended law."""
-    s = r["summary"]
-    t = s["transmitter_holders"]
-    return {"folder": r["folder"], "relay": s["relay"], "holders": t["rule"], "n": s["n"],
-            **{k: t[k] for k in ("ks_paper", "p_paper", "ks_extended", "p_extended", "tau95_measured_s",
-                                 "tau_mean_measured_s", "n_censored_at_horizon",
-                                 "fraction_faster_than_direct")},
-            "tau95_paper_s": s["tau95_predicted_s"], "tau95_extended_s": s["tau95_extended_s"],
-            "holdings_reconstruction_mismatches": s["holdings_reconstruction_mismatches"]}
-
-
-def _write_taus(path: Path, r: dict[str, Any]) -> Path:
-    """The numbers behind Fig. 4 left: one row per observable message (inf: not within the horizon)."""
-    import csv
-
-    with path.open("w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(["origin_id", "seq", "carriageway", "t_gen_s", "x_gen_m", "tau_direct_s", "tau_any_s",
-                    "tau_transmitters_s"])
-        for g, t1, t2, t3 in zip(r["kept"], r["taus_s"], r["taus_any_s"], r["taus_tr_s"], strict=True):
-            w.writerow([g.key[0], g.key[1], g.carriageway, g.t_s, g.x_m, t1, t2, t3])
-    return path
-
-
-# --- command line -----------------------------------------------------------------------------
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file (config/scenarios/*.toml)")
     p.add_argument("--out", required=True, type=Path, help="run folder to write")
@@ -429,7 +276,7 @@ def main_run(args: argparse.Namespace) -> int:
             if exp["kind"] == "paper":
                 summary = evaluate_paper(out, scenario, exp, getattr(result, "counters", None),
                                          figures=not args.no_figures)
-                summary["run"] = _result_info(result, mode)
+                summary["run"] = result_info(result, mode)
                 from simbridge.analysis.runfolder import write_json
 
                 write_json(out / "summary.json", summary)

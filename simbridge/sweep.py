@@ -116,7 +116,7 @@ def run_combination(job: tuple[int, str, list[str], dict[str, Any], str, str]) -
     """One grid point: run and evaluate (a worker of the process pool)."""
     idx, scenario_path, base_overrides, combo, mode, out = job
     from simbridge.analysis.runfolder import load_run, write_json
-    from simbridge.runner import run_mode
+    from simbridge.modes import run_mode
     from simbridge.scenario import load_scenario
 
     overrides = [*base_overrides, *(f"{k}={_toml_value(v)}" for k, v in combo.items())]

@@ -85,16 +85,23 @@ class Plausibility:
                          originator_e7: tuple[int, int] | None = None) -> bool:
         """``trace``: the detecting vehicle's absolute path history, newest first, as
         (lat_e7, lon_e7, its_ms) (``obu.wire.denm.history_from_trace``)."""
+        reason = self.front_reason(event_e7, trace, originator_e7)
+        return True if reason is None else self._refuse(reason)
+
+    def front_reason(self, event_e7: tuple[int, int], trace: Sequence[tuple[int, int, int]],
+                     originator_e7: tuple[int, int] | None = None) -> str | None:
+        """The reason ``front_near_trace`` refuses these, or None; not counted. It depends on the
+        message's content alone, so a caller may keep it by the message's bytes."""
         c = self.config
         if trace and distance_m(*event_e7, trace[0][0], trace[0][1]) > c.max_front_offset_m:
-            return self._refuse("front_far_from_trace")
+            return "front_far_from_trace"
         if originator_e7 is not None and distance_m(*event_e7, *originator_e7) > c.max_front_offset_m:
-            return self._refuse("front_far_from_originator")
+            return "front_far_from_originator"
         for (la1, lo1, t1), (la2, lo2, t2) in itertools.pairwise(trace):
             dt_s = (t1 - t2) / 1000.0
             if dt_s <= 0 or distance_m(la1, lo1, la2, lo2) / dt_s > c.max_speed_mps:
-                return self._refuse("trace_too_fast")
-        return True
+                return "trace_too_fast"
+        return None
 
     def detection_time(self, detection_its_ms: int, now_its_ms: int) -> bool:
         if detection_its_ms > now_its_ms + self.config.max_skew_ms:

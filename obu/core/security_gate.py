@@ -28,6 +28,7 @@ front-near-trace and -originator plausibility). Counters: ``sec_<verify reason>`
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Any
 
 from obu.core.plausibility import PLAUSIBILITY_REASONS, Plausibility
@@ -35,6 +36,7 @@ from obu.core.verify import Reason, VerifyService
 from obu.wire.secprofile import den_ssp_permits
 
 GATE_REASONS = ("unsigned", "no_digest", "ssp", "termination_unbound")
+CONTENT_CACHE_ENTRIES = 4096  # message frames; about 100 stores' worth at the paper's 3 %
 MAX_REQUESTS = 8  # inlineP2pcdRequest entries per sender frame (obu.wire.secured.MAX_P2PCD_REQUESTS)
 
 
@@ -52,6 +54,9 @@ class SecurityGate:
         self._asked = False  # a receiver asked for our certificate
         self._own_id3 = signer.digest[-3:]
         self._counters = dict.fromkeys(GATE_REASONS, 0)
+        # message frame bytes -> (DEN SSP permits its cause, front_reason): both depend on the bytes
+        # alone, and a stored message comes back in many broadcasts
+        self._content: OrderedDict[bytes, tuple[bool, str | None]] = OrderedDict()
 
     @property
     def counters(self) -> dict[str, int]:
@@ -117,18 +122,33 @@ class SecurityGate:
             if not info.secured:
                 self._counters["unsigned"] += 1
                 continue
-            v = self.verify.verify_message(view.record(i), now_us)
+            record = view.record(i)
+            v = self.verify.verify_message(record, now_us)
             if not v.ok:
                 continue
-            if not den_ssp_permits(v.ssp, info.cause):
+            ssp_ok, front = self._content_verdict(record, v, info)
+            if not ssp_ok:
                 self._counters["ssp"] += 1
                 continue
             if not plaus.detection_time(info.detection_its_ms, now_its_ms):
                 continue
-            if not plaus.front_near_trace(info.event_e7, info.trace, info.originator_e7):
+            if front is not None:
+                plaus.counters[front] += 1
                 continue
             keep.append(i)
         return view if len(keep) == n else view.subset(keep)
+
+    def _content_verdict(self, record: bytes, v: Any, info: Any) -> tuple[bool, str | None]:
+        got = self._content.get(record) if isinstance(record, bytes) else None
+        if got is None:
+            got = (den_ssp_permits(v.ssp, info.cause),
+                   self.plausibility.front_reason(info.event_e7, info.trace, info.originator_e7))
+            if not isinstance(record, bytes):
+                return got
+            self._content[record] = got
+            if len(self._content) > CONTENT_CACHE_ENTRIES:
+                self._content.popitem(last=False)
+        return got
 
     def revoke(self, digest: bytes, from_time64_us: int) -> None:
         """Apply one entry of a revocation list (certificate HashedId8, from a Time64 on)."""

@@ -130,7 +130,8 @@ class TrustStore:
     def accept(self, cert: Certificate) -> Reason | None:
         """Check a ticket's chain (issuer a known AA, validity inside it, psids it may issue, its
         signature); on success it is learned, so that its digest is known from then on."""
-        if self._tickets.get(cert.digest) == cert:
+        known = self._tickets.get(cert.digest)
+        if known is cert or (known is not None and known == cert):
             return None
         issuer = self._cas.get(cert.issuer) if cert.issuer is not None else None
         if issuer is None or cert.is_ca or issuer is self.root:

@@ -1,5 +1,6 @@
-"""The propagation grid (simbridge/grid.py) in a two-point version: R in {150, 400} m, one r_u,
-one alpha, the strict rule; table rows checked against each point's own summary.json."""
+"""The propagation grid (simbridge/grid.py) in a small version: R in {150, 400} m, r_u in {900,
+1000} m (both analysed on one run per R), one alpha, the strict rule, two runs at once; table rows
+checked against each point's own summary.json, and a second call that reuses every point."""
 
 from __future__ import annotations
 
@@ -14,32 +15,37 @@ from simbridge.grid import relay_shortening
 
 SETS = ["road.length_m=6000", "obu.detector.dummy_at_x_m=3000", "experiment.alphas=[0.1]",
         "experiment.min_messages=25", "experiment.warmup_s=250", 'experiment.kind="propagation-grid"',
-        "experiment.grid_range_m=[150.0, 400.0]", "experiment.grid_r_u_m=[1000.0]",
-        'experiment.relay_rules=["strict"]']
+        "experiment.grid_range_m=[150.0, 400.0]", "experiment.grid_r_u_m=[900.0, 1000.0]",
+        'experiment.relay_rules=["strict"]', "experiment.workers=2"]
 
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
     out = tmp_path_factory.mktemp("grid")
-    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
-            "--no-progress"]
-    for s in SETS:
-        args += ["--set", s]
-    assert simbridge_main(args) == 0
+    assert simbridge_main(_args(out, SETS)) == 0
     return out
 
 
-def test_two_point_grid_table(grid):
+def _args(out, sets, figures=True):
+    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
+            "--no-progress", *([] if figures else ["--no-figures"])]
+    for s in sets:
+        args += ["--set", s]
+    return args
+
+
+def test_grid_table(grid):
     s = json.loads((grid / "summary.json").read_text())
     rows = s["points"]
     assert [(r["range_m"], r["r_u_m"], r["alpha"], r["rule"]) for r in rows] == [
-        (150.0, 1000.0, 0.1, "strict"), (400.0, 1000.0, 0.1, "strict")]
+        (150.0, 900.0, 0.1, "strict"), (150.0, 1000.0, 0.1, "strict"),
+        (400.0, 900.0, 0.1, "strict"), (400.0, 1000.0, 0.1, "strict")]
     with (grid / "grid.csv").open() as f:
         table = list(csv.DictReader(f))
-    assert len(table) == 2
+    assert len(table) == 4
     for r, t in zip(rows, table, strict=True):
         point = json.loads((grid / r["folder"] / "summary.json").read_text())
-        assert point["range_m"] == r["range_m"] and point["relay"] is False
+        assert point["range_m"] == r["range_m"] and point["relay"] is False and point["r_u_m"] == r["r_u_m"]
         tr = point["transmitter_holders"]
         assert r["n"] == point["n"] >= 25
         assert (r["ks_paper"], r["p_paper"], r["ks_extended"], r["p_extended"]) == (
@@ -48,12 +54,32 @@ def test_two_point_grid_table(grid):
         assert r["extended_rejected"] == (r["p_extended"] < 0.005)
         assert float(t["ks_extended"]) == pytest.approx(r["ks_extended"])
         assert r["mismatches"] == 0 and r["fraction_faster_than_direct"] == 0.0
+    by = {(r["range_m"], r["r_u_m"]): r for r in rows}
+    for range_m in (150.0, 400.0):
+        near = json.loads((grid / by[(range_m, 900.0)]["folder"] / "summary.json").read_text())
+        far = by[(range_m, 1000.0)]
+        # one run per R: the shorter r_u is measured on the longer one's run, whose traffic is the same
+        assert near["run_folder"].endswith(far["folder"]) and near["duration_s"] == pytest.approx(
+            json.loads((grid / far["folder"] / "summary.json").read_text())["duration_s"])
+        # eq. 9: tau_0.95 = (r_u - 2R + E_0.95) / v_tr, so 100 m less user distance is 100 m / v_tr less
+        v_mps = far["v_tr_kmh"] / 3.6
+        assert far["tau95_paper_s"] - by[(range_m, 900.0)]["tau95_paper_s"] == pytest.approx(
+            100.0 / v_mps, rel=0.05)
     # a larger range: the law's tau_min (r_u - 2R) / v is shorter, so is tau_0.95
-    assert rows[1]["tau95_paper_s"] < rows[0]["tau95_paper_s"]
+    assert by[(400.0, 1000.0)]["tau95_paper_s"] < by[(150.0, 1000.0)]["tau95_paper_s"]
     md = (grid / "grid.md").read_text().splitlines()
-    assert len(md) == 2 + 2 and "| 150 | 1000 | 10 % | strict |" in md[2]
+    assert len(md) == 2 + 4 and "| 150 | 900 | 10 % | strict |" in md[2]
     for name in ("fig_grid_ks.png", "fig4_tau95_grid.png"):
         assert (grid / name).stat().st_size > 10_000
+
+
+def test_grid_reuses_finished_points(grid):
+    before = (grid / "grid.csv").read_text()
+    stamp = {p: p.stat().st_mtime_ns for p in grid.glob("R*/alpha-*/events/*.jsonl")}
+    # a run would write its event logs afresh; a reused point keeps them, and the table is the same
+    assert simbridge_main(_args(grid, [*SETS, "experiment.reuse=true"], figures=False)) == 0
+    assert (grid / "grid.csv").read_text() == before
+    assert stamp and all(p.stat().st_mtime_ns == t for p, t in stamp.items())
 
 
 def test_relay_shortening_by_hand():

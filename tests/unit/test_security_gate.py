@@ -219,6 +219,15 @@ def test_an_insiders_implausible_fronts_are_refused_by_reason():
     assert c["sec_sender_ok"] == 1 and c["sec_message_ok"] == 3  # all validly signed
     assert c["plaus_front_far_from_originator"] == 1 and c["plaus_detection_in_future"] == 1
     assert [m.seq for m in b.messages()] == [2]
+    # the same message frames again in a later broadcast: a refusal that depends on the bytes
+    # alone is counted again; the one that depends on the clock is judged anew (12 s is now)
+    later = OwnState(12.0, 1040.0, 20.0, 0)
+    b.on_sample(12.0, 28.0, 1140.0, 1)
+    b.on_packet(12.0, wire.broadcast(9, later, wire.block(recs), 3, signer, wire.frames_digest(recs), True))
+    c = b.counters
+    assert c["sec_sender_ok"] == 2 and c["sec_message_ok"] == 6, {k: v for k, v in c.items() if v}
+    assert c["plaus_front_far_from_originator"] == 2 and c["plaus_detection_in_future"] == 1
+    assert sorted(m.seq for m in b.messages()) == [1, 2]
 
 
 def test_payload_of_reads_what_the_strict_parse_reads_and_refuses_junk():
