@@ -28,6 +28,7 @@ imported before instrumentation began (must be empty). atheris mode only. Run un
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -177,6 +178,27 @@ def _one_atheris(name: str, n: int, seed: int, crash_dir: Path, work_dir: Path) 
     atheris.Fuzz()
 
 
+def _one_replay(target: Target, work_dir: Path) -> dict:
+    """coverage.py's line coverage of obu/ and simbridge/ by the target's seeds, then by the corpus
+    an atheris run left in ``work_dir`` (which holds the seeds too): lines and files executed."""
+    import coverage
+
+    corpus = sorted((work_dir / target.name).iterdir()) if (work_dir / target.name).is_dir() else []
+    cov = coverage.Coverage(data_file=None, include=[str(ROOT / "obu" / "*"), str(ROOT / "simbridge" / "*")])
+    figures = {}
+    cov.start()
+    for label, batch in (("seeds", target.seeds()), ("corpus", [f.read_bytes() for f in corpus])):
+        for data in batch:
+            with contextlib.suppress(Exception):  # what escapes is the fuzz run's business
+                target.decode(data)
+        data_now = cov.get_data()
+        files = [f for f in data_now.measured_files() if data_now.lines(f)]
+        figures[label] = {"inputs": len(batch), "lines": sum(len(data_now.lines(f)) for f in files),
+                          "files": len(files)}
+    cov.stop()
+    return {"decoder": target.name, "mode": "replay", "line_coverage": figures}
+
+
 def _escape_token(tok: bytes) -> str:
     return "".join(chr(b) if 0x20 <= b < 0x7F and b not in b'"\\' else f"\\x{b:02x}" for b in tok)
 
@@ -215,8 +237,9 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--inputs", type=int, default=100_000, help="inputs per decoder (default 100,000)")
     p.add_argument("--only", default="", help="comma-separated decoder names (default: all)")
-    p.add_argument("--mode", choices=("auto", "atheris", "mutate"), default="auto",
-                   help="auto: atheris when installed, else the seeded mutation engine")
+    p.add_argument("--mode", choices=("auto", "atheris", "mutate", "replay"), default="auto",
+                   help="auto: atheris when installed, else the seeded mutation engine; replay: "
+                        "line coverage (coverage.py) of the seeds and of the corpus an atheris run left")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--jobs", type=int, default=1, help="decoder processes at a time (default 1)")
     p.add_argument("--crash-dir", type=Path, default=Path(tempfile.gettempdir()) / "fuzz-crashes")
@@ -230,6 +253,9 @@ def main() -> int:
         _one_atheris(args.one, args.inputs, args.seed, args.crash_dir, args.work_dir)
         return 0
     table = _table()
+    if args.one and mode == "replay":
+        print(json.dumps(_one_replay(table[args.one], args.work_dir)), flush=True)
+        return 0
     if args.one:
         print(json.dumps(_one_mutate(table[args.one], args.inputs, args.seed, args.crash_dir)), flush=True)
         return 0
