@@ -179,15 +179,16 @@ def _one_atheris(name: str, n: int, seed: int, crash_dir: Path, work_dir: Path) 
 
 
 def _one_replay(target: Target, work_dir: Path) -> dict:
-    """coverage.py's line coverage of obu/ and simbridge/ by the target's seeds, then by the corpus
-    an atheris run left in ``work_dir`` (which holds the seeds too): lines and files executed."""
+    """coverage.py's line coverage of obu/ and simbridge/ by decoding the target's seeds, then the
+    corpus an atheris run left in ``work_dir`` (which holds the seeds too): lines and files executed."""
     import coverage
 
     corpus = sorted((work_dir / target.name).iterdir()) if (work_dir / target.name).is_dir() else []
+    seeds = target.seeds()  # made by the project's encoders: before measuring
     cov = coverage.Coverage(data_file=None, include=[str(ROOT / "obu" / "*"), str(ROOT / "simbridge" / "*")])
     figures = {}
     cov.start()
-    for label, batch in (("seeds", target.seeds()), ("corpus", [f.read_bytes() for f in corpus])):
+    for label, batch in (("seeds", seeds), ("corpus", [f.read_bytes() for f in corpus])):
         for data in batch:
             with contextlib.suppress(Exception):  # what escapes is the fuzz run's business
                 target.decode(data)
