@@ -142,9 +142,15 @@ def _instrumentation() -> tuple[dict[str, int], list[str]]:
 
 def _one_atheris(name: str, n: int, seed: int, crash_dir: Path, work_dir: Path) -> None:
     """libFuzzer until ``n`` inputs, then the JSON line and exit (libFuzzer's own exit skips Python's)."""
+    import importlib
+    import pkgutil
+
     import atheris
 
     with atheris.instrument_imports(include=INSTRUMENTED):
+        # the byte contracts import one another lazily (the denm wire its secured layer): all of them now
+        for module in pkgutil.iter_modules(importlib.import_module("obu.wire").__path__, "obu.wire."):
+            importlib.import_module(module.name)
         target = _table()[name]
         seeds = target.seeds()
         for s in seeds:  # the decoder's lazy imports, inside the hook
