@@ -225,8 +225,9 @@ def _child(args: argparse.Namespace, name: str, mode: str) -> dict:
         proc = subprocess.run(cmd, capture_output=True, timeout=args.timeout_s, check=False)
     except subprocess.TimeoutExpired as exc:
         return {"decoder": name, "mode": mode, "error": f"timeout after {exc.timeout} s"}
-    args.work_dir.mkdir(parents=True, exist_ok=True)
-    (args.work_dir / f"{name}.log").write_bytes(proc.stderr)  # libFuzzer's log
+    if mode == "atheris":
+        args.work_dir.mkdir(parents=True, exist_ok=True)
+        (args.work_dir / f"{name}.log").write_bytes(proc.stderr)  # libFuzzer's log
     lines = [x for x in proc.stdout.decode(errors="replace").splitlines() if x.startswith("{")]
     if not lines:
         return {"decoder": name, "mode": mode, "error": f"exit {proc.returncode}",
