@@ -19,9 +19,12 @@ inputs (``check:...``); it must be empty. The first escaping inputs of each kind
 ``--crash-dir`` for a regression test. ``coverage``: libFuzzer's last ``cov`` (edges) and ``ft``
 (features) figures, ``coverage_seeds`` the same after the seeds alone; ``instrumented`` the
 modules per package that were instrumented, ``not_instrumented`` those of the listed packages
-imported before instrumentation began (must be empty). atheris mode only. Run under ``nice``.
+imported before instrumentation began (must be empty). atheris mode only. ``--mode replay``
+(coverage.py, extra ``fuzz``) then counts the lines of obu/ and simbridge/ that decoding the seeds,
+then the corpus an atheris run left in ``--work-dir``, executes. Run under ``nice``.
 
     nice -n 10 .venv/bin/python bench/fuzz.py --jobs 2                # every decoder, 100,000 each
+    nice -n 10 .venv/bin/python bench/fuzz.py --mode replay            # line coverage of those corpora
     nice -n 10 .venv/bin/python bench/fuzz.py --only denm_uper --inputs 1000000 --mode mutate
 """
 
