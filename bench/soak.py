@@ -44,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 
+from obu.io import memtrace
 from simbridge.cosim import Bridge
 from simbridge.scenario import SCENARIO_DIR, load_scenario
 
@@ -90,6 +91,7 @@ class RssSampler:
         self._next_t_s = warmup_s
         self.wall_at: list[tuple[float, float]] = []  # (t_s, wall s since open)
         self._wall0 = 0.0
+        self.memtrace: memtrace.MemTrace | None = None
 
     def open(self, mode: str, counters: Any, **_: Any) -> None:
         self._wall0 = time.perf_counter()
@@ -101,6 +103,8 @@ class RssSampler:
         pass
 
     def step(self, t_s: float, snap: Any) -> None:
+        if self.memtrace is not None:
+            self.memtrace.tick(t_s)
         if t_s + 1e-9 < self._next_t_s:
             return
         self._next_t_s += self.sample_s
@@ -202,6 +206,11 @@ def run(args: argparse.Namespace, out: Path) -> dict[str, Any]:
         overrides.append(f"cosim.fleet_hosts={args.fleet_hosts}")
     sc = load_scenario(args.scenario, overrides)
     sampler = RssSampler(args.sample_s, args.warmup_s)
+    if args.tracemalloc is not None:  # this process and (by the environment) every OBU host
+        os.environ[memtrace.ENV_DIR] = str(args.tracemalloc.resolve())
+        os.environ[memtrace.ENV_EVERY_S] = str(args.tracemalloc_every_s)
+        os.environ[memtrace.ENV_FROM_S] = str(args.warmup_s)
+        sampler.memtrace = memtrace.from_env("simbridge")
     bridge = Bridge(sc, out, fleet=args.mode == "fleet", progress=False, observer=sampler)
     sampler.bridge = bridge
     t0 = time.perf_counter()
@@ -229,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-span-h", type=float, default=1.0, help="judge a slope only over this many hours")
     p.add_argument("--mode", choices=("process", "fleet"), default="process")
     p.add_argument("--fleet-hosts", type=int, default=2)
+    p.add_argument("--tracemalloc", type=Path, metavar="DIR",
+                   help="debug: tracemalloc reports (obu/io/memtrace.py) of simbridge and the hosts here")
+    p.add_argument("--tracemalloc-every-s", type=float, default=600.0, help="simulated s between them")
     p.add_argument("--out", type=Path, help="keep the run folder here (default: a temporary one)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
     args = p.parse_args(argv)

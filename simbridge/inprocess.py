@@ -364,7 +364,8 @@ def _security(scenario: Any, config: ObuConfig, record_dir: Path | None = None) 
 
     settings = security_settings(scenario)
     pki = run_pki(scenario, settings)
-    cache = VerdictCache()  # one process: every core shares the message verdicts
+    # one process: every core shares the message verdicts, each kept while its DENM may be sent
+    cache = VerdictCache(retain_us=round(config.max_age_s * 1e6))
     period_ms = round(settings.certificate_period_s * 1000.0)
     schedule = RevocationSchedule(pki, settings, TimeBase.from_utc(config.start_utc))
 

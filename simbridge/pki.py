@@ -93,6 +93,12 @@ class ScenarioPki:
             own = self.tickets[station_id] = _issue_tickets(self.issuer, self.aa, station_id)
         return own
 
+    def forget(self, station_id: int) -> None:
+        """Drop a vehicle's tickets (it left) when they can be issued again, the same bytes, by
+        ``tickets_of``: so a run holds the tickets of the vehicles on the road, not of all it had."""
+        if self.issuer is not None:
+            self.tickets.pop(station_id, None)
+
     def credentials(self, station_id: int, time32_s: int | None = None, *,
                     certificate_period_ms: int = 0) -> Credentials:
         """What one OBU is handed: its ticket (the one valid at ``time32_s``, else the first) and

@@ -32,12 +32,13 @@ starts with ``threading``, which the pure core may not import).
 
 from __future__ import annotations
 
-from collections import OrderedDict, deque
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import TYPE_CHECKING, Protocol
 
+from obu.core.agecache import AgeCache
 from obu.wire import geonet
 from obu.wire.geonet import GeoNetError, GnFrame, SecuredFrame
 from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError, sha256
@@ -53,9 +54,12 @@ class Backend(Protocol):
 
     def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes) -> bool: ...
 
+    def advance(self, now_us: int) -> None: ...  # the receiver's clock, for the ages of its caches
+
 DEFAULT_FRESHNESS_US = 2_000_000  # 4 cycles of 0.5 s; a delayed broadcast older than that is stale
 DEFAULT_MAX_SKEW_US = 100_000  # a sender clock this far ahead of ours is tolerated
 DEFAULT_CACHE_ENTRIES = 65_536
+DEFAULT_RETAIN_US = 600_000_000  # a DENM's default validityDuration (600 s, config [ivc] max_age_s)
 
 
 class Reason(StrEnum):
@@ -151,23 +155,26 @@ class TrustStore:
 
 
 class VerdictCache:
-    """Message-layer verdicts by frame bytes (bounded, oldest out first); may be shared."""
+    """Message-layer verdicts by frame bytes; may be shared. An entry goes once unused for
+    ``retain_us`` of the receivers' clock (``obu.core.agecache``: a frame nobody sent for as long as
+    a DENM is valid is not coming back), and the one used longest ago beyond ``max_entries``."""
 
-    def __init__(self, max_entries: int = DEFAULT_CACHE_ENTRIES) -> None:
+    def __init__(self, max_entries: int = DEFAULT_CACHE_ENTRIES, retain_us: int = DEFAULT_RETAIN_US) -> None:
         self.max_entries = max_entries
-        self._d: OrderedDict[bytes, Verdict] = OrderedDict()
+        self._d: AgeCache[bytes, Verdict] = AgeCache(retain_us, max_entries)
         self.hits = 0
 
-    def get(self, frame: bytes) -> Verdict | None:
-        v = self._d.get(frame)
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def get(self, frame: bytes, now_us: int) -> Verdict | None:
+        v = self._d.get(frame, now_us)
         if v is not None:
             self.hits += 1
         return v
 
-    def put(self, frame: bytes, verdict: Verdict) -> None:
-        self._d[frame] = verdict
-        if len(self._d) > self.max_entries:
-            self._d.popitem(last=False)
+    def put(self, frame: bytes, verdict: Verdict, now_us: int) -> None:
+        self._d.put(frame, verdict, now_us)
 
 
 class VerifyService:
@@ -239,6 +246,7 @@ class VerifyService:
     def verify_sender(self, frame: bytes, now_us: int, station_id: int | None = None) -> Verdict:
         """Check a sender frame received at Time64 ``now_us`` (``station_id``: who the radio says
         sent it, if it says)."""
+        self._backend.advance(now_us)
         p = self._decode(frame)
         if isinstance(p, Reason):
             return self._refuse(p)
@@ -289,12 +297,13 @@ class VerifyService:
 
     def verify_message(self, frame: bytes, now_us: int) -> Verdict:
         """Check a message frame (a forwarded, originator-signed DENM) received at ``now_us``."""
-        cached = self.cache.get(frame) if isinstance(frame, bytes) else None
+        self._backend.advance(now_us)
+        cached = self.cache.get(frame, now_us) if isinstance(frame, bytes) else None
         if cached is not None:
             return self._replay_cached(cached, now_us)
         verdict = self._message_verdict(frame)
         if verdict.reason not in (Reason.TOO_LARGE, Reason.UNDECODABLE) and isinstance(frame, bytes):
-            self.cache.put(frame, verdict)  # undecodable junk is cheap to refuse again: not kept
+            self.cache.put(frame, verdict, now_us)  # undecodable junk is cheap to refuse again: not kept
         return self._replay_cached(verdict, now_us)
 
     def _message_verdict(self, frame: bytes) -> Verdict:

@@ -35,7 +35,7 @@ import zenoh
 from obu.cosim import mesh
 from obu.cosim import protocol as cp
 from obu.cosim.station import HostOptions, Station
-from obu.io import canio
+from obu.io import canio, memtrace
 from obu.io.radio import RadioError
 from obu.io.reception import PREFILTER_MARGIN_M, Reception, route
 from obu.wire import keyspace as ks
@@ -116,6 +116,7 @@ class LockstepHost:
         self._alive = self.session.liveliness().declare_token(mesh.alive_key(opts.run, opts.host_id))
         self._bridge_watch = self.session.liveliness().declare_subscriber(
             mesh.bridge_key(opts.run), self._on_bridge, history=True) if opts.joined else None
+        self._memtrace = memtrace.from_env(opts.host_id)  # debug: OBU_TRACEMALLOC (obu/io/memtrace.py)
 
     # zenoh thread: simbridge's token went (it exited, or the mesh is cut)
     def _on_bridge(self, sample: zenoh.Sample) -> None:
@@ -220,6 +221,8 @@ class LockstepHost:
             log.warning("host %s: cycle %d ms: %d packets did not arrive in %.1f s: %s", opts.host_id,
                         close.t_ms, len(missing), opts.close_timeout_s, missing[:10])
         self.send(cp.CloseAck(opts.host_id, close.t_ms, tuple(missing), bad_keys))
+        if self._memtrace is not None:
+            self._memtrace.tick(close.t_ms / 1000.0)
 
     # ------------------------------------------------------------------ main loop
     def _read_bus(self, st: Station, acks: list[tuple[int, int, str]]) -> None:

@@ -61,7 +61,7 @@ def _gate(assign: cp.Assign, config: ObuConfig) -> Any:
     from obu.core.verify import VerdictCache
     from obu.wire.secsigner import Credentials
     if _HOST_VERDICTS is None:
-        _HOST_VERDICTS = VerdictCache()
+        _HOST_VERDICTS = VerdictCache(retain_us=round(config.max_age_s * 1e6))  # while a DENM may be sent
     return Credentials.from_bytes(take_credentials(assign.credentials_path)).gate(config, _HOST_VERDICTS)
 
 

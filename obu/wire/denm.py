@@ -228,8 +228,9 @@ def encode_denm(d: JamFrontDenm) -> bytes:
 def decode_denm(data: bytes) -> JamFrontDenm:
     """Decode one DENM strictly; DenmError (or UnsupportedDenmError) and nothing else on any defect.
 
-    Results are cached by their bytes (DENMs are re-broadcast unchanged, and the result is
-    immutable), so each distinct DENM is decoded once per process.
+    The latest results are cached by their bytes (DENMs are re-broadcast unchanged, and the
+    result is immutable); the receive path keeps its own cache of decoded frames, bounded by the
+    DENMs' validity (``obu/wire/ivc_denm.py``), so this one holds only the most recent ones.
     """
     if not isinstance(data, bytes | bytearray | memoryview):
         raise DenmError(f"a DENM must be bytes, not {type(data).__name__}")
@@ -240,7 +241,7 @@ def decode_denm(data: bytes) -> JamFrontDenm:
     return _decode_cached(bytes(data))
 
 
-@lru_cache(maxsize=8192)
+@lru_cache(maxsize=1024)
 def _decode_cached(data: bytes) -> JamFrontDenm:
     return _from_value(_uper_value(data))
 

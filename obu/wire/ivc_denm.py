@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from obu.core.agecache import AgeCache
 from obu.core.config import ObuConfig
 from obu.core.geo import MapRefusal, RoadGeometry, geometry_of
 from obu.core.model import FrontType, JamFrontMessage
@@ -153,8 +154,13 @@ class DenmWire:
         self.timebase = timebase
         self.max_offset_m = max_offset_m
         self.validity_s = validity_s
-        # frame bytes -> its decoding, or the error (class, text) it raises (a fresh one each time)
-        self._frames: dict[bytes, _Decoded | tuple[type[PacketError | dn.DenmError], str]] = {}
+        # frame bytes -> its decoding, or the error (class, text) it raises (a fresh one each time),
+        # kept while heard within a DENM's validity (obu/core/agecache.py) on the clock of the
+        # broadcasts decoded (their senders' GN timestamps, ms): an attacker's clock ahead of it
+        # only delays the pruning (the count bound stays)
+        self._frames: AgeCache[bytes, _Decoded | tuple[type[PacketError | dn.DenmError], str]] = AgeCache(
+            max(validity_s, 1) * 1000, _FRAME_CACHE_LIMIT)
+        self._now_ms = 0
 
     # ------------------------------------------------------------------ sending
     def _lpv(self, station_id: int, state: OwnState) -> gn.LongPositionVector:
@@ -228,12 +234,10 @@ class DenmWire:
     def frame_info(self, frame: bytes) -> _Decoded:
         """One message frame decoded and map-matched, once per distinct frame (cached);
         ``UnsupportedDenmError`` for a DENM that is not ours, else ``BroadcastDecodeError``."""
-        hit = self._frames.get(frame)
+        hit = self._frames.get(frame, self._now_ms)
         if hit is None:
             hit = self._decode_frame(frame)
-            if len(self._frames) >= _FRAME_CACHE_LIMIT:
-                self._frames.clear()  # a cache only
-            self._frames[frame] = hit
+            self._frames.put(frame, hit, self._now_ms)
         if isinstance(hit, tuple):
             raise hit[0](hit[1])
         return hit
@@ -302,6 +306,7 @@ class DenmWire:
         if isinstance(m, MapRefusal):
             raise BroadcastDecodeError(f"sender position: {m.reason}: {m.detail}")
         t_ms = (src.timestamp_ms - self.timebase.start_its_ms) % GN_TST_MODULUS
+        self._now_ms = t_ms
         records, decoded, terminations = [], [], []
         unsupported = 0
         for frame in messages:

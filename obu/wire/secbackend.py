@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from cryptography.hazmat.primitives.asymmetric import ec
 
+from obu.core.agecache import AgeCache
+from obu.core.verify import DEFAULT_RETAIN_US
 from obu.wire import seccrypto
 from obu.wire.secprofile import SecuredError
 from obu.wire.secured import SignedPacket, parse_signed
@@ -13,47 +15,47 @@ class CryptoBackend:
     """What the pure verify service (``obu.core.verify``) is given: this module's parser and the
     ECDSA check, so that the core loads neither pycrate nor the cryptography library."""
 
-    def __init__(self, max_keys: int = 65_536, max_cached: int = 16_384) -> None:
-        self._keys: dict[bytes, ec.EllipticCurvePublicKey] = {}  # point -> key (decompressed once)
-        self._max_keys = max_keys
+    def __init__(self, max_keys: int = 65_536, max_cached: int = 16_384,
+                 retain_us: int = DEFAULT_RETAIN_US) -> None:
         # what depends on the bytes alone is computed once per process (the cores of a host share
-        # this backend): parsed packets by their bytes, ECDSA verdicts by all their inputs
-        self._parsed: dict[bytes, SignedPacket] = {}
-        self._verdicts: dict[tuple[bytes, bytes, bytes, bytes], bool] = {}
-        self._max_cached = max_cached
+        # this backend): decompressed keys by their point, parsed packets by their bytes, ECDSA
+        # verdicts by all their inputs; each kept while in use on the receivers' clock (``advance``:
+        # the verify service passes its time; obu/core/agecache.py says why)
+        self._keys: AgeCache[bytes, ec.EllipticCurvePublicKey] = AgeCache(retain_us, max_keys)
+        self._parsed: AgeCache[bytes, SignedPacket] = AgeCache(retain_us, max_cached)
+        self._verdicts: AgeCache[tuple[bytes, bytes, bytes, bytes], bool] = AgeCache(retain_us, max_cached)
+        self._now_us = 0
         self.ecdsa_verifications = 0
 
+    def advance(self, now_us: int) -> None:
+        """The receivers' clock (Time64 us) for the caches' ages."""
+        self._now_us = now_us
+
     def parse(self, data: bytes) -> SignedPacket:
-        p = self._parsed.get(data)
+        p = self._parsed.get(data, self._now_us)
         if p is None:
             p = parse_signed(data)  # SecuredError for junk: not kept
-            if len(self._parsed) >= self._max_cached:
-                self._parsed.clear()
-            self._parsed[bytes(data)] = p
+            self._parsed.put(bytes(data), p, self._now_us)
         return p
 
     def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes) -> bool:
         """Whether ``signature`` over ``tbs`` is valid for the key ``point`` (a bad point: False)."""
         k = (point, signature, tbs, signer_encoded)
-        ok = self._verdicts.get(k)
+        ok = self._verdicts.get(k, self._now_us)
         if ok is None:
             ok = self._verify(point, signature, tbs, signer_encoded)
-            if len(self._verdicts) >= self._max_cached:
-                self._verdicts.clear()
-            self._verdicts[k] = ok
+            self._verdicts.put(k, ok, self._now_us)
         return ok
 
     def _verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes) -> bool:
         self.ecdsa_verifications += 1
-        key = self._keys.get(point)
+        key = self._keys.get(point, self._now_us)
         if key is None:
             try:
                 key = seccrypto.public_key(point)
             except SecuredError:
                 return False
-            if len(self._keys) >= self._max_keys:
-                self._keys.clear()
-            self._keys[point] = key
+            self._keys.put(point, key, self._now_us)
         return seccrypto.verify(key, signature, tbs, signer_encoded)
 
 

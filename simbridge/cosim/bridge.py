@@ -201,6 +201,8 @@ class Bridge:
     def _release(self, vid: int) -> None:
         host = self.pool.release(vid)
         self.bank.forget(vid, self.t_s)
+        if self.keys is not None:
+            self.keys.forget(vid)
         if host is None:
             return
         self.counters["obus_stopped"] += 1

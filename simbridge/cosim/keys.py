@@ -51,6 +51,10 @@ class CredentialDrop:
             record_credentials(self._record_dir, station, data)
         return str(path)
 
+    def forget(self, station: int) -> None:
+        """The vehicle left: its tickets need not be held (issued again, the same, if asked)."""
+        self.pki.forget(station)
+
     def revocations_due(self, t_s: float) -> cp.Revoke | None:
         due = self._schedule.due(t_s)
         return cp.Revoke(tuple((us, d.hex()) for d, us in due)) if due else None
