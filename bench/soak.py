@@ -36,6 +36,7 @@ import random
 import sys
 import tempfile
 import time
+from array import array
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -85,7 +86,9 @@ class RssSampler:
         self.warmup_s = warmup_s
         self.bridge: Bridge | None = None
         # kind (VmRSS, RssAnon, RssShmem) -> name -> [(t_s, MB)]
-        self.samples: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
+        # flat (t_s, MB, t_s, MB, ...) arrays: 16 bytes a sample, where tuples in lists would add
+        # ~0.7 MB per simulated hour to the very process whose slope is measured
+        self.samples: dict[str, dict[str, array]] = defaultdict(lambda: defaultdict(lambda: array("d")))
         self.shm: list[tuple[float, float]] = []  # (t_s, MB of /dev/shm/*.zenoh)
         self.pids: dict[str, set[int]] = defaultdict(set)
         self._next_t_s = warmup_s
@@ -121,7 +124,7 @@ class RssSampler:
             if mem is None:
                 continue
             for kind, mb in mem.items():
-                self.samples[kind][name].append((t_s, mb))
+                self.samples[kind][name].extend((t_s, mb))
             self.pids[name].add(pid)
         self.shm.append((t_s, zenoh_shm_mb()))
 
@@ -137,11 +140,12 @@ def slope_mb_per_h(points: list[tuple[float, float]]) -> float | None:
     return float(np.polyfit(t, y, 1)[0])
 
 
-def memory_report(samples: dict[str, list[tuple[float, float]]], pids: dict[str, set[int]],
+def memory_report(series: dict[str, array], pids: dict[str, set[int]],
                   min_span_h: float) -> dict[str, Any]:
     """Per process: samples, span, first / last / max MB and the least-squares slope; which
     slopes are judged (a span of at least ``min_span_h``), the largest of them."""
     per: dict[str, Any] = {}
+    samples = {name: list(zip(a[0::2], a[1::2], strict=True)) for name, a in series.items()}
     for name, pts in sorted(samples.items(), key=lambda kv: (kv[0] != "simbridge", kv[0])):
         span_h = (pts[-1][0] - pts[0][0]) / 3600.0 if pts else 0.0
         s = slope_mb_per_h(pts)
