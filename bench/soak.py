@@ -23,6 +23,10 @@ Events: at exit each OBU writes how many event lines it wrote (``obu_exits.jsonl
 station.py); every ``events/obu-<vid>.jsonl`` must have exactly that many lines, and every OBU that
 started must have reported. The LAST line printed is one JSON object; ``ok`` is true when every
 judged slope is below the goal, no event is lost and the run had no fault.
+
+``--tracemalloc DIR`` (debug; slows the run): simbridge and every OBU host write, every
+``--tracemalloc-every-s`` simulated seconds after the warm-up, the memory tracemalloc sees and the
+allocation sites that grew most (obu/io/memtrace.py; ``OBU_TRACEMALLOC_FRAMES=N`` for call stacks).
 """
 
 from __future__ import annotations

@@ -59,7 +59,9 @@ class TrajectoryRecorder:
     millionth of a step), so it can be called after every engine step.
     """
 
-    def __init__(self, run_dir: str | Path, interval_s: float = 1.0, rows_per_chunk: int = 250_000) -> None:
+    # 50,000 rows (about 2 MB of buffered arrays): a run holds a few minutes of rows, not more than
+    # an hour of them at the soak's 10 s interval (what a memory slope would see)
+    def __init__(self, run_dir: str | Path, interval_s: float = 1.0, rows_per_chunk: int = 50_000) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.interval_s = float(interval_s)
