@@ -22,7 +22,8 @@ session in /dev/shm that each receiver maps, so a long-lived receiver's VmRSS gr
 Events: at exit each OBU writes how many event lines it wrote (``obu_exits.jsonl``, obu/cosim/
 station.py); every ``events/obu-<vid>.jsonl`` must have exactly that many lines, and every OBU that
 started must have reported. The LAST line printed is one JSON object; ``ok`` is true when every
-judged slope is below the goal, no event is lost and the run had no fault.
+judged slope is below the goal, no event is lost and the run had no fault. ``kill -USR1 PID`` ends
+a run early (a loaded machine) and still reports what was sampled (``stopped``; ``ok`` false).
 
 ``--tracemalloc DIR`` (debug; slows the run): simbridge and every OBU host write, every
 ``--tracemalloc-every-s`` simulated seconds after the warm-up, the memory tracemalloc sees and the
@@ -37,6 +38,7 @@ import json
 import logging
 import os
 import random
+import signal
 import sys
 import tempfile
 import time
@@ -51,6 +53,7 @@ import numpy as np
 
 from obu.io import memtrace
 from simbridge.cosim import Bridge
+from simbridge.cosim.hosts import CosimError
 from simbridge.scenario import SCENARIO_DIR, load_scenario
 
 SLOPE_GOAL_MB_PER_H = 1.0
@@ -221,20 +224,33 @@ def run(args: argparse.Namespace, out: Path) -> dict[str, Any]:
         sampler.memtrace = memtrace.from_env("simbridge")
     bridge = Bridge(sc, out, fleet=args.mode == "fleet", progress=False, observer=sampler)
     sampler.bridge = bridge
+
+    def stop(*_: object) -> None:  # SIGUSR1: end after this step and report what was sampled
+        bridge.abort = bridge.abort or "stopped by SIGUSR1 (bench/soak.py)"
+
+    signal.signal(signal.SIGUSR1, stop)
     t0 = time.perf_counter()
-    result = bridge.run()
+    stopped = ""
+    try:
+        result = bridge.run()
+        sim_s, c = result.sim_s, result.counters
+    except CosimError as exc:
+        if "SIGUSR1" not in str(exc):
+            raise
+        stopped, sim_s = str(exc), bridge.t_s
+        c = json.loads((out / "cosim.json").read_text()).get("counters", {})
     wall = time.perf_counter() - t0
     cosim = json.loads((out / "cosim.json").read_text())
     mem = memory_reports(sampler, args.min_span_h)
     ev = event_report(out)
-    c = result.counters
-    return {"scenario": str(args.scenario), "mode": args.mode, "sim_s": result.sim_s,
-            "wall_s": round(wall, 1), "rtf": round(result.sim_s / wall, 2) if wall > 0 else None,
+    return {"scenario": str(args.scenario), "mode": args.mode, "sim_s": sim_s, "stopped": stopped,
+            "wall_s": round(wall, 1), "rtf": round(sim_s / wall, 2) if wall > 0 else None,
             "warmup_s": args.warmup_s, "sample_s": args.sample_s, "slope_goal_mb_per_h": SLOPE_GOAL_MB_PER_H,
             "memory": mem, "events": ev,
             "obus_started": c.get("obus_started"), "hosts_started": c.get("hosts_started"),
             "faults": len(cosim["faults"]), "fault_kinds": sorted({f["kind"] for f in cosim["faults"]}),
-            "ok": bool(mem["private"]["all_below_goal"] and ev["none_lost"] and not cosim["faults"])}
+            "ok": bool(mem["private"]["all_below_goal"] and ev["none_lost"] and not cosim["faults"]
+                       and not stopped)}
 
 
 def main(argv: list[str] | None = None) -> int:
