@@ -22,7 +22,12 @@ session in /dev/shm that each receiver maps, so a long-lived receiver's VmRSS gr
 Events: at exit each OBU writes how many event lines it wrote (``obu_exits.jsonl``, obu/cosim/
 station.py); every ``events/obu-<vid>.jsonl`` must have exactly that many lines, and every OBU that
 started must have reported. The LAST line printed is one JSON object; ``ok`` is true when every
-judged slope is below the goal, no event is lost and the run had no fault.
+judged slope is below the goal, no event is lost and the run had no fault. ``kill -USR1 PID`` ends
+a run early (a loaded machine) and still reports what was sampled (``stopped``; ``ok`` false).
+
+``--tracemalloc DIR`` (debug; slows the run): simbridge and every OBU host write, every
+``--tracemalloc-every-s`` simulated seconds after the warm-up, the memory tracemalloc sees and the
+allocation sites that grew most (obu/io/memtrace.py; ``OBU_TRACEMALLOC_FRAMES=N`` for call stacks).
 """
 
 from __future__ import annotations
@@ -33,9 +38,11 @@ import json
 import logging
 import os
 import random
+import signal
 import sys
 import tempfile
 import time
+from array import array
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -44,7 +51,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np
 
+from obu.io import memtrace
 from simbridge.cosim import Bridge
+from simbridge.cosim.hosts import CosimError
 from simbridge.scenario import SCENARIO_DIR, load_scenario
 
 SLOPE_GOAL_MB_PER_H = 1.0
@@ -84,12 +93,15 @@ class RssSampler:
         self.warmup_s = warmup_s
         self.bridge: Bridge | None = None
         # kind (VmRSS, RssAnon, RssShmem) -> name -> [(t_s, MB)]
-        self.samples: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
+        # flat (t_s, MB, t_s, MB, ...) arrays: 16 bytes a sample, where tuples in lists would add
+        # ~0.7 MB per simulated hour to the very process whose slope is measured
+        self.samples: dict[str, dict[str, array]] = defaultdict(lambda: defaultdict(lambda: array("d")))
         self.shm: list[tuple[float, float]] = []  # (t_s, MB of /dev/shm/*.zenoh)
         self.pids: dict[str, set[int]] = defaultdict(set)
         self._next_t_s = warmup_s
         self.wall_at: list[tuple[float, float]] = []  # (t_s, wall s since open)
         self._wall0 = 0.0
+        self.memtrace: memtrace.MemTrace | None = None
 
     def open(self, mode: str, counters: Any, **_: Any) -> None:
         self._wall0 = time.perf_counter()
@@ -101,6 +113,8 @@ class RssSampler:
         pass
 
     def step(self, t_s: float, snap: Any) -> None:
+        if self.memtrace is not None:
+            self.memtrace.tick(t_s)
         if t_s + 1e-9 < self._next_t_s:
             return
         self._next_t_s += self.sample_s
@@ -117,7 +131,7 @@ class RssSampler:
             if mem is None:
                 continue
             for kind, mb in mem.items():
-                self.samples[kind][name].append((t_s, mb))
+                self.samples[kind][name].extend((t_s, mb))
             self.pids[name].add(pid)
         self.shm.append((t_s, zenoh_shm_mb()))
 
@@ -133,11 +147,12 @@ def slope_mb_per_h(points: list[tuple[float, float]]) -> float | None:
     return float(np.polyfit(t, y, 1)[0])
 
 
-def memory_report(samples: dict[str, list[tuple[float, float]]], pids: dict[str, set[int]],
+def memory_report(series: dict[str, array], pids: dict[str, set[int]],
                   min_span_h: float) -> dict[str, Any]:
     """Per process: samples, span, first / last / max MB and the least-squares slope; which
     slopes are judged (a span of at least ``min_span_h``), the largest of them."""
     per: dict[str, Any] = {}
+    samples = {name: list(zip(a[0::2], a[1::2], strict=True)) for name, a in series.items()}
     for name, pts in sorted(samples.items(), key=lambda kv: (kv[0] != "simbridge", kv[0])):
         span_h = (pts[-1][0] - pts[0][0]) / 3600.0 if pts else 0.0
         s = slope_mb_per_h(pts)
@@ -202,22 +217,40 @@ def run(args: argparse.Namespace, out: Path) -> dict[str, Any]:
         overrides.append(f"cosim.fleet_hosts={args.fleet_hosts}")
     sc = load_scenario(args.scenario, overrides)
     sampler = RssSampler(args.sample_s, args.warmup_s)
+    if args.tracemalloc is not None:  # this process and (by the environment) every OBU host
+        os.environ[memtrace.ENV_DIR] = str(args.tracemalloc.resolve())
+        os.environ[memtrace.ENV_EVERY_S] = str(args.tracemalloc_every_s)
+        os.environ[memtrace.ENV_FROM_S] = str(args.warmup_s)
+        sampler.memtrace = memtrace.from_env("simbridge")
     bridge = Bridge(sc, out, fleet=args.mode == "fleet", progress=False, observer=sampler)
     sampler.bridge = bridge
+
+    def stop(*_: object) -> None:  # SIGUSR1: end after this step and report what was sampled
+        bridge.abort = bridge.abort or "stopped by SIGUSR1 (bench/soak.py)"
+
+    signal.signal(signal.SIGUSR1, stop)
     t0 = time.perf_counter()
-    result = bridge.run()
+    stopped = ""
+    try:
+        result = bridge.run()
+        sim_s, c = result.sim_s, result.counters
+    except CosimError as exc:
+        if "SIGUSR1" not in str(exc):
+            raise
+        stopped, sim_s = str(exc), bridge.t_s
+        c = json.loads((out / "cosim.json").read_text()).get("counters", {})
     wall = time.perf_counter() - t0
     cosim = json.loads((out / "cosim.json").read_text())
     mem = memory_reports(sampler, args.min_span_h)
     ev = event_report(out)
-    c = result.counters
-    return {"scenario": str(args.scenario), "mode": args.mode, "sim_s": result.sim_s,
-            "wall_s": round(wall, 1), "rtf": round(result.sim_s / wall, 2) if wall > 0 else None,
+    return {"scenario": str(args.scenario), "mode": args.mode, "sim_s": sim_s, "stopped": stopped,
+            "wall_s": round(wall, 1), "rtf": round(sim_s / wall, 2) if wall > 0 else None,
             "warmup_s": args.warmup_s, "sample_s": args.sample_s, "slope_goal_mb_per_h": SLOPE_GOAL_MB_PER_H,
             "memory": mem, "events": ev,
             "obus_started": c.get("obus_started"), "hosts_started": c.get("hosts_started"),
             "faults": len(cosim["faults"]), "fault_kinds": sorted({f["kind"] for f in cosim["faults"]}),
-            "ok": bool(mem["private"]["all_below_goal"] and ev["none_lost"] and not cosim["faults"])}
+            "ok": bool(mem["private"]["all_below_goal"] and ev["none_lost"] and not cosim["faults"]
+                       and not stopped)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -229,6 +262,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-span-h", type=float, default=1.0, help="judge a slope only over this many hours")
     p.add_argument("--mode", choices=("process", "fleet"), default="process")
     p.add_argument("--fleet-hosts", type=int, default=2)
+    p.add_argument("--tracemalloc", type=Path, metavar="DIR",
+                   help="debug: tracemalloc reports (obu/io/memtrace.py) of simbridge and the hosts here")
+    p.add_argument("--tracemalloc-every-s", type=float, default=600.0, help="simulated s between them")
     p.add_argument("--out", type=Path, help="keep the run folder here (default: a temporary one)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
     args = p.parse_args(argv)
