@@ -28,11 +28,11 @@ front-near-trace and -originator plausibility). Counters: ``sec_<verify reason>`
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from typing import Any
 
+from obu.core.agecache import AgeCache
 from obu.core.plausibility import PLAUSIBILITY_REASONS, Plausibility
-from obu.core.verify import Reason, VerifyService
+from obu.core.verify import DEFAULT_RETAIN_US, Reason, VerifyService
 from obu.wire.secprofile import den_ssp_permits
 
 GATE_REASONS = ("unsigned", "no_digest", "ssp", "termination_unbound")
@@ -55,8 +55,9 @@ class SecurityGate:
         self._own_id3 = signer.digest[-3:]
         self._counters = dict.fromkeys(GATE_REASONS, 0)
         # message frame bytes -> (DEN SSP permits its cause, front_reason): both depend on the bytes
-        # alone, and a stored message comes back in many broadcasts
-        self._content: OrderedDict[bytes, tuple[bool, str | None]] = OrderedDict()
+        # alone, and a stored message comes back in many broadcasts (kept while it is on the air)
+        self._content: AgeCache[bytes, tuple[bool, str | None]] = AgeCache(DEFAULT_RETAIN_US,
+                                                                          CONTENT_CACHE_ENTRIES)
 
     @property
     def counters(self) -> dict[str, int]:
@@ -126,7 +127,7 @@ class SecurityGate:
             v = self.verify.verify_message(record, now_us)
             if not v.ok:
                 continue
-            ssp_ok, front = self._content_verdict(record, v, info)
+            ssp_ok, front = self._content_verdict(record, v, info, now_us)
             if not ssp_ok:
                 self._counters["ssp"] += 1
                 continue
@@ -138,16 +139,14 @@ class SecurityGate:
             keep.append(i)
         return view if len(keep) == n else view.subset(keep)
 
-    def _content_verdict(self, record: bytes, v: Any, info: Any) -> tuple[bool, str | None]:
-        got = self._content.get(record) if isinstance(record, bytes) else None
+    def _content_verdict(self, record: bytes, v: Any, info: Any, now_us: int) -> tuple[bool, str | None]:
+        got = self._content.get(record, now_us) if isinstance(record, bytes) else None
         if got is None:
             got = (den_ssp_permits(v.ssp, info.cause),
                    self.plausibility.front_reason(info.event_e7, info.trace, info.originator_e7))
             if not isinstance(record, bytes):
                 return got
-            self._content[record] = got
-            if len(self._content) > CONTENT_CACHE_ENTRIES:
-                self._content.popitem(last=False)
+            self._content.put(record, got, now_us)
         return got
 
     def revoke(self, digest: bytes, from_time64_us: int) -> None:
