@@ -6,8 +6,13 @@ of a type (own carriageway, not the own station's, newer than ``history_s`` befo
 one) are taken in detection-time order and grouped into fronts:
 
 - each front is a Kalman filter on (position x_m, speed c_mps) in the space-time plane, with a
-  constant-speed model (a jam front moves upstream at a nearly constant speed), process noise on
-  both, and a prior speed of about -15 km/h in the driving direction (``front_speed_kmh``);
+  prior speed of about -15 km/h in the driving direction (``front_speed_kmh``, the characteristic
+  speed of jam fronts) and process noise on both. Its speed relaxes towards that characteristic
+  speed with the time constant ``speed_relaxation_s`` (an Ornstein-Uhlenbeck mean: a front that
+  is still forming, e.g. the upstream front of the queue behind a blockage, moves slower at first
+  and reaches the characteristic speed over several minutes; ``math.inf`` is the constant-speed
+  model): over dt the difference c - c_char decays by phi = exp(-dt/tau) and the position moves
+  by c_char dt + tau (1 - phi) (c - c_char);
 - a message joins the front whose prediction at its time explains it best (smallest normalised
   innovation), if that is within the gate (``gate_sigma`` standard deviations); otherwise it
   starts a new front at its position with the prior speed;
@@ -15,7 +20,10 @@ one) are taken in detection-time order and grouped into fronts:
   dropped (the paper's 120 s window, applied per front instead of to the whole type);
 - the warning uses the first front the vehicle will meet (smallest time to meet among the
   fronts ahead, preferring fronts confirmed by ``min_support`` messages); if none is ahead, the
-  nearest one behind (as the paper's predictor, a prediction is made whenever messages exist).
+  nearest one behind (as the paper's predictor, a prediction is made whenever messages exist);
+- a Prediction is a line: the one through the front at its last message and where (when) the
+  vehicle meets the front's relaxing path (``line_speed``; its ``c_mps`` is the front's mean
+  speed until then), or, with no meeting, where the front is now.
 
 Everything is a function of the message set and the arguments (sorted by identity on entry),
 so it is deterministic. ``FrontTracker`` only adds ids that persist between cycles.
@@ -46,6 +54,9 @@ class TrackerParams:
     # ahead of an upstream one, within this distance; both move at the same speed): 0 = off
     pool_width_m: float = 0.0
     pool_min_support: int = 3  # messages a partner front needs to lend its speed
+    # the front speed relaxes towards front_speed_kmh with this time constant (math.inf: constant
+    # speed); demand, and with it a front's speed, changes on time scales of 5-10 min
+    speed_relaxation_s: float = 600.0
 
 
 DEFAULT_PARAMS = TrackerParams()
@@ -63,13 +74,29 @@ class TrackedFront:
     p_xc: float
     p_cc: float
     keys: list[tuple[int, int]] = field(default_factory=list)
+    carriageway: int = 0  # the sign of the characteristic speed the front relaxes to
 
     @property
     def n(self) -> int:
         return len(self.keys)
 
-    def x_at(self, t_s: float) -> float:
-        return self.x_m + self.c_mps * (t_s - self.t_ref_s)
+    def c_char_mps(self, params: TrackerParams = DEFAULT_PARAMS) -> float:
+        return -direction_sign(self.carriageway) * kmh_to_mps(params.front_speed_kmh)  # upstream
+
+    def x_at(self, t_s: float, params: TrackerParams = DEFAULT_PARAMS) -> float:
+        dt = t_s - self.t_ref_s
+        if math.isinf(params.speed_relaxation_s):
+            return self.x_m + self.c_mps * dt
+        _, g = _transition(dt, params)
+        c_char = self.c_char_mps(params)
+        return self.x_m + c_char * dt + g * (self.c_mps - c_char)
+
+    def c_at(self, t_s: float, params: TrackerParams = DEFAULT_PARAMS) -> float:
+        if math.isinf(params.speed_relaxation_s):
+            return self.c_mps
+        phi, _ = _transition(t_s - self.t_ref_s, params)
+        c_char = self.c_char_mps(params)
+        return c_char + phi * (self.c_mps - c_char)
 
     def sd_at(self, t_s: float, params: TrackerParams = DEFAULT_PARAMS) -> float:
         """Standard deviation (m) of the front position at ``t_s`` (extrapolated from t_ref)."""
@@ -77,26 +104,38 @@ class TrackedFront:
         return math.sqrt(max(p_xx, 0.0))
 
 
+def _transition(dt: float, params: TrackerParams) -> tuple[float, float]:
+    """(phi, g) of the state transition over dt: c - c_char scales by phi = exp(-dt/tau), the
+    position moves by c_char dt + g (c - c_char), g = tau (1 - phi); (1, dt) for tau = inf."""
+    tau = params.speed_relaxation_s
+    if math.isinf(tau):
+        return 1.0, dt
+    phi = math.exp(-dt / tau)
+    return phi, tau * (1.0 - phi)
+
+
 def _propagate(p_xx: float, p_xc: float, p_cc: float, dt: float,
                params: TrackerParams) -> tuple[float, float, float]:
-    """P' = F P F^T + Q for x' = x + c dt (continuous white-noise acceleration plus position noise)."""
+    """P' = F P F^T + Q for F = [[1, g], [0, phi]] (``_transition``), Q of a continuous white-noise
+    acceleration plus position noise (accumulating with |dt|)."""
+    phi, g = _transition(dt, params)
     h = abs(dt)  # noise accumulates either way
     q_c, q_x = params.speed_noise_m2_per_s3, params.position_noise_m2_per_s
-    return (p_xx + 2.0 * dt * p_xc + dt * dt * p_cc + q_x * h + q_c * h ** 3 / 3.0,
-            p_xc + dt * p_cc + q_c * dt * h / 2.0,
-            p_cc + q_c * h)
+    return (p_xx + 2.0 * g * p_xc + g * g * p_cc + q_x * h + q_c * h ** 3 / 3.0,
+            phi * (p_xc + g * p_cc) + q_c * dt * h / 2.0,
+            phi * phi * p_cc + q_c * h)
 
 
 def _innovation(f: TrackedFront, m: JamFrontMessage, params: TrackerParams) -> tuple[float, float]:
     """(innovation, its variance) of message m against front f."""
     p_xx, _, _ = _propagate(f.p_xx, f.p_xc, f.p_cc, m.t_s - f.t_ref_s, params)
-    return m.x_m - f.x_at(m.t_s), p_xx + params.position_sd_m ** 2
+    return m.x_m - f.x_at(m.t_s, params), p_xx + params.position_sd_m ** 2
 
 
 def _update(f: TrackedFront, m: JamFrontMessage, params: TrackerParams) -> None:
     dt = m.t_s - f.t_ref_s
     p_xx, p_xc, p_cc = _propagate(f.p_xx, f.p_xc, f.p_cc, dt, params)
-    x, c = f.x_at(m.t_s), f.c_mps
+    x, c = f.x_at(m.t_s, params), f.c_at(m.t_s, params)
     s = p_xx + params.position_sd_m ** 2
     k_x, k_c = p_xx / s, p_xc / s
     nu = m.x_m - x
@@ -108,7 +147,7 @@ def _update(f: TrackedFront, m: JamFrontMessage, params: TrackerParams) -> None:
 def _new_front(m: JamFrontMessage, carriageway: int, params: TrackerParams) -> TrackedFront:
     c0 = -direction_sign(carriageway) * kmh_to_mps(params.front_speed_kmh)  # upstream
     return TrackedFront(m.key, m.t_s, m.x_m, c0, params.position_sd_m ** 2, 0.0,
-                        kmh_to_mps(params.front_speed_sd_kmh) ** 2, [m.key])
+                        kmh_to_mps(params.front_speed_sd_kmh) ** 2, [m.key], carriageway)
 
 
 def track_fronts(messages: Iterable[JamFrontMessage], front: FrontType, carriageway: int, window_s: float,
@@ -136,7 +175,7 @@ def pool_speeds(fronts: list[TrackedFront], partners: list[TrackedFront], front:
         for g in partners:
             if g.n < params.pool_min_support:
                 continue
-            d = sign * (g.x_at(f.t_ref_s) - f.x_m)  # jam width: > 0 on the jam side
+            d = sign * (g.x_at(f.t_ref_s, params) - f.x_m)  # jam width: > 0 on the jam side
             if 0.0 <= d <= params.pool_width_m and d < best_d:
                 best, best_d = g, d
         if best is None:
@@ -185,6 +224,30 @@ class TrackedPrediction:
     n_fronts: int  # live fronts of this type
 
 
+def line_speed(f: TrackedFront, t_s: float, x_m: float, v_mps: float, carriageway: int,
+               params: TrackerParams = DEFAULT_PARAMS) -> float:
+    """Speed of the line through the front at t_ref and on its path where the vehicle (at x_m, v_mps
+    at t_s) meets it, else where the front is at t_s: the secant of the relaxing path, found by
+    iterating the meeting time (a contraction: the secant's speed changes by at most
+    |c - c_char| / (2 tau) per second of meeting time); ``c_mps`` for the constant-speed model."""
+    if math.isinf(params.speed_relaxation_s):
+        return f.c_mps
+    t_end, c_line = t_s, f.c_mps
+    for _ in range(_MEET_ITERATIONS):
+        dt = t_end - f.t_ref_s
+        c_line = (f.x_at(t_end, params) - f.x_m) / dt if dt > 0.0 else f.c_mps
+        _, _, t_hat, _ = meeting_point(f.x_m, f.t_ref_s, c_line, t_s, x_m, v_mps, carriageway)
+        t_next = t_s + t_hat if t_hat is not None else t_s
+        if abs(t_next - t_end) <= _MEET_TOL_S:
+            break
+        t_end = t_next
+    return c_line
+
+
+_MEET_ITERATIONS = 30
+_MEET_TOL_S = 1e-6
+
+
 def choose_front(fronts: list[TrackedFront], t_s: float, x_m: float, v_mps: float, carriageway: int,
                  params: TrackerParams = DEFAULT_PARAMS) -> TrackedFront | None:
     """The first front the vehicle will meet; confirmed fronts first; else the nearest behind."""
@@ -195,7 +258,8 @@ def choose_front(fronts: list[TrackedFront], t_s: float, x_m: float, v_mps: floa
     ahead = []
     behind = []
     for f in pool:
-        gap, _, t_hat, _ = meeting_point(f.x_m, f.t_ref_s, f.c_mps, t_s, x_m, v_mps, carriageway)
+        c = line_speed(f, t_s, x_m, v_mps, carriageway, params)
+        gap, _, t_hat, _ = meeting_point(f.x_m, f.t_ref_s, c, t_s, x_m, v_mps, carriageway)
         if t_hat is not None:
             ahead.append((t_hat, gap, f.key, f))
         else:
@@ -218,9 +282,10 @@ def _predict_from(fronts: list[TrackedFront], front: FrontType, t_s: float, x_m:
     f = choose_front(fronts, t_s, x_m, v_mps, carriageway, params)
     if f is None:
         return None
-    gap, d_hat, t_hat, x_meet = meeting_point(f.x_m, f.t_ref_s, f.c_mps, t_s, x_m, v_mps, carriageway)
+    c = line_speed(f, t_s, x_m, v_mps, carriageway, params)
+    gap, d_hat, t_hat, x_meet = meeting_point(f.x_m, f.t_ref_s, c, t_s, x_m, v_mps, carriageway)
     keys = tuple(sorted(f.keys))
-    p = Prediction(t_s=t_s, front=int(front), x_ref_m=f.x_m, t_ref_s=f.t_ref_s, c_mps=f.c_mps, n=len(keys),
+    p = Prediction(t_s=t_s, front=int(front), x_ref_m=f.x_m, t_ref_s=f.t_ref_s, c_mps=c, n=len(keys),
                    keys=keys, x_m=x_m, v_mps=v_mps, carriageway=carriageway, gap_m=gap, d_hat_m=d_hat,
                    t_hat_s=t_hat, x_meet_m=x_meet)
     sd = f.sd_at(t_s + t_hat if t_hat is not None else t_s, params)

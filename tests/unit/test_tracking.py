@@ -42,9 +42,12 @@ def test_single_message_uses_the_prior_speed_by_hand():
     assert p.gap_m == pytest.approx(875.0, rel=1e-12)
     assert p.t_hat_s == pytest.approx(30.0, rel=1e-12)
     assert p.x_meet_m == pytest.approx(4750.0, rel=1e-12)
-    # sd at the meeting time (t = 160, 60 s after the message): sqrt(P_xx + dt^2 P_cc + noise)
+    # sd at the meeting time (t = 160, 60 s after the message): sqrt(P_xx + g^2 P_cc + noise),
+    # the speed's uncertainty relaxing: g = tau (1 - exp(-dt / tau)) = 600 (1 - e^-0.1) = 57.10 s
     prm = tk.DEFAULT_PARAMS
-    var = (prm.position_sd_m ** 2 + 60.0 ** 2 * (prm.front_speed_sd_kmh / 3.6) ** 2
+    assert prm.speed_relaxation_s == 600.0
+    g = 600.0 * (1.0 - math.exp(-0.1))
+    var = (prm.position_sd_m ** 2 + g ** 2 * (prm.front_speed_sd_kmh / 3.6) ** 2
            + prm.position_noise_m2_per_s * 60.0 + prm.speed_noise_m2_per_s3 * 60.0 ** 3 / 3.0)
     assert tp.position_sd_m == pytest.approx(math.sqrt(var), rel=1e-12)
     # carriageway 1 drives towards -x: its fronts move towards +x
@@ -65,7 +68,8 @@ def _batch_posterior(msgs, t_ref, prm: tk.TrackerParams):
 
 
 def test_one_front_is_the_batch_posterior_and_close_to_the_regression():
-    prm = tk.TrackerParams(position_noise_m2_per_s=0.0, speed_noise_m2_per_s3=0.0)
+    prm = tk.TrackerParams(position_noise_m2_per_s=0.0, speed_noise_m2_per_s3=0.0,
+                           speed_relaxation_s=math.inf)
     times = [0.0, 15.0, 40.0, 52.0, 80.0, 95.0, 110.0]
     noise = [30.0, -45.0, 10.0, 60.0, -20.0, -35.0, 15.0]
     msgs = line(4000.0, 0.0, -12.0 / 3.6, times, noise=noise)
@@ -77,9 +81,65 @@ def test_one_front_is_the_batch_posterior_and_close_to_the_regression():
     # and with the default process noise, the predicted line stays within a few metres of the
     # paper's least-squares line over the next two minutes (the prior pulls c a little)
     x_r, t_r, c_r = paper.fit_line(msgs)
-    g = tk.track_fronts(msgs, UP, 0, W)[0]
+    const = tk.TrackerParams(speed_relaxation_s=math.inf)
+    g = tk.track_fronts(msgs, UP, 0, W, params=const)[0]
     for t in (110.0, 170.0, 230.0):
-        assert g.x_at(t) == pytest.approx(x_r + c_r * (t - t_r), abs=25.0)
+        assert g.x_at(t, const) == pytest.approx(x_r + c_r * (t - t_r), abs=25.0)
+
+
+def test_relaxing_front_is_the_batch_posterior_of_its_path():
+    """Independent: with no process noise the speed relaxes deterministically, so every message
+    is x_i = x_ref + c_char (t_i - t_ref) + g_i u with u = c(t_ref) - c_char and g_i = tau (1 -
+    exp(-(t_i - t_ref) / tau)) (< 0 before t_ref); the prior N(0, sd_c^2) on u at the first
+    message becomes N(0, (phi sd_c)^2) at t_ref, phi = exp(-(t_ref - t_0) / tau)."""
+    tau = 300.0
+    prm = tk.TrackerParams(position_noise_m2_per_s=0.0, speed_noise_m2_per_s3=0.0, speed_relaxation_s=tau)
+    times = [0.0, 15.0, 40.0, 52.0, 80.0, 95.0, 110.0]
+    noise = [30.0, -45.0, 10.0, 60.0, -20.0, -35.0, 15.0]
+    msgs = line(4000.0, 0.0, -10.0 / 3.6, times, noise=noise)
+    (f,) = tk.track_fronts(msgs, UP, 0, W, params=prm)
+    t_ref, r2, sd_c = 110.0, prm.position_sd_m ** 2, prm.front_speed_sd_kmh / 3.6
+    g = np.array([tau * (1.0 - math.exp(-(mm.t_s - t_ref) / tau)) for mm in msgs])
+    h = np.column_stack([np.ones(len(msgs)), g])
+    y = np.array([mm.x_m - C0 * (mm.t_s - t_ref) for mm in msgs])
+    phi0 = math.exp(-(t_ref - times[0]) / tau)
+    prec = h.T @ h / r2 + np.diag([0.0, 1.0 / (phi0 * sd_c) ** 2])
+    x_ref, u = np.linalg.solve(prec, h.T @ y / r2)
+    cov = np.linalg.inv(prec)
+    assert f.x_m == pytest.approx(x_ref, rel=1e-12) and f.c_mps == pytest.approx(C0 + u, rel=1e-10)
+    assert (f.p_xx, f.p_xc, f.p_cc) == pytest.approx((cov[0, 0], cov[0, 1], cov[1, 1]), rel=1e-9)
+    # the path ahead: the speed halfway back to c_char after tau ln 2
+    assert f.c_at(t_ref + tau * math.log(2.0), prm) == pytest.approx(C0 + u / 2.0, rel=1e-12)
+
+
+def _bisect(fn, lo: float, hi: float) -> float:
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if fn(lo) * fn(mid) > 0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_prediction_line_meets_the_relaxing_path_where_the_vehicle_does():
+    # a standing front (c = 0) at 5000 m at t = 100, relaxing to -15 km/h with tau = 600 s:
+    # X(t) = 5000 + c0 (dt - 600 (1 - exp(-dt / 600))); a vehicle at 4000 m at t = 100 at 25 m/s
+    prm = tk.TrackerParams(speed_relaxation_s=600.0)
+    f = tk.TrackedFront((1, 0), 100.0, 5000.0, 0.0, 2500.0, 0.0, 1.0, [(1, 0)], 0)
+
+    def path(dt):
+        return 5000.0 + C0 * (dt - 600.0 * (1.0 - math.exp(-dt / 600.0)))
+
+    dt_meet = _bisect(lambda dt: path(dt) - (4000.0 + 25.0 * dt), 0.0, 100.0)
+    assert 38.0 < dt_meet < 40.0  # 1000 m at 25 m/s plus a front that has barely started (~0.4 m/s)
+    c = tk.line_speed(f, 100.0, 4000.0, 25.0, 0, prm)
+    assert c == pytest.approx((path(dt_meet) - 5000.0) / dt_meet, rel=1e-9)
+    tp = tk._predict_from([f], UP, 100.0, 4000.0, 25.0, 0, prm)
+    assert tp.prediction.t_hat_s == pytest.approx(dt_meet, rel=1e-9)
+    assert tp.prediction.x_meet_m == pytest.approx(path(dt_meet), rel=1e-12)
+    # a front the vehicle has passed: the line goes through where the front is now (t = 200)
+    c_behind = tk.line_speed(f, 200.0, 6000.0, 25.0, 0, prm)
+    assert 5000.0 + c_behind * 100.0 == pytest.approx(path(100.0), rel=1e-12)
+    # the constant-speed model: the state's own speed
+    assert tk.line_speed(f, 100.0, 4000.0, 25.0, 0, tk.TrackerParams(speed_relaxation_s=math.inf)) == 0.0
 
 
 def _two_fronts():
