@@ -44,7 +44,10 @@ from obu.core.predictor import meeting_point
 class TrackerParams:
     front_speed_kmh: float = 15.0  # prior: fronts move upstream at about this speed
     front_speed_sd_kmh: float = 5.0  # prior uncertainty of that speed
-    position_sd_m: float = 50.0  # scatter of a detection position about the front line
+    # scatter (sd) of a detection position about the front line: measured on the detections of
+    # the paper scenario (leave-one-out about the local line, rms within 150 m): upstream 18-20 m,
+    # downstream 26-33 m (its acceleration is smoother, its detection later and more variable)
+    position_sd_m: float = 20.0
     position_noise_m2_per_s: float = 10.0  # random walk of the front position
     speed_noise_m2_per_s3: float = 1e-3  # random walk of the front speed
     gate_sigma: float = 3.0  # a message further than this from every front starts a new one
@@ -55,8 +58,22 @@ class TrackerParams:
     pool_width_m: float = 0.0
     pool_min_support: int = 3  # messages a partner front needs to lend its speed
     # the front speed relaxes towards front_speed_kmh with this time constant (math.inf: constant
-    # speed); demand, and with it a front's speed, changes on time scales of 5-10 min
-    speed_relaxation_s: float = 600.0
+    # speed): an upstream front's speed follows the inflow, the queue behind a blockage starts at
+    # about -12.5 km/h and reaches -15 km/h with tau ~ 300 s (fit of the paper scenario's
+    # detections, docs/experiments.md); demand changes on time scales of 5-10 min (the paper)
+    speed_relaxation_s: float = 300.0
+    # the downstream front's values of the two above: a downstream front moves at a constant
+    # speed (the paper: "can even be constant for hours"), not relaxing
+    downstream_position_sd_m: float = 30.0
+    downstream_speed_relaxation_s: float = math.inf
+
+    def of(self, front: FrontType | int) -> TrackerParams:
+        """The parameters of one front type: ``position_sd_m`` and ``speed_relaxation_s`` are the
+        downstream ones for DOWNSTREAM (the functions below take these per-type parameters)."""
+        if front != FrontType.DOWNSTREAM:
+            return self
+        return replace(self, position_sd_m=self.downstream_position_sd_m,
+                       speed_relaxation_s=self.downstream_speed_relaxation_s)
 
 
 DEFAULT_PARAMS = TrackerParams()
@@ -155,10 +172,10 @@ def track_fronts(messages: Iterable[JamFrontMessage], front: FrontType, carriage
     """The live fronts of one type on one carriageway, from the messages (see module docstring);
     with ``params.pool_width_m`` > 0 each speed pooled with its partner front's (``pool_speeds``)."""
     messages = list(messages)
-    fronts = _track_type(messages, front, carriageway, window_s, own_id, params)
+    fronts = _track_type(messages, front, carriageway, window_s, own_id, params.of(front))
     if params.pool_width_m > 0.0 and fronts and front in (FrontType.UPSTREAM, FrontType.DOWNSTREAM):
         other = FrontType.DOWNSTREAM if front == FrontType.UPSTREAM else FrontType.UPSTREAM
-        pool_speeds(fronts, _track_type(messages, other, carriageway, window_s, own_id, params),
+        pool_speeds(fronts, _track_type(messages, other, carriageway, window_s, own_id, params.of(other)),
                     front, carriageway, params)
     return fronts
 
@@ -168,22 +185,25 @@ def pool_speeds(fronts: list[TrackedFront], partners: list[TrackedFront], front:
     """Both fronts of one jam move at about the same speed: the partner's speed estimate (the
     nearest partner on the jam side within ``pool_width_m`` at the front's time, with at least
     ``pool_min_support`` messages) is a measurement of the front's speed with the partner's
-    speed variance (a Kalman update with H = [0, 1]; the position moves with the correlation)."""
+    speed variance (a Kalman update with H = [0, 1]; the position moves with the correlation).
+    ``params``: of both types (``TrackerParams.of`` is applied here)."""
     sign = direction_sign(carriageway) * (1 if front == FrontType.UPSTREAM else -1)  # towards the jam
+    other = FrontType.DOWNSTREAM if front == FrontType.UPSTREAM else FrontType.UPSTREAM
+    p_other = params.of(other)
     for f in fronts:
         best, best_d = None, math.inf
         for g in partners:
             if g.n < params.pool_min_support:
                 continue
-            d = sign * (g.x_at(f.t_ref_s, params) - f.x_m)  # jam width: > 0 on the jam side
+            d = sign * (g.x_at(f.t_ref_s, p_other) - f.x_m)  # jam width: > 0 on the jam side
             if 0.0 <= d <= params.pool_width_m and d < best_d:
                 best, best_d = g, d
         if best is None:
             continue
-        _, _, g_cc = _propagate(best.p_xx, best.p_xc, best.p_cc, f.t_ref_s - best.t_ref_s, params)
+        _, _, g_cc = _propagate(best.p_xx, best.p_xc, best.p_cc, f.t_ref_s - best.t_ref_s, p_other)
         s = f.p_cc + g_cc
         k_x, k_c = f.p_xc / s, f.p_cc / s
-        nu = best.c_mps - f.c_mps
+        nu = best.c_at(f.t_ref_s, p_other) - f.c_mps
         f.x_m, f.c_mps = f.x_m + k_x * nu, f.c_mps + k_c * nu
         f.p_xx, f.p_xc, f.p_cc = f.p_xx - k_x * f.p_xc, f.p_xc - k_x * f.p_cc, f.p_cc - k_c * f.p_cc
 
@@ -229,7 +249,8 @@ def line_speed(f: TrackedFront, t_s: float, x_m: float, v_mps: float, carriagewa
     """Speed of the line through the front at t_ref and on its path where the vehicle (at x_m, v_mps
     at t_s) meets it, else where the front is at t_s: the secant of the relaxing path, found by
     iterating the meeting time (a contraction: the secant's speed changes by at most
-    |c - c_char| / (2 tau) per second of meeting time); ``c_mps`` for the constant-speed model."""
+    |c - c_char| / (2 tau) per second of meeting time); ``c_mps`` for the constant-speed model.
+    ``params``: the front type's (``TrackerParams.of``)."""
     if math.isinf(params.speed_relaxation_s):
         return f.c_mps
     t_end, c_line = t_s, f.c_mps
@@ -250,7 +271,8 @@ _MEET_TOL_S = 1e-6
 
 def choose_front(fronts: list[TrackedFront], t_s: float, x_m: float, v_mps: float, carriageway: int,
                  params: TrackerParams = DEFAULT_PARAMS) -> TrackedFront | None:
-    """The first front the vehicle will meet; confirmed fronts first; else the nearest behind."""
+    """The first front the vehicle will meet; confirmed fronts first; else the nearest behind.
+    ``params``: the front type's (``TrackerParams.of``)."""
     if not fronts:
         return None
     confirmed = [f for f in fronts if f.n >= params.min_support]
@@ -274,7 +296,7 @@ def predict_tracked(messages: Iterable[JamFrontMessage], front: FrontType, t_s: 
                     params: TrackerParams = DEFAULT_PARAMS) -> TrackedPrediction | None:
     """The tracked prediction for ``front`` at ``t_s`` (None if there is no usable message)."""
     fronts = track_fronts(messages, front, carriageway, window_s, own_id, params)
-    return _predict_from(fronts, front, t_s, x_m, v_mps, carriageway, params)
+    return _predict_from(fronts, front, t_s, x_m, v_mps, carriageway, params.of(front))
 
 
 def _predict_from(fronts: list[TrackedFront], front: FrontType, t_s: float, x_m: float, v_mps: float,
@@ -319,7 +341,7 @@ class FrontTracker:
                own_id: int | None = None) -> TrackedPrediction | None:
         fronts = track_fronts(messages, front, carriageway, window_s, own_id, self.params)
         ids = self._assign(int(front), fronts)
-        tp = _predict_from(fronts, front, t_s, x_m, v_mps, carriageway, self.params)
+        tp = _predict_from(fronts, front, t_s, x_m, v_mps, carriageway, self.params.of(front))
         if tp is None:
             return None
         fid = ids[tp.front_key]

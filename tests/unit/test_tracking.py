@@ -43,16 +43,23 @@ def test_single_message_uses_the_prior_speed_by_hand():
     assert p.t_hat_s == pytest.approx(30.0, rel=1e-12)
     assert p.x_meet_m == pytest.approx(4750.0, rel=1e-12)
     # sd at the meeting time (t = 160, 60 s after the message): sqrt(P_xx + g^2 P_cc + noise),
-    # the speed's uncertainty relaxing: g = tau (1 - exp(-dt / tau)) = 600 (1 - e^-0.1) = 57.10 s
+    # the speed's uncertainty relaxing: g = tau (1 - exp(-dt / tau)) = 300 (1 - e^-0.2) = 54.38 s
     prm = tk.DEFAULT_PARAMS
-    assert prm.speed_relaxation_s == 600.0
-    g = 600.0 * (1.0 - math.exp(-0.1))
+    assert (prm.speed_relaxation_s, prm.position_sd_m) == (300.0, 20.0)
+    g = 300.0 * (1.0 - math.exp(-0.2))
     var = (prm.position_sd_m ** 2 + g ** 2 * (prm.front_speed_sd_kmh / 3.6) ** 2
            + prm.position_noise_m2_per_s * 60.0 + prm.speed_noise_m2_per_s3 * 60.0 ** 3 / 3.0)
     assert tp.position_sd_m == pytest.approx(math.sqrt(var), rel=1e-12)
     # carriageway 1 drives towards -x: its fronts move towards +x
     p1 = tk.predict([m(1, 1000.0, 100.0, cw=1)], UP, 130.0, 2000.0, 25.0, 1, W)
     assert p1.c_mps == pytest.approx(-C0, rel=1e-12) and p1.gap_m == pytest.approx(875.0, rel=1e-12)
+    # a downstream front: constant speed, its own detection sd (30 m): sqrt(30^2 + 60^2 P_cc + noise)
+    td = tk.predict_tracked([m(1, 5000.0, 100.0, front=DOWN)], DOWN, 130.0, 4000.0, 25.0, 0, W)
+    assert prm.downstream_speed_relaxation_s == math.inf and prm.downstream_position_sd_m == 30.0
+    var_d = (30.0 ** 2 + 60.0 ** 2 * (prm.front_speed_sd_kmh / 3.6) ** 2
+             + prm.position_noise_m2_per_s * 60.0 + prm.speed_noise_m2_per_s3 * 60.0 ** 3 / 3.0)
+    assert td.position_sd_m == pytest.approx(math.sqrt(var_d), rel=1e-12)
+    assert td.prediction.t_hat_s == pytest.approx(30.0, rel=1e-12)
 
 
 def _batch_posterior(msgs, t_ref, prm: tk.TrackerParams):
