@@ -7,12 +7,13 @@ one) are taken in detection-time order and grouped into fronts:
 
 - each front is a Kalman filter on (position x_m, speed c_mps) in the space-time plane, with a
   prior speed of about -15 km/h in the driving direction (``front_speed_kmh``, the characteristic
-  speed of jam fronts) and process noise on both. Its speed relaxes towards that characteristic
-  speed with the time constant ``speed_relaxation_s`` (an Ornstein-Uhlenbeck mean: a front that
-  is still forming, e.g. the upstream front of the queue behind a blockage, moves slower at first
-  and reaches the characteristic speed over several minutes; ``math.inf`` is the constant-speed
-  model): over dt the difference c - c_char decays by phi = exp(-dt/tau) and the position moves
-  by c_char dt + tau (1 - phi) (c - c_char);
+  speed of jam fronts) and process noise on both. An upstream front's speed relaxes towards that
+  characteristic speed with the time constant ``speed_relaxation_s`` (an Ornstein-Uhlenbeck mean:
+  a front that is still forming, e.g. the upstream front of the queue behind a blockage, moves
+  slower at first and reaches the characteristic speed over several minutes; ``math.inf`` is the
+  constant-speed model, the downstream front's default): over dt the difference c - c_char decays
+  by phi = exp(-dt/tau) and the position moves by c_char dt + tau (1 - phi) (c - c_char). The
+  detection scatter and the relaxation are per front type (``TrackerParams.of``);
 - a message joins the front whose prediction at its time explains it best (smallest normalised
   innovation), if that is within the gate (``gate_sigma`` standard deviations); otherwise it
   starts a new front at its position with the prior speed;
