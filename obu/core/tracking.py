@@ -60,7 +60,7 @@ class TrackerParams:
     pool_min_support: int = 3  # messages a partner front needs to lend its speed
     # the front speed relaxes towards front_speed_kmh with this time constant (math.inf: constant
     # speed): an upstream front's speed follows the inflow, the queue behind a blockage starts at
-    # about -12.5 km/h and reaches -15 km/h with tau ~ 300 s (fit of the paper scenario's
+    # about -12 km/h and reaches -15 km/h with tau ~ 300 s (fit of the paper scenario's
     # detections, docs/experiments.md); demand changes on time scales of 5-10 min (the paper)
     speed_relaxation_s: float = 300.0
     # the downstream front's values of the two above: a downstream front moves at a constant
