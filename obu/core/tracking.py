@@ -245,6 +245,10 @@ class TrackedPrediction:
     n_fronts: int  # live fronts of this type
 
 
+_MEET_ITERATIONS = 30  # line_speed's meeting-time iterations (a paper run needs at most 11)
+_MEET_TOL_S = 1e-6
+
+
 def line_speed(f: TrackedFront, t_s: float, x_m: float, v_mps: float, carriageway: int,
                params: TrackerParams = DEFAULT_PARAMS) -> float:
     """Speed of the line through the front at t_ref and on its path where the vehicle (at x_m, v_mps
@@ -264,10 +268,6 @@ def line_speed(f: TrackedFront, t_s: float, x_m: float, v_mps: float, carriagewa
             break
         t_end = t_next
     return c_line
-
-
-_MEET_ITERATIONS = 30
-_MEET_TOL_S = 1e-6
 
 
 def choose_front(fronts: list[TrackedFront], t_s: float, x_m: float, v_mps: float, carriageway: int,
