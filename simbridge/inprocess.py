@@ -174,13 +174,12 @@ class InProcessFleet:
         if self._on_close is not None:
             self._on_close(vid, obu.events)
 
-    def revoke(self, entries: list[tuple[bytes, int]]) -> None:
-        """Apply revocation-list entries (HashedId8, from Time64) to every running OBU."""
+    def revoke(self, crl: bytes) -> None:
+        """Hand a signed revocation list to every running OBU (each gate checks it first)."""
         for obu in self._obus.values():
             gate = obu.core.security
             if gate is not None:
-                for digest, from_us in entries:
-                    gate.revoke(digest, from_us)
+                gate.apply_crl(crl)
 
     def close_all(self) -> None:
         for vid in list(self._obus):
@@ -323,9 +322,9 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
                 eq = snap.equipped
                 t_s = round(snap.t_s * 1000.0) / 1000.0
                 if revocations is not None:
-                    due = revocations.due(t_s)
-                    if due:
-                        fleet.revoke(due)
+                    crl = revocations.due(t_s)
+                    if crl is not None:
+                        fleet.revoke(crl)
                 fleet.step(t_s, snap.vid[eq], snap.v_mps[eq], snap.x_m[eq], snap.carriageway[eq])
                 if observer is not None:
                     observer.step(t_s, snap)

@@ -4,7 +4,8 @@
 It lives in simbridge, not in the OBU: simbridge plays the PKI operator, the only party that
 knows the salt the keys come from and the only one that issues certificates; an OBU receives its
 own tickets and keys (over a channel only it can read, set up at assignment), the root and AA
-certificates and the revocation list, and never creates keys itself. Everything an OBU needs to
+certificates and the revocation list (signed by the root, ``issue_crl``), and never creates keys
+itself. Everything an OBU needs to
 verify is in ``obu.core.verify`` and ``obu.wire.secured``.
 
 Keys: HKDF-SHA256 (RFC 5869) of the run seed (8 bytes, big-endian) with the salt, one ``info``
@@ -31,16 +32,18 @@ from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from obu.core.verify import RevocationList, TrustStore
 from obu.wire import seccrypto
+from obu.wire.crl import PSID_CRL, CrlContents, encode_crl_contents, hashed_id10
 from obu.wire.secbackend import CryptoBackend
 from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY, den_ssp
 from obu.wire.secsigner import Credentials
-from obu.wire.secured import Certificate, Permission, issue_certificate
+from obu.wire.secured import Certificate, Permission, issue_certificate, sign
 
 TEST_SALT = b"jamfront-test-salt-not-secret"
 # the causes this project's DENMs use (obu.wire.denm.CAUSE_BY_FRONT): 27 and 1
 DEFAULT_CAUSES = (1, 27)
 ROOT_HOURS = 24 * 365
 AA_HOURS = 24 * 90
+CRL_NEXT_S = 3600  # nextCrl: an hour after issueDate (not enforced by the OBUs: lists come on change)
 
 
 def derive_key(seed: int, salt: bytes, label: str) -> ec.EllipticCurvePrivateKey:
@@ -70,6 +73,7 @@ class _Issuer:
     seed: int
     salt: bytes
     aa_key: ec.EllipticCurvePrivateKey
+    root_key: ec.EllipticCurvePrivateKey  # signs the revocation lists (the root is the CRACA)
     start_time32_s: int
     tickets_per_vehicle: int
     ticket_hours: int
@@ -83,6 +87,9 @@ class ScenarioPki:
     tickets: dict[int, tuple[Ticket, ...]]
     revocations: RevocationList = field(default_factory=RevocationList)
     issuer: _Issuer | None = None
+    crl: bytes = b""  # the latest signed revocation list (``issue_crl``; b"": none issued)
+    _revoked: dict[bytes, int] = field(default_factory=dict)  # HashedId10 -> expiry Time32
+    _crl_serial: int = -1
 
     def tickets_of(self, station_id: int) -> tuple[Ticket, ...]:
         """A vehicle's tickets, issued when first asked for (the same bytes whenever that is)."""
@@ -99,8 +106,8 @@ class ScenarioPki:
         key, the root and AA certificates and the revocation list as it stands."""
         own = self.tickets_of(station_id)
         t = own[0] if time32_s is None else self.ticket_at(station_id, time32_s)
-        rev = RevocationList(dict(self.revocations.revoked_from_us))
-        return Credentials(t.certificate, t.private_bytes(), self.root, self.aa, rev, certificate_period_ms)
+        return Credentials(t.certificate, t.private_bytes(), self.root, self.aa, self.crl,
+                           certificate_period_ms)
 
     def trust_store(self, backend: CryptoBackend | None = None) -> TrustStore:
         """What every OBU is given: the root, the AA, the revocation list (no ticket keys)."""
@@ -116,6 +123,20 @@ class ScenarioPki:
         """Revoke every ticket of a vehicle from ``from_time64_us`` on (the list OBUs receive)."""
         for t in self.tickets_of(station_id):
             self.revocations.revoke(t.certificate.digest, from_time64_us)
+            self._revoked[hashed_id10(t.certificate.encoded)] = t.certificate.end_s
+
+    def issue_crl(self, issue_time64_us: int) -> bytes:
+        """The next full hash-based revocation list (every certificate revoked so far), issued at
+        ``issue_time64_us`` (to the second, Time32) and signed by the root; kept as ``crl``."""
+        if self.issuer is None:
+            raise ValueError("this PKI holds no root key: it cannot sign a revocation list")
+        issue_s = issue_time64_us // 1_000_000
+        self._crl_serial += 1
+        contents = CrlContents(self.root.digest, issue_s, issue_s + CRL_NEXT_S, self._crl_serial,
+                               tuple(sorted(self._revoked.items())))
+        self.crl = sign(encode_crl_contents(contents), self.issuer.root_key, self.root,
+                        psid=PSID_CRL, generation_time_us=issue_s * 1_000_000, with_certificate=False)
+        return self.crl
 
 
 def build_pki(seed: int, salt: bytes, station_ids: Iterable[int], start_time32_s: int, *,
@@ -130,7 +151,8 @@ def build_pki(seed: int, salt: bytes, station_ids: Iterable[int], start_time32_s
     aa = issue_certificate(seccrypto.compressed_point(aa_key), root_key, root, start_s=start_time32_s,
                            duration_hours=AA_HOURS, permissions=[], name="jamfront-aa",
                            issue_psids=(PSID_DEN, PSID_SENDER_SUMMARY))
-    issuer = _Issuer(seed, salt, aa_key, start_time32_s, tickets_per_vehicle, ticket_hours, tuple(causes))
+    issuer = _Issuer(seed, salt, aa_key, root_key, start_time32_s, tickets_per_vehicle, ticket_hours,
+                     tuple(causes))
     tickets = {sid: _issue_tickets(issuer, aa, sid) for sid in sorted(set(station_ids))}
     return ScenarioPki(root, aa, tickets, issuer=issuer)
 

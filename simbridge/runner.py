@@ -149,6 +149,9 @@ def evaluate_paper(out_dir: Path, scenario: Any, exp: dict[str, Any], core_count
 
     summary["ground_truth_fronts"], lines = ground_truth_fronts(run.traj, scenario.road.carriageways)
     summary["channel_load"] = load_of_run(run, scenario)
+    from simbridge.security import security_counts  # the gates' counters, the same in every mode
+
+    summary["security_counters"] = security_counts(out_dir, core_counters or run.run_info.get("counters"))
     if scenario.section("attack"):  # the attacker scenario (docs/v2x.md): injections, phantom predictions
         from simbridge.analysis.attack import attack_summary_of
         summary["attack"] = attack_summary_of(out_dir, run.logs)

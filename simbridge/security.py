@@ -9,8 +9,9 @@ Scenario section ``[security]`` (all optional):
 - ``certificate_period_s``: how often a sender frame carries the full certificate instead of its
   digest (0, the default: every broadcast; see ``obu.core.security_gate``).
 - ``revoke = [{ station = N, at_s = T }, ...]``: every ticket of vehicle N is revoked from
-  simulated time T on; simbridge publishes the list then and the OBUs refuse N's frames
-  generated from then on (``RevocationSchedule``).
+  simulated time T on; simbridge then issues a new revocation list signed by the root
+  (``obu.wire.crl``), the OBUs check it (``obu.core.crl_check``) and refuse N's frames from then
+  on (``RevocationSchedule``).
 
 Whether a run is signed at all is the OBU setting ``obu.ivc.security`` (with the denm format).
 """
@@ -78,26 +79,53 @@ def run_pki(scenario: Any, settings: SecuritySettings | None = None) -> Scenario
 
 
 class RevocationSchedule:
-    """The revocations of ``[security] revoke`` in time order; ``due(t_s)`` gives the list entries
-    (certificate HashedId8, Time64 from which it is revoked) that take effect at or before t_s."""
+    """The revocations of ``[security] revoke`` in time order; ``due(t_s)`` gives the new signed
+    revocation list (``ScenarioPki.issue_crl``) when some take effect at or before t_s, else None."""
 
     def __init__(self, pki: ScenarioPki, settings: SecuritySettings, timebase: TimeBase) -> None:
         self._pki = pki
         self._pending = list(settings.revoke)
         self._timebase = timebase
 
-    def due(self, t_s: float) -> list[tuple[bytes, int]]:
-        out = []
+    def due(self, t_s: float) -> bytes | None:
+        from_us = None
         while self._pending and self._pending[0].at_s <= t_s + 1e-9:
             r = self._pending.pop(0)
             from_us = self._timebase.time64_us(r.at_s)
             self._pki.revoke(r.station, from_us)
-            out.extend((t.certificate.digest, from_us) for t in self._pki.tickets_of(r.station))
-        return out
+        return None if from_us is None else self._pki.issue_crl(from_us)
+
+
+def security_counts(run_dir: Any, core_counters: dict[str, int] | None = None) -> dict[str, int] | None:
+    """The security gates' counters (``sec_*``, ``plaus_*``) summed over every OBU of a run, the
+    same shape in every mode: an in-process run's from its ``core_`` counters, a process or fleet
+    run's from the lines its OBUs wrote to ``obu_exits.jsonl`` at exit (obu/cosim/station.py; an
+    OBU killed before its exit is missing). None for an unsigned run."""
+    import json
+    from pathlib import Path
+
+    total: dict[str, int] = {}
+    if core_counters and any(k.startswith("core_") for k in core_counters):  # in-process
+        for k, v in core_counters.items():
+            if k.startswith(("core_sec_", "core_plaus_")):
+                total[k[len("core_"):]] = int(v)
+        return dict(sorted(total.items())) or None
+    exits = Path(run_dir) / "obu_exits.jsonl"
+    lines = exits.read_text(encoding="utf-8", errors="replace").splitlines() if exits.exists() else []
+    for line in lines:
+        try:
+            sec = json.loads(line).get("security")
+        except (ValueError, AttributeError):
+            continue  # a torn or foreign line: not counted
+        if isinstance(sec, dict):
+            for k, v in sec.items():
+                if isinstance(v, int) and not isinstance(v, bool):
+                    total[k] = total.get(k, 0) + v
+    return dict(sorted(total.items())) or None
 
 
 __all__ = ["Revocation", "RevocationSchedule", "SecuritySettings", "SecuritySettingsError", "run_pki",
-           "security_settings"]
+           "security_counts", "security_settings"]
 
 
 RECORDED_CREDENTIALS = "credentials"  # DIR/credentials/obu-<vid>.cred of a run with [record] can

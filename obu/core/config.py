@@ -169,7 +169,7 @@ _GNSS_ROLES = ("latitude", "longitude", "heading")  # the fix's signals, mapped 
 _KNOWN = {
     "detector": {"tau_s", "dv_up_kmh", "dv_down_kmh", "dummy_at_x_m"},
     "ivc": {"cycle_s", "range_m", "max_age_s", "capacity", "loss_probability", "wire", "relay", "security",
-            "channel_share_bps", *CHANNEL_KEYS},
+            "freshness_s", "channel_share_bps", *CHANNEL_KEYS},
     "map": {"origin_deg", "azimuth_deg", "length_m", "polyline_deg", "carriageway_offset_m", "max_offset_m"},
     "time": {"start_utc"},
     "predictor": {"window_s", "method"},
@@ -212,6 +212,8 @@ class ObuConfig:
     # IEEE 1609.2 signing and verification (docs/v2x.md, "Security"); the jf1 format has no
     # security layer, so with wire = "jf1" the OBU runs unsigned whatever this says (``secured``)
     security: str = "on"
+    # a sender frame older than this is stale (None, "auto": min(1 s, cycle_s / 2); ``freshness_window_s``)
+    freshness_s: float | None = None
     # channel faults (obu/core/channel.py): Gilbert-Elliott burst loss (p_gb 0: off), duplication, delay
     burst_p_good_to_bad: float = 0.0
     burst_p_bad_to_good: float = 1.0
@@ -253,6 +255,14 @@ class ObuConfig:
         """Whether this OBU signs and verifies: security on and a format with a security layer."""
         return self.security == "on" and self.wire == "denm"
 
+    @property
+    def freshness_window_s(self) -> float:
+        """The freshness window of received sender frames: ``freshness_s``, by default
+        min(1 s, cycle_s / 2), strictly shorter than a cycle, so that a broadcast replayed one
+        cycle later (to a receiver that did not hear the original) is stale; the other half of the
+        cycle is room for latency and clock offset (docs/v2x.md, "Freshness")."""
+        return self.freshness_s if self.freshness_s is not None else min(1.0, self.cycle_s / 2.0)
+
     @staticmethod
     def from_tree(tree: dict[str, Any], base_dir: str | Path | None = None) -> ObuConfig:
         """Validate a parsed TOML tree; unknown sections or keys are errors (typos must not pass).
@@ -289,12 +299,15 @@ class ObuConfig:
         security = tree.get("ivc", {}).get("security", "on")
         if security not in SECURITY_MODES:
             raise ConfigError(f"[ivc] security = {security!r}: use on or off")
+        fresh = tree.get("ivc", {}).get("freshness_s", "auto")
         m = tree.get("map", {})
         polyline = m.get("polyline_deg")
         return ObuConfig(
             wire=wire,
             relay=relay,
             security=security,
+            freshness_s=None if fresh == "auto" else number_in(tree["ivc"], "ivc", "freshness_s", None,
+                                                               lo=0.0, hi=600.0, lo_open=True),
             method=method,
             map_origin_deg=_lat_lon(m.get("origin_deg"), "origin_deg"),
             map_azimuth_deg=_number(tree, "map", "azimuth_deg", lo=-360.0, hi=360.0),

@@ -23,13 +23,15 @@ a digest over the message frames, the sender-speed plausibility), then ``check_m
 message frame: secured, ``verify_message`` (a ``VerdictCache`` by the frame's bytes, which a host
 may share among its cores), the DEN SSP of the decoded cause, the detection-time and
 front-near-trace and -originator plausibility). Counters: ``sec_<verify reason>``, ``sec_unsigned``,
-``sec_no_digest``, ``sec_ssp``, ``plaus_<reason>``, and ``sec_sender_ok`` / ``sec_message_ok``.
+``sec_no_digest``, ``sec_ssp``, ``plaus_<reason>``, and ``sec_sender_ok`` / ``sec_message_ok``;
+for signed revocation lists (``apply_crl``) ``sec_crl_ok`` and ``sec_crl_<reason>``.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from obu.core.crl_check import CRL_REASONS, HELD, apply_crl
 from obu.core.plausibility import PLAUSIBILITY_REASONS, Plausibility
 from obu.core.verify import Reason, VerifyService
 from obu.wire.secprofile import den_ssp_permits
@@ -51,7 +53,7 @@ class SecurityGate:
         self._last_certificate_ms: int | None = None
         self._asked = False  # a receiver asked for our certificate
         self._own_id3 = signer.digest[-3:]
-        self._counters = dict.fromkeys(GATE_REASONS, 0)
+        self._counters = dict.fromkeys(GATE_REASONS, 0) | {f"crl_{r}": 0 for r in (*CRL_REASONS, "ok")}
 
     @property
     def counters(self) -> dict[str, int]:
@@ -130,9 +132,14 @@ class SecurityGate:
             keep.append(i)
         return view if len(keep) == n else view.subset(keep)
 
-    def revoke(self, digest: bytes, from_time64_us: int) -> None:
-        """Apply one entry of a revocation list (certificate HashedId8, from a Time64 on)."""
-        self.verify.trust.revocations.revoke(digest, from_time64_us)
+    def apply_crl(self, data: bytes) -> str | None:
+        """A signed revocation list (``obu.core.crl_check``): applied and counted ``sec_crl_ok``,
+        or refused and counted ``sec_crl_<reason>`` (the reason returned); the list held already
+        is neither."""
+        reason = apply_crl(self.verify.trust, data)
+        if reason != HELD:
+            self._counters[f"crl_{reason or 'ok'}"] += 1
+        return None if reason == HELD else reason
 
 
 __all__ = ["GATE_REASONS", "PLAUSIBILITY_REASONS", "Reason", "SecurityGate"]

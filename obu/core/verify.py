@@ -53,7 +53,8 @@ class Backend(Protocol):
 
     def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes) -> bool: ...
 
-DEFAULT_FRESHNESS_US = 2_000_000  # 4 cycles of 0.5 s; a delayed broadcast older than that is stale
+# the OBU passes [ivc] freshness_s (by default min(1 s, cycle / 2): ObuConfig.freshness_window_s)
+DEFAULT_FRESHNESS_US = 1_000_000
 DEFAULT_MAX_SKEW_US = 100_000  # a sender clock this far ahead of ours is tolerated
 DEFAULT_CACHE_ENTRIES = 65_536
 
@@ -90,9 +91,12 @@ class Verdict:
 
 @dataclass(slots=True)
 class RevocationList:
-    """Revoked certificates (HashedId8) and the Time64 from which each is revoked."""
+    """Revoked certificates (HashedId8) and the Time64 from which each is revoked; ``crl_serial``
+    and ``crl_digest``: the signed list they came from (``obu.core.crl_check``; -1: none yet)."""
 
     revoked_from_us: dict[bytes, int] = field(default_factory=dict)
+    crl_serial: int = -1
+    crl_digest: bytes = b""
 
     def revoke(self, digest: bytes, from_time64_us: int) -> None:
         old = self.revoked_from_us.get(digest)

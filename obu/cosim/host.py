@@ -152,7 +152,7 @@ class LockstepHost:
             self._close(msg)
         elif isinstance(msg, cp.Revoke):
             for st in self.stations.values():
-                st.revoke(msg.entries)
+                st.revoke(msg.crl)
         elif isinstance(msg, cp.Shutdown):
             log.info("host %s: shutdown (%s)", self.opts.host_id, msg.reason)
             self._running = False
@@ -243,7 +243,8 @@ class LockstepHost:
 
     def serve(self) -> int:
         """Run until Shutdown / parent death / idle timeout; returns the exit code."""
-        self.send(cp.Hello(self.opts.host_id, os.getpid(), self.opts.capacity))
+        box_key = self.opts.box_key.public if self.opts.box_key is not None else b""
+        self.send(cp.Hello(self.opts.host_id, os.getpid(), self.opts.capacity, box_key))
         reason = "shutdown"
         while self._running:
             ready = self._sel.select(timeout=0.25)

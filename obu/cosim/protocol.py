@@ -75,6 +75,7 @@ _CHECKS: dict[str, Any] = {
     "bool": lambda v: isinstance(v, bool),
     "float": lambda v: isinstance(v, float | int) and not isinstance(v, bool),
     "dict": lambda v: isinstance(v, dict),
+    "bytes": lambda v: isinstance(v, bytes),
     "pairs": lambda v: isinstance(v, list) and all(
         isinstance(p, list) and len(p) == 2 and _is_int(p[0]) and isinstance(p[1], str) for p in v),
     "ints": lambda v: isinstance(v, list) and all(_is_int(i) for i in v),
@@ -150,10 +151,13 @@ class Hello(Message):
     """host -> bridge: I am up and connected (sent once after the session opens)."""
 
     KIND: ClassVar[str] = "hello"
-    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "int")
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "int", "bytes")
     host: str
     pid: int
     capacity: int  # how many stations this host can take (1 for ``obu run``)
+    # a host that joined (maybe on another machine): its X25519 public key, to which simbridge
+    # seals the credentials of its assignments (obu/cosim/credbox.py; b"": none)
+    box_key: bytes = b""
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,7 +166,7 @@ class Assign(Message):
 
     KIND: ClassVar[str] = "assign"
     TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "int", "str", "dict", "int",
-                                        "float", "str")
+                                        "float", "str", "bytes")
     station: int
     can_interface: str
     can_channel: str
@@ -179,16 +183,19 @@ class Assign(Message):
     # a signed run: the file with this OBU's credentials (ticket, key, trust anchors), readable
     # only by this machine's run user, to be read once and unlinked ("": unsigned; docs/cosim.md)
     credentials_path: str = ""
+    # a signed run's credentials for a joined host: sealed to the key of its Hello (credbox.seal;
+    # only that host can open them), instead of a file
+    credentials_box: bytes = b""
 
 
 @dataclass(frozen=True, slots=True)
 class Revoke(Message):
-    """bridge -> host: revocation-list entries (from Time64 us, certificate HashedId8 hex), public
-    data, to apply to every station from now on (before this step's cycle close)."""
+    """bridge -> host: a new revocation list signed by the root (``obu.wire.crl``), public data,
+    for every station to check and apply from now on (before this step's cycle close)."""
 
     KIND: ClassVar[str] = "revoke"
-    TYPES: ClassVar[tuple[str, ...]] = ("pairs",)
-    entries: tuple[tuple[int, str], ...]
+    TYPES: ClassVar[tuple[str, ...]] = ("bytes",)
+    crl: bytes
 
 
 @dataclass(frozen=True, slots=True)

@@ -44,25 +44,35 @@ class HostOptions:
     tls_name: str = ""
     router: bool = False
     listen: tuple[str, ...] = ()
+    # a joined host's X25519 key (obu.cosim.credbox.HostKey): the credentials of its assignments
+    # come sealed to it in the Assign
+    box_key: Any = None
 
 
 log = logging.getLogger(__name__)
 _HOST_VERDICTS: Any = None  # the message-verdict cache every station of this host shares
 
 
-def _gate(assign: cp.Assign, config: ObuConfig) -> Any:
-    """The core's security gate from the credentials file of the assignment (read once, unlinked);
-    a signed config without credentials is an error, never a silently unsigned OBU."""
+def _gate(assign: cp.Assign, config: ObuConfig, opts: HostOptions) -> Any:
+    """The core's security gate from the credentials of the assignment: sealed to this host's key
+    (a joined host; opened in memory) or in a file (read once, unlinked). A signed config without
+    credentials is an error, never a silently unsigned OBU."""
     global _HOST_VERDICTS
     if not config.secured:
         return None
-    if not assign.credentials_path:
+    if assign.credentials_box:
+        if opts.box_key is None:
+            raise ValueError("the assignment carries sealed credentials, but this host has no key")
+        data = opts.box_key.open(assign.credentials_box, opts.run, assign.station, opts.host_id)
+    elif assign.credentials_path:
+        data = take_credentials(assign.credentials_path)
+    else:
         raise ValueError("[ivc] security = on, but the assignment carries no credentials")
     from obu.core.verify import VerdictCache
     from obu.wire.secsigner import Credentials
     if _HOST_VERDICTS is None:
         _HOST_VERDICTS = VerdictCache()
-    return Credentials.from_bytes(take_credentials(assign.credentials_path)).gate(config, _HOST_VERDICTS)
+    return Credentials.from_bytes(data).gate(config, _HOST_VERDICTS)
 
 
 def take_credentials(path: str) -> bytes:
@@ -88,7 +98,7 @@ class Station:
                  opts: HostOptions) -> None:
         self.station = assign.station
         self.config = ObuConfig.from_tree(assign.obu_tree, base_dir=DEFAULT_OBU_CONFIG_PATH.parent)
-        core = ObuCore(assign.station, self.config, assign.seed, _gate(assign, self.config))
+        core = ObuCore(assign.station, self.config, assign.seed, _gate(assign, self.config, opts))
         # fleet: publish-only radio (the host has one subscription); otherwise its own cells
         self.radio = ZenohRadio(session, opts.road, assign.station, self.config.range_m, opts.margin_m,
                                 subscribe=not opts.fleet)
@@ -162,12 +172,12 @@ class Station:
         else:
             node.flush_events()
 
-    def revoke(self, entries: tuple[tuple[int, str], ...]) -> None:
-        """Revocation-list entries (from Time64 us, HashedId8 hex) from the control channel."""
+    def revoke(self, crl: bytes) -> None:
+        """A signed revocation list from the control channel: the gate checks it before it is
+        applied (a refused one is counted ``sec_crl_<reason>``)."""
         gate = self.core.security
         if gate is not None:
-            for from_us, digest in entries:
-                gate.revoke(bytes.fromhex(digest), from_us)
+            gate.apply_crl(crl)
 
     def close(self) -> None:
         if self.open_t_s is not None:
@@ -189,10 +199,13 @@ class Station:
 
     def _report_exit(self) -> None:
         """One line ``{"vid", "pid", "event_lines"}`` in the run folder's ``obu_exits.jsonl``: what
-        this OBU says it wrote, to check against its log (a single O_APPEND write per line, so
-        the lines of many processes do not interleave)."""
-        line = json.dumps({"vid": self.station, "pid": os.getpid(), "event_lines": self.node.event_lines},
-                          sort_keys=True) + "\n"
+        this OBU says it wrote, to check against its log, and with security its gate's counters
+        (``"security"``; simbridge sums them into summary.json, ``simbridge.security.security_counts``).
+        A single O_APPEND write per line, so the lines of many processes do not interleave."""
+        rec: dict[str, Any] = {"vid": self.station, "pid": os.getpid(), "event_lines": self.node.event_lines}
+        if self.core.security is not None:
+            rec["security"] = self.core.security.counters
+        line = json.dumps(rec, sort_keys=True) + "\n"
         with contextlib.suppress(OSError):  # a report that cannot be written is no reason to crash
             fd = os.open(self._exits, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
             try:

@@ -3,8 +3,9 @@ a private key and uses ``cryptography`` and pycrate through ``obu.wire.secured``
 
 ``Credentials`` is what simbridge (the scenario PKI, ``simbridge/pki.py``) hands an OBU: its
 authorization ticket with the private key, the root and AA certificates (the trust anchors) and
-the revocation list. ``to_bytes`` / ``from_bytes`` are the form they travel in to an OBU process
-(a JSON object of hex strings; see docs/cosim.md, "Credentials").
+the revocation list as it stands, signed by the root (``obu.wire.crl``; checked like every later
+list before it is applied, ``obu.core.crl_check``). ``to_bytes`` / ``from_bytes`` are the form
+they travel in to an OBU process (a JSON object of hex strings; see docs/cosim.md, "Credentials").
 
 ``FrameSigner`` signs GN frames (``geonet.GnFrame``): a DENM frame once, at generation, with the
 full certificate as signer (TS 103 097 clause 7.1.2), psid 37, generationTime and
@@ -18,13 +19,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from cryptography.hazmat.primitives.asymmetric import ec
 
 from obu.core.security_gate import SecurityGate
-from obu.core.verify import RevocationList, TrustStore, VerdictCache, VerifyService
+from obu.core.verify import TrustStore, VerdictCache, VerifyService
 from obu.wire import geonet, seccrypto
 from obu.wire.secbackend import CryptoBackend, shared_backend
 from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError
@@ -65,13 +66,13 @@ class FrameSigner:
 
 @dataclass(slots=True)
 class Credentials:
-    """One OBU's ticket and key, the trust anchors and the revocation list (public)."""
+    """One OBU's ticket and key, the trust anchors and the signed revocation list (public)."""
 
     ticket: Certificate
     key_scalar: bytes  # the ticket's private key, 32 bytes
     root: Certificate
     aa: Certificate
-    revocations: RevocationList = field(default_factory=RevocationList)
+    crl: bytes = b""  # the root-signed revocation list as it stood at assignment (b"": none yet)
     certificate_period_ms: int = 0  # full certificate in sender frames this often (0: always)
 
     def signer(self) -> FrameSigner:
@@ -79,7 +80,7 @@ class Credentials:
 
     def verify_service(self, backend: CryptoBackend | None = None, cache: VerdictCache | None = None,
                        **kwargs: int) -> VerifyService:
-        trust = TrustStore(self.root, (self.aa,), backend or shared_backend(), self.revocations)
+        trust = TrustStore(self.root, (self.aa,), backend or shared_backend())
         return VerifyService(trust, cache=cache, **kwargs)
 
     def gate(self, config: Any, cache: VerdictCache | None = None,
@@ -89,29 +90,30 @@ class Credentials:
         from obu.wire.ivc_denm import denm_wire_of
 
         timebase = denm_wire_of(config).timebase  # a signed OBU speaks denm (config.secured)
-        return SecurityGate(self.signer(), self.verify_service(cache=cache), timebase,
+        fresh_us = round(config.freshness_window_s * 1_000_000)
+        gate = SecurityGate(self.signer(), self.verify_service(cache=cache, freshness_us=fresh_us), timebase,
                             certificate_period_ms=(self.certificate_period_ms if certificate_period_ms is None
                                                    else certificate_period_ms))
+        if self.crl:
+            gate.apply_crl(self.crl)  # checked like any list: a refused one is counted, not applied
+        return gate
 
     def to_bytes(self) -> bytes:
         return json.dumps({"ticket": self.ticket.encoded.hex(), "key": self.key_scalar.hex(),
                            "certificate_period_ms": self.certificate_period_ms,
                            "root": self.root.encoded.hex(), "aa": self.aa.encoded.hex(),
-                           "revoked": {d.hex(): t for d, t in
-                                       sorted(self.revocations.revoked_from_us.items())}},
-                          sort_keys=True).encode()
+                           "crl": self.crl.hex()}, sort_keys=True).encode()
 
     @staticmethod
     def from_bytes(data: bytes) -> Credentials:
         """The inverse of ``to_bytes``; ValueError (SecuredError) for anything else."""
         try:
             d = json.loads(data)
-            rev = RevocationList()
-            for digest, t in d.get("revoked", {}).items():
-                rev.revoke(bytes.fromhex(digest), int(t))
+            if "revoked" in d:  # the earlier form: plain entries nobody signed
+                raise SecuredError("credentials with an unsigned revocation list (\"revoked\") are refused")
             return Credentials(parse_certificate(bytes.fromhex(d["ticket"])), bytes.fromhex(d["key"]),
                                parse_certificate(bytes.fromhex(d["root"])),
-                               parse_certificate(bytes.fromhex(d["aa"])), rev,
+                               parse_certificate(bytes.fromhex(d["aa"])), bytes.fromhex(d.get("crl", "")),
                                int(d.get("certificate_period_ms", 0)))
         except SecuredError:
             raise

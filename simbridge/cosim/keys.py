@@ -1,5 +1,6 @@
 """How a signed run's credentials reach the OBU processes (shell): one file per assignment in a
-run-private directory (docs/cosim.md, "Credentials").
+run-private directory (docs/cosim.md, "Credentials"); for a host that joined (maybe on another
+machine) sealed to its X25519 key in the Assign instead (``sealed_credentials``, obu/cosim/credbox.py).
 
 The directory is made by ``tempfile.mkdtemp`` (mode 0700, owned by the run's user, a random name
 under the temporary directory, not in the run folder that others may read); each file is created
@@ -8,12 +9,14 @@ can be taken over. Its path goes in the ``Assign`` message; the host reads it on
 (``take_credentials`` in obu/cosim/station.py); what is left at the end of the run is removed
 with the directory. The
 zenoh control keys are not used for keys: any client of the router may subscribe to them. The
-revocation list is public and goes over the control channel (``protocol.Revoke``).
+revocation list is public and signed by the root; it goes over the control channel
+(``protocol.Revoke``).
 """
 
 from __future__ import annotations
 
 import itertools
+import logging
 import os
 import shutil
 import tempfile
@@ -22,6 +25,8 @@ from typing import Any
 
 from obu.cosim import protocol as cp
 from obu.wire.timebase import TimeBase
+
+log = logging.getLogger(__name__)
 
 
 class CredentialDrop:
@@ -51,9 +56,29 @@ class CredentialDrop:
             record_credentials(self._record_dir, station, data)
         return str(path)
 
+    def sealed_credentials(self, station: int, host_key: bytes, run_id: str, host_id: str) -> bytes:
+        """The credentials of ``station`` sealed to a joined host's X25519 key (``Hello.box_key``;
+        obu/cosim/credbox.py): only that host can open them, for this run, station and host. A
+        host that sent no key gets none (b""): its station fails its Ready, as without credentials."""
+        if not host_key:
+            return b""
+        from obu.cosim.credbox import CredentialBoxError, seal
+
+        data = self.pki.credentials(station, certificate_period_ms=self.certificate_period_ms).to_bytes()
+        try:
+            box = seal(data, host_key, run_id, station, host_id)
+        except CredentialBoxError as exc:  # a Hello with a key that is none: no credentials
+            log.warning("host %s: cannot seal credentials for station %d: %s", host_id, station, exc)
+            return b""
+        if self._record_dir is not None:
+            from simbridge.security import record_credentials
+
+            record_credentials(self._record_dir, station, data)
+        return box
+
     def revocations_due(self, t_s: float) -> cp.Revoke | None:
-        due = self._schedule.due(t_s)
-        return cp.Revoke(tuple((us, d.hex()) for d, us in due)) if due else None
+        crl = self._schedule.due(t_s)
+        return cp.Revoke(crl) if crl is not None else None
 
     def close(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -1,6 +1,7 @@
 """A signed co-simulation in process mode: credentials reach each OBU through a 0600 file in a
 run-private directory (read once, unlinked), a revocation mid-run makes every OBU refuse the
-revoked vehicle from then on, and the event logs equal the in-process run's, byte for byte."""
+revoked vehicle from then on (the list signed by the root), the event logs equal the in-process
+run's byte for byte, and so do the security counters summed for summary.json."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from simbridge import cosim
 from simbridge.cosim import keys
 from simbridge.inprocess import run_inprocess
 from simbridge.scenario import SCENARIO_DIR, load_scenario
+from simbridge.security import security_counts
 
 pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
 
@@ -76,3 +78,9 @@ def test_revocation_mid_run_in_process_and_process_mode(tmp_path, monkeypatch):
     assert modes[0] == 0o700 and len(modes) > 10 and set(modes[1:]) == {0o600}
     assert len(made) == 1 and not made[0].exists()  # read, unlinked, the directory removed
     assert _logs(tmp_path / "process") == _logs(tmp_path / "inprocess")
+    # the gates' counters as summary.json has them: the process-mode run's, summed from what its
+    # OBUs report at exit, equal the in-process run's; the signed list was applied, nothing refused
+    counts = security_counts(tmp_path / "inprocess", inproc.counters)
+    assert counts["sec_crl_ok"] > 0 and counts["sec_revoked"] >= heard
+    assert not any(v for k, v in counts.items() if k.startswith("sec_crl_") and k != "sec_crl_ok")
+    assert security_counts(tmp_path / "process") == counts

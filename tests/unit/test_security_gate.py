@@ -124,7 +124,9 @@ def test_a_revoked_vehicle_is_refused_from_the_revocation_on():
     a, b = _core(1), _core(2)
     _drive(a, b, 10.0)
     ok = b.counters["sec_sender_ok"]
-    b.security.revoke(PKI.tickets_of(1)[0].certificate.digest, TB.time64_us(10.5))
+    pki = build_pki(3, TEST_SALT, [], TB.start_its_ms // 1000)  # PKI's twin: a list of its own
+    pki.revoke(1, TB.time64_us(10.5))
+    assert b.security.apply_crl(pki.issue_crl(TB.time64_us(10.5))) is None
     for k in range(101, 121):
         t = round(k * 0.1, 3)
         a.on_sample(t, 28.0, 1000.0 + 28.0 * t, 0)
@@ -148,10 +150,16 @@ def test_a_certificate_period_sends_the_digest_between_and_the_certificate_on_re
 
 
 def test_credentials_round_trip_and_bad_bytes():
-    cred = PKI.credentials(5)
-    cred.revocations.revoke(b"\x01" * 8, 123)
+    pki = build_pki(3, TEST_SALT, [], TB.start_its_ms // 1000)
+    pki.revoke(7, TB.time64_us(1.0))
+    pki.issue_crl(TB.time64_us(1.0))
+    cred = pki.credentials(5)
+    assert cred.crl
     back = Credentials.from_bytes(cred.to_bytes())
     assert back == cred
+    plain = cred.to_bytes().replace(b'"crl"', b'"revoked": {}, "crl"')  # the old unsigned form
+    with pytest.raises(ValueError, match="unsigned"):
+        Credentials.from_bytes(plain)
     with pytest.raises(ValueError):
         Credentials.from_bytes(b"{not json")
     with pytest.raises(ValueError):
