@@ -65,6 +65,7 @@ def join_options(opts: HostOptions, wait_s: float) -> HostOptions:
     """The options of a host joining a running co-simulation: the run's id, road and timeouts
     (asked on a short-lived session, ``mesh.discover_run``), a random host id if none was given."""
     from obu.cosim import mesh
+    from obu.cosim.credbox import HostKey  # the key the credentials of its assignments are sealed to
 
     probe = dataclasses.replace(opts, router=False, listen=())
     if opts.router:  # its own router is not up yet: ask through the one it will connect to
@@ -78,7 +79,7 @@ def join_options(opts: HostOptions, wait_s: float) -> HostOptions:
         opts, run=str(info["run"]), host_id=opts.host_id or f"j{uuid.uuid4().hex[:8]}",
         road=str(info["road"]),
         margin_m=float(info["margin_m"]), close_timeout_s=float(info["close_timeout_s"]),
-        idle_timeout_s=float(info["idle_timeout_s"]), joined=True)
+        idle_timeout_s=float(info["idle_timeout_s"]), joined=True, box_key=HostKey())
 
 
 def main_fleet(args: argparse.Namespace) -> int:

@@ -121,7 +121,7 @@ class Bridge:
                             pairs=[list(p) for p in msg.missing[:20]], n=len(msg.missing))
             self.counters["bad_keys"] = max(self.counters["bad_keys"], msg.bad_keys)
         elif isinstance(msg, cp.Hello):
-            self.pool.hello(msg.host, msg.pid, msg.capacity)
+            self.pool.hello(msg.host, msg.pid, msg.capacity, msg.box_key)
         elif isinstance(msg, cp.Bye):
             self.pool.bye(msg.host)
         else:
@@ -168,10 +168,15 @@ class Bridge:
         zenoh_can = host.joined or self.settings.can_transport == "zenoh"
         ep = self.bank.open(vid, transport="zenoh" if zenoh_can else None)
         events = self.out / "events" / f"obu-{vid}.jsonl"
+        path, box = "", b""
+        if self.keys is not None:  # a joined host: sealed to its key; a local one: a 0600 file
+            if host.joined:
+                box = self.keys.sealed_credentials(vid, host.box_key, self.control.run_id, host.host_id)
+            else:
+                path = self.keys.credentials_file(vid)
         self.control.send(host.host_id, cp.Assign(
             vid, ep.interface, ep.channel, int(ep.port or 0), ep.out_channel, int(ep.out_port or 0),
-            str(events), self.obu_tree, self.seed, float(x_m),
-            self.keys.credentials_file(vid) if self.keys is not None else ""))
+            str(events), self.obu_tree, self.seed, float(x_m), path, box))
         self.barrier.expect_ready(vid, host.host_id)
         host.stations.add(vid)
         host.assigned += 1

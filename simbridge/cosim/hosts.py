@@ -177,6 +177,7 @@ class Host:
     joined: bool = False   # said Hello without being started by simbridge
     order: int = 0         # started or joined as the order-th host of the run
     assigned: int = 0      # stations assigned to it over the run
+    box_key: bytes = b""   # a joined host's X25519 key for its sealed credentials (obu/cosim/credbox.py)
 
 
 class HostPool:
@@ -272,15 +273,15 @@ class HostPool:
     def alive(host: Host) -> bool:
         return not host.dead and host.proc.poll() is None
 
-    def hello(self, host_id: str, pid: int, capacity: int = 1) -> None:
+    def hello(self, host_id: str, pid: int, capacity: int = 1, box_key: bytes = b"") -> None:
         host = self.hosts.get(host_id)
         if host is None:
-            self._join(host_id, pid, capacity)
+            self._join(host_id, pid, capacity, box_key)
             return
         host.hello = True
         log.debug("host %s up (pid %d) after %.2f s", host_id, pid, time.monotonic() - host.started_mono)
 
-    def _join(self, host_id: str, pid: int, capacity: int) -> None:
+    def _join(self, host_id: str, pid: int, capacity: int, box_key: bytes = b"") -> None:
         """A Hello from a host simbridge did not start (``obu fleet --connect``): in fleet mode it
         joins the pool with the capacity it announced; otherwise it is ignored."""
         if not self.fleet or capacity < 1:
@@ -289,7 +290,8 @@ class HostPool:
             return
         self.control.add_host(host_id)
         self.hosts[host_id] = Host(host_id, RemoteProc(self._pump_liveliness), capacity, None,
-                                   time.monotonic(), hello=True, joined=True, order=len(self.hosts))
+                                   time.monotonic(), hello=True, joined=True, order=len(self.hosts),
+                                   box_key=box_key)
         self.joined_count += 1
         log.info("host %s joined the run (pid %d on its machine, capacity %d)", host_id, pid, capacity)
 
