@@ -64,3 +64,28 @@ def test_an_explicit_window_reaches_the_verify_service():
     b.on_sample(12.0, 28.0, 1100.0, 1)
     b.on_packet(12.0, honest)  # a window longer than the cycle admits the one-cycle-late replay
     assert b.counters["sec_sender_ok"] == 1
+
+
+class _DelayAll:
+    """A channel that delays every copy by ``d`` cycles (obu.core.channel's deliveries, by hand)."""
+
+    def __init__(self, d: int) -> None:
+        self.d = d
+
+    def deliveries(self, receiver: int, sender: int, cycle_ms: int, k: int) -> tuple[int, ...]:
+        return (self.d,)
+
+
+@pytest.mark.parametrize(("freshness_s", "stale"), [(None, 1), (4.0, 0)])
+def test_a_broadcast_delayed_by_the_channel_one_cycle_is_stale_with_the_default_window(freshness_s, stale):
+    cfg = ObuConfig(cycle_s=2.0, delay_probability=0.5, max_delay_cycles=2, freshness_s=freshness_s)
+    a, b, _ = _cores(cfg)
+    b._channel._channel = _DelayAll(1)  # type: ignore[union-attr]
+    a.on_sample(10.0, 28.0, 1000.0, 0)
+    b.on_sample(10.0, 28.0, 1100.0, 1)
+    honest, _ = a.on_cycle(10.0)
+    b.on_packet(10.0, honest)
+    assert b.counters["delayed"] == 1 and b.counters["sec_sender_ok"] == 0
+    b.on_sample(12.0, 28.0, 1156.0, 1)
+    b.on_sample(12.1, 28.0, 1158.8, 1)  # the first call after the due cycle hands the copy over
+    assert b.counters["sec_stale"] == stale and b.counters["sec_sender_ok"] == 1 - stale
