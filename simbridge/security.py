@@ -27,6 +27,8 @@ from simbridge.pki import ScenarioPki, build_pki
 
 _KEYS = {"salt", "certificate_period_s", "revoke"}
 SALT_BYTES = 32
+# a signed list of this profile fits one secured packet (1496 bytes: about 90 entries of 15 bytes)
+MAX_REVOCATIONS = 64
 
 
 class SecuritySettingsError(ValueError):
@@ -66,6 +68,8 @@ def security_settings(scenario: Any) -> SecuritySettings:
         if not ok:
             raise SecuritySettingsError(f"[security] revoke[{i}] = {r!r} is not {{ station = N, at_s = T }}")
         revs.append(Revocation(r["station"], float(r["at_s"])))
+    if len({r.station for r in revs}) > MAX_REVOCATIONS:
+        raise SecuritySettingsError(f"[security] revoke: at most {MAX_REVOCATIONS} stations (one list)")
     return SecuritySettings(None if salt is None else salt.encode(), float(period),
                             tuple(sorted(revs, key=lambda r: (r.at_s, r.station))))
 

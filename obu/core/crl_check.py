@@ -24,7 +24,7 @@ from obu.wire.secprofile import SecuredError, sha256
 if TYPE_CHECKING:
     from obu.core.verify import TrustStore
 
-MAX_CRL_BYTES = 65_536
+MAX_CRL_BYTES = 1500 - 4  # a secured packet of this profile (obu.wire.secured.MAX_SECURED_BYTES)
 CRL_REASONS = ("too_large", "undecodable", "profile", "unknown_signer", "bad_signature", "invalid", "old")
 HELD = "held"  # the list held already: nothing to do, not counted
 

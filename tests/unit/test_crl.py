@@ -186,3 +186,26 @@ def test_pki_without_root_key_cannot_sign():
     pki = build_pki(3, TEST_SALT, [], T32)
     with pytest.raises(ValueError):
         ScenarioPki(pki.root, pki.aa, {}).issue_crl(0)
+
+
+def test_the_most_revocations_a_scenario_may_ask_for_fit_one_signed_list():
+    from simbridge.security import MAX_REVOCATIONS, SecuritySettingsError, security_settings
+
+    pki = build_pki(3, TEST_SALT, [], T32)
+    for sid in range(MAX_REVOCATIONS):
+        pki.revoke(sid, TB.time64_us(1.0))
+    crl = pki.issue_crl(TB.time64_us(1.0))
+    gate = build_pki(3, TEST_SALT, [], T32).credentials(500).gate(CFG)
+    assert gate.apply_crl(crl) is None
+    assert len(gate.verify.trust.revocations.revoked_from_us) == MAX_REVOCATIONS
+
+    class _Sc:
+        def __init__(self, n: int) -> None:
+            self.n = n
+
+        def section(self, name: str) -> dict:
+            return {"revoke": [{"station": i, "at_s": 1.0} for i in range(self.n)]}
+
+    assert len(security_settings(_Sc(MAX_REVOCATIONS)).revoke) == MAX_REVOCATIONS
+    with pytest.raises(SecuritySettingsError, match="at most"):
+        security_settings(_Sc(MAX_REVOCATIONS + 1))
