@@ -111,3 +111,7 @@ def test_with_security_on_the_attack_changes_no_honest_result(runs):
     for key in ("first_warning", "predictions", "final_error"):
         assert s_att[key] == s_hon[key], key
     assert "attack" not in s_hon
+    # the gates' refusals reach summary.json in process mode (summed from the OBUs' exit reports)
+    sec_att, sec_hon = s_att["security_counters"], s_hon["security_counters"]
+    assert sec_att["sec_bad_chain"] > 0 and sec_att["sec_replay"] > 0 and sec_att["sec_stale"] > 0
+    assert sec_hon["sec_bad_chain"] == sec_hon["sec_replay"] == sec_hon["sec_stale"] == 0
