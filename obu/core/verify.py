@@ -56,7 +56,9 @@ class Backend(Protocol):
 
     def advance(self, now_us: int) -> None: ...  # the receiver's clock, for the ages of its caches
 
-DEFAULT_FRESHNESS_US = 2_000_000  # 4 cycles of 0.5 s; a delayed broadcast older than that is stale
+
+# the OBU passes [ivc] freshness_s (by default min(1 s, cycle / 2): ObuConfig.freshness_window_s)
+DEFAULT_FRESHNESS_US = 1_000_000
 DEFAULT_MAX_SKEW_US = 100_000  # a sender clock this far ahead of ours is tolerated
 DEFAULT_CACHE_ENTRIES = 65_536
 DEFAULT_RETAIN_US = 600_000_000  # a DENM's default validityDuration (600 s, config [ivc] max_age_s)
@@ -94,9 +96,12 @@ class Verdict:
 
 @dataclass(slots=True)
 class RevocationList:
-    """Revoked certificates (HashedId8) and the Time64 from which each is revoked."""
+    """Revoked certificates (HashedId8) and the Time64 from which each is revoked; ``crl_serial``
+    and ``crl_digest``: the signed list they came from (``obu.core.crl_check``; -1: none yet)."""
 
     revoked_from_us: dict[bytes, int] = field(default_factory=dict)
+    crl_serial: int = -1
+    crl_digest: bytes = b""
 
     def revoke(self, digest: bytes, from_time64_us: int) -> None:
         old = self.revoked_from_us.get(digest)
