@@ -111,10 +111,13 @@ class Credentials:
             d = json.loads(data)
             if "revoked" in d:  # the earlier form: plain entries nobody signed
                 raise SecuredError("credentials with an unsigned revocation list (\"revoked\") are refused")
+            period_ms = d.get("certificate_period_ms", 0)
+            if type(period_ms) is not int or period_ms < 0:  # what to_bytes writes (1e999 is a float)
+                raise SecuredError(f"certificate_period_ms {period_ms!r} is not a whole number of ms >= 0")
             return Credentials(parse_certificate(bytes.fromhex(d["ticket"])), bytes.fromhex(d["key"]),
                                parse_certificate(bytes.fromhex(d["root"])),
                                parse_certificate(bytes.fromhex(d["aa"])), bytes.fromhex(d.get("crl", "")),
-                               int(d.get("certificate_period_ms", 0)))
+                               period_ms)
         except SecuredError:
             raise
         except (ValueError, KeyError, TypeError, AttributeError) as exc:

@@ -163,6 +163,8 @@ def _gn_seeds() -> list[bytes]:
     frames = []
     for b in _denm_broadcast_seeds():
         frames += bc.split_frames(b)
+    from tests.fuzz.targets_security import _secured_seeds
+
     frames.append(gn.encode_frame(gn.SecuredFrame(_secured_seeds()[0], 20, 3)))
     return sorted(set(frames))
 
@@ -195,70 +197,6 @@ def _denm_msg_check(data: bytes, d: Any) -> None:
     from obu.wire.denm import decode_denm, encode_denm
 
     assert decode_denm(encode_denm(d)) == d
-
-
-# ---------------------------------------------------------------------- IEEE 1609.2 secured packets
-@functools.cache
-def _pki() -> tuple[Any, Any, Any]:
-    from obu.wire import seccrypto
-    from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY, den_ssp
-    from obu.wire.secured import Permission, issue_certificate
-
-    t32 = 724_464_005
-    root_key, at_key = seccrypto.private_key(b"\x01" * 32), seccrypto.private_key(b"\x03" * 32)
-    root = issue_certificate(seccrypto.compressed_point(root_key), root_key, None, start_s=t32,
-                             duration_hours=24 * 365, permissions=[], name="root", issue_psids=None)
-    at = issue_certificate(seccrypto.compressed_point(at_key), root_key, root, start_s=t32, duration_hours=24,
-                           permissions=[Permission(PSID_DEN, den_ssp([1, 27])),
-                                        Permission(PSID_SENDER_SUMMARY)])
-    return root, at, at_key
-
-
-@functools.cache
-def _secured_seeds() -> tuple[bytes, ...]:
-    from obu.wire import geonet as gn
-    from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY
-    from obu.wire.secured import sign
-
-    _, at, key = _pki()
-    inner = gn.decode_frame(_denm_frames()[0])
-    payload = gn.encode_inner(inner)
-    t64 = 724_464_005 * 1_000_000 + 123_456
-    return (sign(payload, key, at, psid=PSID_DEN, generation_time_us=t64),
-            sign(payload, key, at, psid=PSID_SENDER_SUMMARY, generation_time_us=t64 + 1,
-                 location_e7=(487_000_000, 91_800_000), with_certificate=False, p2pcd_requests=[b"abc"]),
-            sign(b"", key, at, psid=0, generation_time_us=0, with_certificate=False))
-
-
-def _secured_decode(data: bytes) -> Any:
-    from obu.wire.secured import parse_signed
-
-    return parse_signed(data)
-
-
-def _secured_check(data: bytes, p: Any) -> None:
-    assert p.encoded == data and data[3:3 + len(p.tbs)] == p.tbs
-    signer = b"\x80" + p.signer_digest if p.certificate is None else b"\x81\x01\x01" + p.certificate.encoded
-    assert data == b"\x03\x81\x00" + p.tbs + signer + b"\x80\x80" + p.signature
-    if p.certificate is not None:
-        assert p.certificate.digest == p.signer_digest
-
-
-def _cert_seeds() -> list[bytes]:
-    root, at, _ = _pki()
-    return [root.encoded, at.encoded]
-
-
-def _cert_decode(data: bytes) -> Any:
-    from obu.wire.secured import parse_certificate
-
-    return parse_certificate(data)
-
-
-def _cert_check(data: bytes, c: Any) -> None:
-    from obu.wire.seccrypto import hashed_id8
-
-    assert c.encoded == data and c.digest == hashed_id8(data) and c.tbs in data
 
 
 # ---------------------------------------------------------------------- CAN frames, udp_multicast datagrams
@@ -662,6 +600,8 @@ def _errors() -> dict[str, tuple[type[BaseException], ...]]:
 
 
 def targets() -> list[Target]:
+    from tests.fuzz.targets_security import security_targets
+
     e = _errors()
     return [
         Target("jf1_packet", _jf1_decode, e["packet"], _jf1_seeds, _jf1_check),
@@ -670,8 +610,6 @@ def targets() -> list[Target]:
         Target("gn_sender_summary", _summary_decode, e["broadcast"], _summary_seeds, _summary_check),
         Target("gn_frame", _gn_decode, e["geonet"], _gn_seeds, _gn_check),
         Target("denm_uper", _denm_msg_decode, e["denm"], _denm_seeds, _denm_msg_check),
-        Target("secured_packet", _secured_decode, e["secured"], _secured_seeds, _secured_check),
-        Target("certificate", _cert_decode, e["secured"], _cert_seeds, _cert_check),
         Target("can_vehicle_frames", _can_in_decode, (), _can_in_seeds, _can_in_check),
         Target("can_obu_frames", _can_out_decode, (), _can_out_seeds, _can_out_check),
         Target("can_udp_datagram", _datagram_decode, e["can"], _datagram_seeds, _datagram_check),
@@ -690,4 +628,5 @@ def targets() -> list[Target]:
         Target("scenario_toml", _scenario_decode, e["config"], _scenario_seeds, None, _SCENARIO_TOKENS),
         Target("scenario_overrides", _scenario_set_decode, e["config"], _scenario_set_seeds, None,
                _SCENARIO_TOKENS),
+        *security_targets(),
     ]

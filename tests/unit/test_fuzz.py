@@ -16,6 +16,7 @@ import pytest
 from obu.core.geo import GeoError, RoadGeometry, polyline_length_m
 from tests.fuzz.mutate import inputs
 from tests.fuzz.targets import Target, targets
+from tests.fuzz.targets_security import _credentials_seeds as credentials_seeds
 
 INPUTS_PER_DECODER = 10_000
 TARGETS = {t.name: t for t in targets()}
@@ -85,6 +86,9 @@ REGRESSIONS = [
     ("ivc_key", b"ivc/roc$/0/12/7"),
     ("ivc_key", b"ivc/road/+0/12/7"),
     ("ivc_key", "ivc/road/0/\u0663/7".encode()),
+    # Credentials.from_bytes let int()'s OverflowError escape for a certificate period of 1e999
+    ("credentials", credentials_seeds()[0].replace(b'"certificate_period_ms": 1000,',
+                                                   b'"certificate_period_ms": 1e999,')),
 ]
 
 
