@@ -6,8 +6,9 @@ figures come from the logs, so they are the same as fleet_full's) and prints the
 simbridge/analysis/channel_load.py as one JSON object on the LAST line, with the estimate for
 security on (``--sec-broadcast-bytes`` per broadcast for the signed sender frame with its
 certificate, ``--sec-message-bytes`` per carried DENM for its signature and certificate; 0 to
-skip) and the
-comparison with what an 802.11p channel delivers (``--channel-bps``, about half of 6 Mbit/s).
+skip) when the run is unsigned (``--set obu.ivc.security=\"off\"``; a signed run, the default, logs
+the signed sizes, so ``load`` is then the measured load with security and no estimate is added),
+and the comparison with what an 802.11p channel delivers (``--channel-bps``, about half of 6 Mbit/s).
 ``--set`` passes scenario overrides (``--set obu.ivc.channel_share_bps=0`` for no budget).
 """
 
@@ -70,7 +71,9 @@ def main(argv: list[str] | None = None) -> int:
                   "load": load, "load_over_channel": _over(load, args.channel_bps),
                   "core": {k: v for k, v in counters.items() if k.startswith("core_budget")
                            or k in ("core_packets_sent", "core_store_capacity", "obus_started")}}
-        if args.sec_broadcast_bytes or args.sec_message_bytes:
+        report["security"] = "on" if cfg.secured else "off"
+        # with security on the logged broadcast sizes are the signed packets': nothing to add
+        if not cfg.secured and (args.sec_broadcast_bytes or args.sec_message_bytes):
             sec = channel_load(run.logs, run.traj, extra_bytes_per_broadcast=args.sec_broadcast_bytes,
                                extra_bytes_per_message=args.sec_message_bytes, **kw)
             report["security_estimate"] = sec
