@@ -113,7 +113,7 @@ def _run_jobs(scenario_path: str, out_dir: Path, mode: str, exp: dict[str, Any],
     def call(job: tuple, show: bool) -> tuple[tuple, dict[str, Any]]:
         range_m, a, rule, sets, base = job
         also = {ru: out_dir / f"R{range_m:g}-ru{ru:g}" for ru in r_us[:-1]}
-        return ((point, scenario_path, sets, out_dir / f"R{range_m:g}-ru{r_us[-1]:g}", mode,
+        return ((r_us[-1], point, scenario_path, sets, out_dir / f"R{range_m:g}-ru{r_us[-1]:g}", mode,
                  dict(exp, r_u_m=r_us[-1]), a, rule), {"base": base, "progress": show, "also_r_u": also})
 
     reused = ((i, _reusable(out_dir, j, r_us, dict(exp, r_u_m=r_us[-1])) if exp["reuse"] else None)
@@ -164,11 +164,13 @@ def _reusable(out_dir: Path, job: tuple, r_us: list[float],
     return out
 
 
-def _slim(point: Callable[..., dict[str, Any]], *args: Any, **kw: Any) -> dict[float, dict[str, Any]]:
-    """A job's results by r_u without their samples (all the table needs; they stay in the folders)."""
+def _slim(r_u_m: float, point: Callable[..., dict[str, Any]], *args: Any,
+          **kw: Any) -> dict[float, dict[str, Any]]:
+    """A job's results by r_u without their samples (all the table needs; they stay in the folders):
+    ``point(*args, **kw)`` measures at ``r_u_m`` and at the r_u of its ``also_r_u``."""
     r = point(*args, **kw)
     out = {float(ru): {"summary": x["summary"], "folder": x["folder"]} for ru, x in r["also"].items()}
-    out[float(args[4]["r_u_m"])] = {"summary": r["summary"], "folder": r["folder"]}
+    out[float(r_u_m)] = {"summary": r["summary"], "folder": r["folder"]}
     return out
 
 
