@@ -181,6 +181,8 @@ class LockstepHost:
         if st is not None:
             self._sel.unregister(st.bus.fileno())
             st.close()
+            if not self.stations:  # a host between vehicles (process mode): a cheap moment
+                memtrace.give_back_free_memory()
 
     def _listeners(self) -> Iterator[tuple[Reception, list[Station], frozenset[int] | None, int | None]]:
         """Each radio that hears for stations of this host: (radio, its stations in ascending id,

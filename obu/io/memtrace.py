@@ -12,6 +12,10 @@ allocator keeps) is the difference to the RSS the bench samples.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
+import gc
 import logging
 import os
 import tracemalloc
@@ -83,4 +87,23 @@ def from_env(label: str) -> MemTrace | None:
     return MemTrace(Path(out), label, every_s, from_s, frames)
 
 
-__all__ = ["MemTrace", "from_env"]
+@functools.cache
+def _libc_malloc_trim() -> object | None:
+    name = ctypes.util.find_library("c")
+    try:
+        return getattr(ctypes.CDLL(name), "malloc_trim", None) if name else None
+    except OSError:
+        return None
+
+
+def give_back_free_memory() -> bool:
+    """Collect Python's cycles and hand the C allocator's free pages back to the system (glibc's
+    ``malloc_trim``; elsewhere only the collection). For a recycled host between its stations:
+    what the last station freed in the many arenas of zenoh's threads otherwise stays resident and
+    shows as growth over hours. True when malloc_trim released memory."""
+    gc.collect()
+    trim = _libc_malloc_trim()
+    return bool(trim(0)) if callable(trim) else False
+
+
+__all__ = ["MemTrace", "from_env", "give_back_free_memory"]
