@@ -3,7 +3,6 @@ simulated-time grid, and every OBU's log as long as the count it reported at exi
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import random
 from pathlib import Path
@@ -11,19 +10,15 @@ from pathlib import Path
 import pytest
 
 from obu.io.canio import UDP_HOP_LIMIT
+from tests.benchmod import load_bench
 
 assert UDP_HOP_LIMIT == 0  # every CAN bus of the run: multicast TTL 0, nothing leaves this machine
 
 pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
 
-BENCH = Path(__file__).resolve().parents[2] / "bench" / "soak.py"
-
 
 def _soak():
-    spec = importlib.util.spec_from_file_location("bench_soak", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("soak")
 
 
 def test_short_soak_loses_no_event(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

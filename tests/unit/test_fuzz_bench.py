@@ -4,22 +4,19 @@ per-decoder lines and the summary the closing notes quote."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+from tests.benchmod import BENCH_DIR, load_bench
 from tests.fuzz.targets import Target
 
-BENCH = Path(__file__).resolve().parents[2] / "bench" / "fuzz.py"
+BENCH = BENCH_DIR / "fuzz.py"
 
 
 def _fuzz():
-    spec = importlib.util.spec_from_file_location("bench_fuzz", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("fuzz")
 
 
 class _RefusedError(Exception):
