@@ -10,7 +10,8 @@ Every ``--sample-s`` simulated seconds after ``--warmup-s`` it reads /proc/PID/s
 ``simbridge`` (this process: the bridge, the traffic engine and the zenoh router, which runs inside
 simbridge's process), the zygote (``zygote``) and every OBU host process (``h1``, ``h2``, ...). Per
 process it fits a least-squares line to memory over simulated time and reports the slope in MB per
-simulated hour (goal: < 1), over the samples of that process (a host that started late has fewer;
+simulated hour (goal: < 1), over the samples of that process (a host from ``--host-warmup-s``
+after its first station on, by default as long as the run's warm-up: a host that started late has fewer;
 slopes of processes with less than ``--min-span-h`` of samples are listed but not judged), for
 three measures: ``rss`` (VmRSS), ``private`` (RssAnon, the process's own heap) and ``shmem``
 (RssShmem). VmRSS also counts the shared-memory segments a process has mapped: zenoh 1.x sends
@@ -36,6 +37,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import os
 import random
 import signal
@@ -91,6 +93,7 @@ class RssSampler:
     def __init__(self, sample_s: float, warmup_s: float) -> None:
         self.sample_s = sample_s
         self.warmup_s = warmup_s
+        self.first_station_t_s: dict[str, float] = {}  # host -> the tick at which it had had a station
         self.bridge: Bridge | None = None
         # kind (VmRSS, RssAnon, RssShmem) -> name -> [(t_s, MB)]
         # flat (t_s, MB, t_s, MB, ...) arrays: 16 bytes a sample, where tuples in lists would add
@@ -98,7 +101,7 @@ class RssSampler:
         self.samples: dict[str, dict[str, array]] = defaultdict(lambda: defaultdict(lambda: array("d")))
         self.shm: list[tuple[float, float]] = []  # (t_s, MB of /dev/shm/*.zenoh)
         self.pids: dict[str, set[int]] = defaultdict(set)
-        self._next_t_s = warmup_s
+        self._next_t_s = 0.0  # ticks from the start (first stations); samples from warmup_s on
         self.wall_at: list[tuple[float, float]] = []  # (t_s, wall s since open)
         self._wall0 = 0.0
         self.memtrace: memtrace.MemTrace | None = None
@@ -118,13 +121,19 @@ class RssSampler:
         if t_s + 1e-9 < self._next_t_s:
             return
         self._next_t_s += self.sample_s
+        hosts = sorted(self.bridge.hosts.items()) if self.bridge is not None else []
+        for hid, host in hosts:
+            if host.assigned and hid not in self.first_station_t_s:
+                self.first_station_t_s[hid] = t_s
+        if t_s + 1e-9 < self.warmup_s:
+            return
         self.wall_at.append((t_s, time.perf_counter() - self._wall0))
         procs: list[tuple[str, int]] = [("simbridge", os.getpid())]
         pool = self.bridge.pool if self.bridge is not None else None
         zyg = getattr(pool, "_zygote", None)
         if zyg is not None:
             procs.append(("zygote", zyg.pid))
-        for hid, host in sorted(self.bridge.hosts.items() if self.bridge is not None else ()):
+        for hid, host in hosts:
             procs.append((hid, host.proc.pid))
         for name, pid in procs:
             mem = memory_mb(pid)
@@ -147,13 +156,19 @@ def slope_mb_per_h(points: list[tuple[float, float]]) -> float | None:
     return float(np.polyfit(t, y, 1)[0])
 
 
-def memory_report(series: dict[str, array], pids: dict[str, set[int]],
-                  min_span_h: float) -> dict[str, Any]:
+def memory_report(series: dict[str, array], pids: dict[str, set[int]], min_span_h: float,
+                  from_t_s: dict[str, float] | None = None) -> dict[str, Any]:
     """Per process: samples, span, first / last / max MB and the least-squares slope; which
-    slopes are judged (a span of at least ``min_span_h``), the largest of them."""
+    slopes are judged (a span of at least ``min_span_h``), the largest of them. ``from_t_s``:
+    per process, the samples before this simulated time left out (a host's own warm-up)."""
     per: dict[str, Any] = {}
-    samples = {name: list(zip(a[0::2], a[1::2], strict=True)) for name, a in series.items()}
+    from_t_s = from_t_s or {}
+    samples = {name: [p for p in zip(a[0::2], a[1::2], strict=True) if p[0] >= from_t_s.get(name, 0.0)]
+               for name, a in series.items()}
     for name, pts in sorted(samples.items(), key=lambda kv: (kv[0] != "simbridge", kv[0])):
+        if not pts:
+            per[name] = {"n": 0, "judged": False, "pids": sorted(pids[name]), "slope_mb_per_h": None}
+            continue
         span_h = (pts[-1][0] - pts[0][0]) / 3600.0 if pts else 0.0
         s = slope_mb_per_h(pts)
         per[name] = {"n": len(pts), "span_h": round(span_h, 3), "first_mb": round(pts[0][1], 1),
@@ -168,11 +183,19 @@ def memory_report(series: dict[str, array], pids: dict[str, set[int]],
             "all_below_goal": bool(judged) and all(v < SLOPE_GOAL_MB_PER_H for v in judged.values())}
 
 
-def memory_reports(sampler: RssSampler, min_span_h: float) -> dict[str, Any]:
+def memory_reports(sampler: RssSampler, min_span_h: float, host_warmup_s: float) -> dict[str, Any]:
     """``rss`` (VmRSS), ``private`` (RssAnon: the process's own heap) and ``shmem`` (RssShmem:
-    shared segments it has mapped and touched, zenoh's shared-memory pools), and /dev/shm."""
-    out = {name: memory_report(sampler.samples[kind], sampler.pids, min_span_h)
+    shared segments it has mapped and touched, zenoh's shared-memory pools), and /dev/shm; a host
+    from ``host_warmup_s`` after its first station on (a process that starts late warms up as the
+    run did: its first station pages in the code it runs, its caches fill over a DENM's validity).
+    ``private_from_run_warmup``: the private measure with every sample after the run's warm-up."""
+    start = {h: t + host_warmup_s for h, t in sampler.first_station_t_s.items()}
+    start.update({h: math.inf for h in sampler.pids if h.startswith("h") and h not in start})
+    out = {name: memory_report(sampler.samples[kind], sampler.pids, min_span_h, start)
            for name, kind in (("rss", "VmRSS"), ("private", "RssAnon"), ("shmem", "RssShmem"))}
+    out["private_from_run_warmup"] = memory_report(sampler.samples["RssAnon"], sampler.pids, min_span_h)
+    for name, t in sampler.first_station_t_s.items():
+        out["private"]["processes"].get(name, {})["first_station_t_s"] = t
     shm = sampler.shm
     out["dev_shm_zenoh_mb"] = {"first": round(shm[0][1], 1) if shm else None,
                                "last": round(shm[-1][1], 1) if shm else None,
@@ -241,11 +264,13 @@ def run(args: argparse.Namespace, out: Path) -> dict[str, Any]:
         c = json.loads((out / "cosim.json").read_text()).get("counters", {})
     wall = time.perf_counter() - t0
     cosim = json.loads((out / "cosim.json").read_text())
-    mem = memory_reports(sampler, args.min_span_h)
+    host_warmup_s = args.warmup_s if args.host_warmup_s is None else args.host_warmup_s
+    mem = memory_reports(sampler, args.min_span_h, host_warmup_s)
     ev = event_report(out)
     return {"scenario": str(args.scenario), "mode": args.mode, "sim_s": sim_s, "stopped": stopped,
             "wall_s": round(wall, 1), "rtf": round(sim_s / wall, 2) if wall > 0 else None,
-            "warmup_s": args.warmup_s, "sample_s": args.sample_s, "slope_goal_mb_per_h": SLOPE_GOAL_MB_PER_H,
+            "warmup_s": args.warmup_s, "host_warmup_s": host_warmup_s, "sample_s": args.sample_s,
+            "slope_goal_mb_per_h": SLOPE_GOAL_MB_PER_H,
             "memory": mem, "events": ev,
             "obus_started": c.get("obus_started"), "hosts_started": c.get("hosts_started"),
             "faults": len(cosim["faults"]), "fault_kinds": sorted({f["kind"] for f in cosim["faults"]}),
@@ -258,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", type=Path, default=SCENARIO_DIR / "soak.toml")
     p.add_argument("--duration-s", type=float, default=0.0, help="simulated s (default: the scenario's)")
     p.add_argument("--warmup-s", type=float, default=1800.0, help="no samples before this simulated time")
+    p.add_argument("--host-warmup-s", type=float, default=None,
+                   help="a host's samples from this long after its first station (default: --warmup-s)")
     p.add_argument("--sample-s", type=float, default=60.0, help="simulated seconds between samples")
     p.add_argument("--min-span-h", type=float, default=1.0, help="judge a slope only over this many hours")
     p.add_argument("--mode", choices=("process", "fleet"), default="process")

@@ -39,6 +39,16 @@ def test_short_soak_loses_no_event(tmp_path: Path, capsys: pytest.CaptureFixture
     # samples at 60, 90, ..., 240 s: 7 for the processes that lived through the run
     assert procs["simbridge"]["n"] == 7 and procs["zygote"]["n"] == 7
     assert any(k.startswith("h") and v["n"] >= 3 for k, v in procs.items())
+    # a host's own warm-up (--host-warmup-s, default --warmup-s = 60 s): its samples from 60 s
+    # after the tick at which it first had a station; every sample after the run's warm-up in
+    # private_from_run_warmup
+    everything = report["memory"]["private_from_run_warmup"]["processes"]
+    lived_through = [k for k, v in everything.items() if k.startswith("h") and v["n"] == 7]
+    assert lived_through
+    for k in lived_through:
+        first = procs[k].get("first_station_t_s")
+        want = 0 if first is None else sum(1 for t in range(60, 241, 30) if t >= first + 60)
+        assert procs[k]["n"] == want, (k, first, procs[k]["n"])
     # the blockage came back: detections after each onset (20, 120, 220 s) are in the logs
     events = [json.loads(line) for p in (out / "events").glob("obu-*.jsonl")
               for line in p.read_text().splitlines()]
