@@ -26,6 +26,7 @@ from obu.wire.packet import PacketError, first_index, key_id
 from obu.wire.timebase import GN_TST_MODULUS, TimeBase
 
 _FRAME_CACHE_LIMIT = 16_384
+_SENDER_PIECES_LIMIT = 4096  # stations whose last road piece is kept (far more than are in range)
 _LEN = struct.Struct(">H")
 _GN_HEADER = struct.Struct(">2sBH")
 _MAX_SPEED_CM_S = 16_383
@@ -161,6 +162,10 @@ class DenmWire:
         self._frames: AgeCache[bytes, _Decoded | tuple[type[PacketError | dn.DenmError], str]] = AgeCache(
             max(validity_s, 1) * 1000, _FRAME_CACHE_LIMIT)
         self._now_ms = 0
+        # sender station -> the road piece its last broadcast matched on: the next one is searched
+        # from there (``RoadGeometry.match_near``, the same result as a search of the whole road);
+        # cleared when full, since a station id is whatever a frame claims
+        self._sender_piece: dict[int, int] = {}
 
     # ------------------------------------------------------------------ sending
     def _lpv(self, station_id: int, state: OwnState) -> gn.LongPositionVector:
@@ -301,8 +306,13 @@ class DenmWire:
         if summary.digest and bc.summary_of(messages, True).digest != summary.digest:
             raise BroadcastDecodeError("sender summary digest does not match the message frames")
         src = sender.source
-        m = self.geometry.match(src.lat_e7deg / 1e7, src.lon_e7deg / 1e7, src.heading_ddeg / 10.0,
-                                max_distance_m=self.max_offset_m)
+        pieces = self._sender_piece
+        m, piece = self.geometry.match_near(src.lat_e7deg / 1e7, src.lon_e7deg / 1e7, src.heading_ddeg / 10.0,
+                                            pieces.get(src.station_id), max_distance_m=self.max_offset_m)
+        if piece is not None:
+            if len(pieces) >= _SENDER_PIECES_LIMIT and src.station_id not in pieces:
+                pieces.clear()
+            pieces[src.station_id] = piece
         if isinstance(m, MapRefusal):
             raise BroadcastDecodeError(f"sender position: {m.reason}: {m.detail}")
         t_ms = (src.timestamp_ms - self.timebase.start_its_ms) % GN_TST_MODULUS
