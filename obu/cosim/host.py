@@ -23,7 +23,7 @@ import logging
 import math
 import os
 import queue
-import selectors
+import select
 import signal
 import socket
 import threading
@@ -39,7 +39,6 @@ from obu.io import canio, memtrace
 from obu.io.radio import RadioError
 from obu.io.reception import PREFILTER_MARGIN_M, Reception, route
 from obu.wire import keyspace as ks
-from obu.wire.ivc import wire_of
 
 log = logging.getLogger(__name__)
 
@@ -101,11 +100,14 @@ class LockstepHost:
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
-        self._sel = selectors.DefaultSelector()
-        self._sel.register(self._wake_r, selectors.EVENT_READ, None)
+        # epoll directly (not selectors: its wrapper costs as much as the poll, once per wake-up)
+        self._epoll = select.epoll()
+        self._by_fd: dict[int, Station | None] = {self._wake_r.fileno(): None}
+        self._epoll.register(self._wake_r.fileno(), select.EPOLLIN)
         self.bad_messages = 0
         self.faults = 0
         self._last_heard = time.monotonic()
+        self._parent_checked = self._last_heard
         self._running = True
         self._fleet_radio = _FleetRadio(self.session, opts.road) if opts.fleet else None
         self._up = self.session.declare_publisher(ks.up_key(opts.run, opts.host_id),
@@ -173,13 +175,15 @@ class LockstepHost:
             self.send(cp.Ready(self.opts.host_id, msg.station, False, f"{type(exc).__name__}: {exc}"))
             return
         self.stations[msg.station] = st
-        self._sel.register(st.bus.fileno(), selectors.EVENT_READ, st)
+        self._by_fd[st.bus.fileno()] = st
+        self._epoll.register(st.bus.fileno(), select.EPOLLIN)
         self.send(cp.Ready(self.opts.host_id, msg.station, True, ""))
 
     def _release(self, station: int) -> None:
         st = self.stations.pop(station, None)
         if st is not None:
-            self._sel.unregister(st.bus.fileno())
+            self._epoll.unregister(st.bus.fileno())
+            self._by_fd.pop(st.bus.fileno(), None)
             st.close()
 
     def _listeners(self) -> Iterator[tuple[Reception, list[Station], frozenset[int] | None, int | None]]:
@@ -209,7 +213,7 @@ class LockstepHost:
             heard_by = {st.station: st.cells_before_step for st in stations}
             # a host's stations share the scenario's [ivc] wire, [map] and [time]: one decoder
             handed = route(radio.take(close.t_ms), [(st.station, st.core.x_m) for st in stations], reach_m,
-                           heard_by, wire_of(stations[0].config).decode)
+                           heard_by, stations[0].decode)
             for st in stations:
                 items = handed[st.station]
                 if st.open_t_s is not None or items:
@@ -249,26 +253,31 @@ class LockstepHost:
         box_key = self.opts.box_key.public if self.opts.box_key is not None else b""
         self.send(cp.Hello(self.opts.host_id, os.getpid(), self.opts.capacity, box_key))
         reason = "shutdown"
+        poll = self._epoll.poll
+        by_fd = self._by_fd
         while self._running:
-            ready = self._sel.select(timeout=0.25)
-            if self._parent_gone():  # also while frames still arrive (not only on a quiet poll)
-                reason = "simbridge gone" if self._bridge_gone else "parent gone"
-                break
+            ready = poll(0.25)
+            now = time.monotonic()
+            # also while frames still arrive (not only on a quiet poll), at most every PARENT_CHECK_S
+            if now - self._parent_checked >= PARENT_CHECK_S or not ready:
+                self._parent_checked = now
+                if self._parent_gone():
+                    reason = "simbridge gone" if self._bridge_gone else "parent gone"
+                    break
             if not ready:
-                if time.monotonic() - self._last_heard > self.opts.idle_timeout_s:
+                if now - self._last_heard > self.opts.idle_timeout_s:
                     reason = "idle timeout"
                     break
                 continue
-            self._last_heard = time.monotonic()
+            self._last_heard = now
             acks: list[tuple[int, int, str]] = []
             control = False
-            for key, _ in ready:
-                if key.data is None:
+            for fd, _ in ready:
+                st = by_fd.get(fd)
+                if st is None:
                     control = True
-                else:
-                    st: Station = key.data
-                    if st.station in self.stations:
-                        self._read_bus(st, acks)
+                elif st.station in self.stations:
+                    self._read_bus(st, acks)
             self._send_acks(acks)
             if control:
                 with contextlib.suppress(BlockingIOError):
@@ -313,7 +322,7 @@ class LockstepHost:
             self._router.close()
         elif self._own_session:
             self.session.close()
-        self._sel.close()
+        self._epoll.close()
         self._wake_r.close()
         self._wake_w.close()
 
@@ -346,6 +355,7 @@ def run_host(opts: HostOptions) -> int:
         return 3
 
 
+PARENT_CHECK_S = 0.1  # a busy host looks for its parent this often (an idle one at every poll)
 HARD_EXIT_AFTER_S = 2.0  # a clean close (logs flushed, session closed) gets this long, then os._exit
 
 

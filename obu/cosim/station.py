@@ -21,6 +21,7 @@ from obu.io.configfile import DEFAULT_OBU_CONFIG_PATH
 from obu.io.node import ObuNode
 from obu.io.radio import ZenohRadio
 from obu.io.seclog import refusals
+from obu.wire.ivc import wire_of
 from obu.wire.packet import PacketView
 
 
@@ -126,6 +127,8 @@ class Station:
         self.node = ObuNode(core, self.bus, self.radio, self.config, events=self._log,
                             out_bus=self.out_bus, wall_stale_timeout_s=0.0)
         self.core = core
+        # the packet decoder of this OBU's [ivc] wire, [map] and [time] (the stations of a host share them)
+        self.decode = wire_of(self.config).decode
         self.open_t_s: float | None = None  # a step waiting for its cycle close
         # the cells subscribed before the current step: only their packets are surely routed here
         self.cells_before_step: frozenset[int] = frozenset()
