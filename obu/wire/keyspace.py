@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass, field
@@ -70,7 +71,14 @@ def parse_ivc_key(key: str) -> IvcKey:
     """Split an ``ivc`` key; anything that is not ``ivc/<road>/<cw>/<cell>/<station>`` as
     ``ivc_key`` writes it (a plain road chunk, integers in decimal without sign or leading zeros)
     raises ProtocolError, so an accepted key is the one key of its fields."""
-    parts = str(key).split("/")
+    return _parse_ivc_key(str(key))
+
+
+# a host parses each sender's key at every sample and every cycle close, and a sender keeps a
+# key for several cycles: keep the accepted ones (an IvcKey is immutable; refusals are not kept)
+@functools.lru_cache(maxsize=4096)
+def _parse_ivc_key(key: str) -> IvcKey:
+    parts = key.split("/")
     if len(parts) != 5 or parts[0] != IVC_PREFIX:
         raise ProtocolError(f"not an ivc key: {key!r}")
     _check_chunk("road", parts[1])
