@@ -292,8 +292,29 @@ def _unpack_lpv(data: bytes, offset: int) -> LongPositionVector:
     raw = speed & 0x7FFF
     p = LongPositionVector(station, tst, lat, lon, raw - 0x8000 if raw & 0x4000 else raw,
                            heading, bool(speed & 0x8000), (addr >> 10) & 0x1F, bool(addr & 0x8000))
-    _check_lpv(p)
+    # ``_check_lpv`` on unpacked fields: only these can fail (the rest fit by their struct widths);
+    # the same checks in the same order, so the same error for the same bytes
+    _sint("lat_e7deg", p.lat_e7deg, _MAX_LAT_E7)
+    _sint("lon_e7deg", p.lon_e7deg, _MAX_LON_E7)
+    _sint("speed_cm_s", p.speed_cm_s, _MAX_SPEED_CM_S)
+    _uint("heading_ddeg", p.heading_ddeg, _MAX_HEADING_DDEG)
     return p
+
+
+def _check_decoded(f: GnFrame) -> None:
+    """``_check_frame`` of a frame ``_decode_inner`` built: its source was checked when unpacked,
+    and only these fields can fail (the others fit by their struct widths), in the same order."""
+    if f.area is not None:
+        _sint("area lat_e7deg", f.area.lat_e7deg, _MAX_LAT_E7)
+        _sint("area lon_e7deg", f.area.lon_e7deg, _MAX_LON_E7)
+        _uint("area angle_deg", f.area.angle_deg, 359)
+    if len(f.payload) > MAX_MESSAGE_BYTES:
+        raise GeoNetError(f"payload of {len(f.payload)} bytes exceeds itsGnMaxSduSize "
+                          f"({MAX_PAYLOAD_BYTES} with the BTP header); GN does not fragment")
+    _uint("lifetime_code", f.lifetime_code, 0xFF)  # given by the caller
+    _uint("remaining_hop_limit", f.remaining_hop_limit, 0xFF)
+    if f.flags not in (0, FLAG_MOBILE):
+        raise GeoNetError(f"flags {f.flags!r} is not 0 or 0x80")
 
 
 def encode_inner(f: GnFrame) -> bytes:
@@ -402,5 +423,5 @@ def _decode_inner(data: bytes, lifetime: int, rhl: int) -> GnFrame:
     port, info = _BTP_B.unpack_from(data, offset)
     frame = GnFrame(ht, source, port, data[offset + BTP_HEADER_BYTES:], area, sn, info, lifetime,
                     rhl, mhl, tc, flags)
-    _check_frame(frame)
+    _check_decoded(frame)
     return frame
