@@ -207,6 +207,10 @@ def frame_of_datagram(data: bytes) -> can.Message:
 
 def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
     """Every frame already waiting on the bus, without blocking (``recv_nowait``: any fd number)."""
+    mc = getattr(bus, "_multicast", None)
+    sock = getattr(mc, "_socket", None)
+    if sock is not None:
+        return _drain_socket(sock, getattr(mc, "max_buffer", 4096), max_frames)
     out: list[can.Message] = []
     while len(out) < max_frames:
         try:
@@ -217,6 +221,27 @@ def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
         if msg is None:
             break
         out.append(msg)
+    return out
+
+
+def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int) -> list[can.Message]:
+    """``drain`` of a udp_multicast bus: ``recv_nowait``'s read and unpack, the socket looked up once."""
+    from can.interfaces.udp_multicast.utils import unpack_message
+
+    out: list[can.Message] = []
+    recv, dontwait = sock.recv, socket.MSG_DONTWAIT
+    while len(out) < max_frames:
+        try:
+            data = recv(max_buffer, dontwait)
+        except (BlockingIOError, InterruptedError):
+            break
+        except OSError as exc:
+            log.warning("dropped an unreadable frame: failed to receive on the udp_multicast socket: %s", exc)
+            continue
+        try:
+            out.append(unpack_message(data, check=True))
+        except Exception as exc:  # msgpack or field errors: not a frame of python-can's wire format
+            log.warning("dropped an unreadable frame: not a python-can udp_multicast frame: %s", exc)
     return out
 
 
