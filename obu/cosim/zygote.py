@@ -11,6 +11,9 @@ Protocol (JSON lines; the client is ``simbridge.cosim``):
 - stdout, one reply a line: ``{"tag": str, "pid": int}`` when forked (``"error"`` if not), and
   ``{"exit": pid, "code": int}`` when a child has ended (negative code: killed by that signal).
 
+Debugging: with ``OBU_CPROFILE=DIR`` in simbridge's environment every child runs under cProfile
+with the thread's CPU clock and writes ``DIR/host-PID.prof`` at its end (``_main_profiled``).
+
 Lifetime: the zygote exits at EOF on stdin or when its parent dies (parent-death signal and a
 ppid check); each child has its own parent-death signal on the zygote, so when simbridge dies the
 zygote goes and takes every OBU process with it, as a directly started one would.
@@ -83,9 +86,7 @@ def _child(argv: list[str], log_path: str, zygote_pid: int) -> None:
             os._exit(3)
         _set_thread_name(f"obu-{argv[argv.index('--host-id') + 1]}" if "--host-id" in argv[:-1] else "obu")
         sys.argv = ["obu", *argv]
-        from obu.__main__ import main
-
-        code = main(argv)
+        code = _main_profiled(argv) if os.environ.get(PROFILE_ENV) else _main(argv)
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     except BaseException:  # the traceback goes to the child's log, as with a started process
@@ -98,6 +99,28 @@ def _child(argv: list[str], log_path: str, zygote_pid: int) -> None:
             sys.stdout.flush()
             sys.stderr.flush()
         os._exit(code)
+
+
+PROFILE_ENV = "OBU_CPROFILE"  # debug: DIR gets a cProfile of each child's main thread (CPU time)
+
+
+def _main(argv: list[str]) -> int:
+    from obu.__main__ import main
+
+    return main(argv)
+
+
+def _main_profiled(argv: list[str]) -> int:
+    """``_main`` under cProfile with the thread's CPU clock (a loaded machine does not inflate it
+    with waits), written to ``$OBU_CPROFILE/host-PID.prof`` when the child ends (read with pstats)."""
+    import cProfile
+    import time
+
+    prof = cProfile.Profile(time.thread_time)
+    try:
+        return prof.runcall(_main, argv)
+    finally:
+        prof.dump_stats(os.path.join(os.environ[PROFILE_ENV], f"host-{os.getpid()}.prof"))
 
 
 def _set_thread_name(name: str) -> None:
