@@ -39,6 +39,7 @@ from obu.io.configfile import DEFAULT_OBU_CONFIG_PATH, default_obu_tree, read_to
 from simbridge.sumo.settings import KEYS as SUMO_KEYS
 from simbridge.sumo.settings import SumoSettings, sumo_settings
 from simbridge.traffic.backend import BACKENDS
+from simbridge.traffic.prefill import INITIAL_STATES, check_demand
 from simbridge.traffic.road import BlockageConfig, DriverConfig, MobilConfig, RoadConfig, TrafficConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "config" / "scenarios"
@@ -47,7 +48,7 @@ _KNOWN: dict[str, set[str]] = {
     "run": {"name", "seed"},
     "road": {"length_m", "lanes", "carriageways", "geometry", "origin_deg", "azimuth_deg", "radius_m",
              "points_deg", "carriageway_offset_m"},
-    "traffic": {"backend", "dt_s", "duration_s", "inflow_veh_h_lane"},
+    "traffic": {"backend", "dt_s", "duration_s", "inflow_veh_h_lane", "initial"},
     "drivers": {"v0_mean_kmh", "v0_sd_kmh", "v0_min_kmh", "v0_max_kmh", "time_gap_s", "s0_m", "a_mps2",
                 "b_mps2", "delta", "length_m"},
     "mobil": {"enabled", "politeness", "threshold_mps2", "b_safe_mps2", "bias_right_mps2"},
@@ -377,6 +378,11 @@ def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenari
     if not _multiple(duration_s, dt_s):
         raise ConfigError(f"[traffic] duration_s = {duration_s} is not a multiple of dt_s = {dt_s}")
     inflow = _inflow(tr, road) if sumo is None else ()  # SUMO: the demand is in its route files
+    initial = tr.get("initial", "empty")
+    if not isinstance(initial, str) or initial not in INITIAL_STATES:
+        raise ConfigError(f"[traffic] initial = {initial!r}: use {', '.join(INITIAL_STATES)}")
+    if initial != "empty" and sumo is not None:
+        raise ConfigError(f"[traffic] initial = {initial!r} applies to backend = 'builtin' only")
     drivers = _drivers(_sect(tree, "drivers"))
     mobil = _mobil(_sect(tree, "mobil"))
     blockage = _blockage(_sect(tree, "blockage"), road)
@@ -393,8 +399,14 @@ def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenari
         name=name, seed=seed, record_interval_s=interval, raw=copy.deepcopy(tree), path=path, sumo=sumo,
         record_pcap=record_pcap, record_can=record_can,
         traffic=TrafficConfig(road=road, drivers=drivers, mobil=mobil, blockage=blockage, dt_s=dt_s,
-                              duration_s=duration_s, inflow_veh_h_lane=inflow, alpha=alpha, backend=backend),
+                              duration_s=duration_s, inflow_veh_h_lane=inflow, alpha=alpha, backend=backend,
+                              initial=initial),
     )
+    try:
+        if initial == "equilibrium":
+            check_demand(scenario.traffic)  # a demand above capacity has no free-flow equilibrium
+    except ValueError as exc:
+        raise ConfigError(f"[traffic] initial = 'equilibrium': {exc}") from exc
     # the OBU sees one sample per step, so its communication cycle must lie on the step grid
     obu = scenario.obu_config()
     if not _multiple(obu.cycle_s, dt_s):

@@ -17,6 +17,9 @@ One ``step()`` advances ``dt_s`` in phases from the complete old state, as MovSi
    consistent with the traffic it joins. It is placed up to ``v dt`` into the road (as far as the gap
    allows) to account for the time it waited within the step; the backlog is kept, never dropped.
 
+With ``[traffic] initial = "equilibrium"`` the road starts full at the equilibrium of its demand
+(``simbridge.traffic.prefill``); those vehicles are in the first step's ``entered``.
+
 The temporary blockage is a standing zero-length obstacle on the blocked lanes, seen as leader by
 every vehicle upstream of it, except those already too close to stop at ``b_safe`` at its onset.
 
@@ -35,32 +38,14 @@ from typing import Any
 
 import numpy as np
 
+from simbridge.traffic.ballistic import ballistic_update
 from simbridge.traffic.idm import idm_accel_free, idm_free_term
 from simbridge.traffic.mobil import mobil_targets
+from simbridge.traffic.prefill import equilibrium_fill
 from simbridge.traffic.road import Snapshot, StepResult, TrafficConfig, road_x_m
 
 _EMPTY_I = np.zeros(0, dtype=np.int64)
 _EMPTY_F = np.zeros(0)
-
-
-def ballistic_update(s_m: np.ndarray, v_mps: np.ndarray, a_mps2: np.ndarray, dt_s: float
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """MovSim's ballistic update with no negative speed: returns (s_new, v_new).
-
-    ``s += v dt + a dt^2 / 2`` and ``v += a dt``; a vehicle whose speed would become negative
-    stops inside the step after ``-v^2 / (2 a)`` and has speed 0.
-    """
-    v_new = a_mps2 * dt_s
-    v_new += v_mps
-    ds = 0.5 * a_mps2
-    ds *= dt_s
-    ds *= dt_s
-    ds += v_mps * dt_s  # (the same operations as v dt + a dt^2 / 2, in place)
-    stops = v_new < 0.0
-    if stops.any():
-        ds = np.where(stops, -v_mps * v_mps / (2.0 * np.where(stops, a_mps2, -1.0)), ds)
-        v_new = np.where(stops, 0.0, v_new)
-    return s_m + ds, v_new
 
 
 class TrafficEngine:
@@ -109,6 +94,9 @@ class TrafficEngine:
         self._exempt = np.zeros(0, dtype=bool)  # passes the blockage (too close at its onset)
         self._blockage_was_active = False
         self._ar = np.arange(0)  # 0, 1, 2, ... (views of it replace per-step np.arange calls)
+        # a prefilled road's vehicles are on it at t = 0 and count as entered in the first step
+        self._initial = self.add_vehicles(*equilibrium_fill(config, self._rng)) \
+            if config.initial == "equilibrium" else _EMPTY_I
 
     @classmethod
     def from_scenario(cls, scenario: Any) -> TrafficEngine:
@@ -283,6 +271,8 @@ class TrafficEngine:
         else:
             self._lane, self._s, self._v, self._a = new_lane, s_new, v_new, acc
         entered = self._append(ins) if ins else _EMPTY_I
+        if self.steps == 0 and self._initial.size:
+            entered = np.concatenate((self._initial, entered))
         self.lane_change_count += changes
         self.steps += 1
         self.t_s = round(self.steps * dt, 9)  # no drift: t is steps * dt

@@ -82,6 +82,7 @@ class TrafficConfig:
     inflow_veh_h_lane: tuple[float, ...] = (1800.0, 1800.0)
     alpha: float = 0.03  # probability that an inserted vehicle is equipped
     backend: str = "builtin"  # simbridge.traffic.backend.BACKENDS: which traffic runs
+    initial: str = "empty"  # the road at t = 0: "empty" or "equilibrium" (simbridge/traffic/prefill.py)
 
 
 @dataclass(frozen=True, slots=True)
