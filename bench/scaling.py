@@ -1,0 +1,318 @@
+"""Cost curve of fleet mode: 100 to 10,000 OBUs on the road at a time (issue 14).
+
+Each point is a fleet-mode run of the paper scenario's road and drivers (2 x 2 lanes, 1800
+veh/h/lane), made long enough for the point's number of OBUs at ``--alpha`` (default 1.0, every
+vehicle equipped) and started full at the equilibrium of the demand (``[traffic] initial =
+"equilibrium"``: 80.0 km/h, 22.5 veh/km/lane), with no blockage: free traffic, so the OBUs'
+stores hold few messages (``--set`` adds a blockage, e.g. ``--set blockage.enabled=true --set
+blockage.x_m=... --set blockage.start_s=0 --set blockage.duration_s=...``). The clock runs over a
+window of ``--window-s`` simulated seconds after ``--warmup-s`` (the first step starts every OBU
+at once; the warm-up also holds a communication cycle). Per point one JSON line:
+
+- ``wall_per_sim_s``: wall seconds per simulated second in the window (1 / real-time factor);
+- ``cpu_s_per_obu_step``: CPU seconds (user + system) of all processes, simbridge (with its zenoh
+  router) and the fleet hosts, per OBU and step, in the window; also split (``_simbridge``,
+  ``_hosts``), and ``simbridge_cpu_s_per_sim_s`` (the lockstep's one serial process);
+- ``peak_rss_per_obu_mb``: the fleet hosts' peak resident sets (VmHWM, summed) per OBU;
+  ``simbridge_peak_rss_mb`` beside it;
+- ``packets_per_sim_s``, ``bytes_per_sim_s``: broadcasts on the IVC channel in the window (the
+  ``sent`` events of the OBU logs: one zenoh sample per broadcast, its payload bytes).
+
+The last line is one JSON object: every point, the growth (a least-squares line of CPU and wall
+per simulated second against the OBUs, and the log-log slope), and the machines a 50 km road at
+100 % needs in real time from the largest point's cost. A point whose memory, estimated from the
+previous point's RSS per OBU, would pass ``--max-memory-gb`` (default 16) is not run, and the curve
+stops there (``stopped`` says why). Each point runs in a fresh Python process (``--one``), which
+raises RLIMIT_NOFILE for the sockets (each vehicle's CAN bus and zenoh's) before the hosts start.
+
+Example: ``python bench/scaling.py`` (all five points); ``python bench/scaling.py --points 100
+--window-s 2 --warmup-s 2`` (the smallest, quickly).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import random
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import psutil
+
+from simbridge.scenario import SCENARIO_DIR, load_scenario
+from simbridge.traffic.prefill import equilibrium_speed_of_flow
+
+POINTS = (100, 300, 1000, 3000, 10000)
+LANES_TOTAL = 4  # the paper road: 2 carriageways of 2 lanes
+ROAD_50KM_M = 50_000.0
+
+
+def obus_per_m(alpha: float) -> float:
+    """Equipped vehicles per metre of the paper road at the equilibrium of 1800 veh/h/lane."""
+    sc = load_scenario(SCENARIO_DIR / "paper.toml")
+    q = sc.traffic.inflow_veh_h_lane[0] / 3600.0
+    return alpha * LANES_TOTAL * q / equilibrium_speed_of_flow(q, sc.drivers)
+
+
+def raise_fd_limit(need: int) -> int:
+    """RLIMIT_NOFILE to at least ``need`` (the hard limit too, if this process may); the new soft."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = max(soft, need)
+    try:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, max(hard, want)))
+    except (ValueError, OSError):
+        resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    return resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+
+
+def _cpu(proc: psutil.Process) -> float:
+    try:
+        t = proc.cpu_times()
+        return t.user + t.system
+    except psutil.Error:
+        return math.nan
+
+
+def _hwm_mb(proc: psutil.Process) -> float:
+    """Peak resident set (VmHWM) of a process [MB]."""
+    try:
+        for line in Path(f"/proc/{proc.pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
+def _fds(proc: psutil.Process) -> int:
+    try:
+        return proc.num_fds()
+    except psutil.Error:
+        return -1
+
+
+class WindowObserver:
+    """A run observer (the Bridge's ``observer``) that samples the clocks at the window's ends."""
+
+    def __init__(self, t0_s: float, t1_s: float) -> None:
+        self.t0_s, self.t1_s = t0_s, t1_s
+        self.me = psutil.Process()
+        self.start: dict[str, Any] | None = None
+        self.end: dict[str, Any] | None = None
+        self.obus_sum = 0  # OBUs present, summed over the window's steps
+        self.steps = 0
+        self._counters: Any = None
+        self.wall_open = time.perf_counter()
+
+    def open(self, mode: str, counters: Any = None, **_kw: Any) -> None:
+        self._counters = counters
+
+    def frames(self, outputs: list) -> None:
+        pass
+
+    def _sample(self) -> dict[str, Any]:
+        hosts = self.me.children(recursive=True)
+        return {"wall": time.perf_counter(), "cpu_me": _cpu(self.me),
+                "cpu_hosts": {p.pid: _cpu(p) for p in hosts}, "hosts": hosts,
+                "counters": dict(self._counters()) if self._counters else {}}
+
+    def step(self, t_s: float, snap: Any, outputs: list | None = None) -> None:
+        if self.start is None and t_s >= self.t0_s - 1e-9:
+            self.start = self._sample()
+            return
+        if self.start is not None and self.end is None:
+            self.obus_sum += int(snap.equipped.sum())
+            self.steps += 1
+            if t_s >= self.t1_s - 1e-9:
+                self.end = self._sample()
+                self.end["hwm_hosts_mb"] = [_hwm_mb(p) for p in self.end["hosts"]]
+                self.end["hwm_me_mb"] = _hwm_mb(self.me)
+                self.end["fds"] = [_fds(q) for q in (self.me, *self.end["hosts"])]
+
+    def close(self, info: dict[str, Any]) -> None:
+        pass
+
+
+def sent_in_window(events_dir: Path, t0_s: float, t1_s: float) -> tuple[int, int]:
+    """(broadcasts, bytes) of the ``sent`` events with t0 < t_s <= t1 in every OBU log."""
+    n = nb = 0
+    for path in events_dir.glob("obu-*.jsonl"):
+        with path.open("rb") as fh:
+            for line in fh:
+                if line.startswith(b'{"kind":"sent"'):
+                    e = json.loads(line)
+                    if t0_s < e["t_s"] <= t1_s + 1e-9:
+                        n += 1
+                        nb += int(e["n_bytes"])
+    return n, nb
+
+
+def _hosts_ready_before_the_first_step() -> None:
+    """Make the fleet wait until every host it started said Hello before the first step.
+
+    A vehicle goes to a ready host, and on a prefilled road every OBU starts in the first step:
+    without the wait, all of them go to the host that happens to be ready first, and stay there
+    (seen: 282 stations against 16 at 300 OBUs). Patched here, in the bench's own process only;
+    simbridge/cosim/hosts.py ``start_fleet`` is the place for it."""
+    from simbridge.cosim.hosts import HostPool
+
+    start = HostPool.start_fleet
+
+    def start_fleet(pool: HostPool) -> None:
+        start(pool)
+        deadline = time.monotonic() + pool.settings.ready_timeout_s
+        while not all(h.hello for h in pool.hosts.values()) and time.monotonic() < deadline:
+            pool._wait(0.05)
+
+    HostPool.start_fleet = start_fleet  # type: ignore[method-assign]
+
+
+def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
+    """One point, in this process: a fleet run, measured over the window."""
+    from simbridge import cosim
+
+    _hosts_ready_before_the_first_step()
+
+    length_m = round(n_obus / obus_per_m(args.alpha), 1)
+    nofile = raise_fd_limit(8 * n_obus + 4096)
+    duration_s = args.warmup_s + args.window_s
+    overrides = [f"road.length_m={length_m}", "traffic.initial='equilibrium'", "blockage.enabled=false",
+                 f"traffic.duration_s={duration_s}", f"equipment.alpha={args.alpha}",
+                 f"cosim.fleet_hosts={args.fleet_hosts}", f"cosim.router_port={random.randint(20000, 29999)}",
+                 "cosim.step_timeout_s=300", "cosim.close_timeout_s=300", "cosim.ready_timeout_s=600",
+                 *args.set]
+    sc = load_scenario(SCENARIO_DIR / "paper.toml", overrides)
+    obs = WindowObserver(args.warmup_s, duration_s)
+    with tempfile.TemporaryDirectory(prefix=f"bench-scaling-{n_obus}-", dir=args.tmp) as out:
+        t0 = time.perf_counter()
+        result = cosim.run_fleet(sc, out, progress=False, observer=obs)
+        wall = time.perf_counter() - t0
+        report = json.loads((Path(out) / "cosim.json").read_text())
+        faults = report["faults"]
+        assigned = sorted(h["assigned"] for h in report["hosts"].values())
+        packets, n_bytes = sent_in_window(Path(out) / "events", args.warmup_s, duration_s)
+    a, b = obs.start, obs.end
+    if a is None or b is None:
+        raise RuntimeError(f"the run ended before its window ({result.sim_s} s simulated)")
+    window_s = args.window_s
+    wall_w = b["wall"] - a["wall"]
+    cpu_me = b["cpu_me"] - a["cpu_me"]
+    cpu_hosts = sum(b["cpu_hosts"][pid] - a["cpu_hosts"].get(pid, 0.0) for pid in b["cpu_hosts"])
+    obu_steps = max(obs.obus_sum, 1)
+    obus = obs.obus_sum / max(obs.steps, 1)
+    hosts_hwm = sum(b["hwm_hosts_mb"])
+    return {
+        "point": n_obus, "obus": round(obus, 1), "road_length_m": length_m, "alpha": args.alpha,
+        "fleet_hosts": args.fleet_hosts, "warmup_s": args.warmup_s, "window_s": window_s,
+        "steps": obs.steps, "wall_per_sim_s": round(wall_w / window_s, 4), "rtf": round(window_s / wall_w, 3),
+        "cpu_s_per_obu_step": round((cpu_me + cpu_hosts) / obu_steps, 7),
+        "cpu_s_per_obu_step_simbridge": round(cpu_me / obu_steps, 7),
+        "cpu_s_per_obu_step_hosts": round(cpu_hosts / obu_steps, 7),
+        "cpu_s_per_sim_s": round((cpu_me + cpu_hosts) / window_s, 3),
+        "simbridge_cpu_s_per_sim_s": round(cpu_me / window_s, 3),
+        "peak_rss_per_obu_mb": round(hosts_hwm / max(obus, 1.0), 3),
+        "hosts_peak_rss_mb": round(hosts_hwm, 1), "simbridge_peak_rss_mb": round(b["hwm_me_mb"], 1),
+        "packets_per_sim_s": round(packets / window_s, 2), "bytes_per_sim_s": round(n_bytes / window_s, 1),
+        "packets_published_per_sim_s": round((b["counters"].get("packets_published", 0)
+                                              - a["counters"].get("packets_published", 0)) / window_s, 2),
+        "setup_wall_s": round(a["wall"] - obs.wall_open, 2), "total_wall_s": round(wall, 2),
+        "faults": len(faults), "stations_per_host": assigned, "rlimit_nofile": nofile,
+        "fds_simbridge": b["fds"][0], "fds_hosts_max": max(b["fds"][1:], default=0),
+        "load_avg_1m": round(psutil.getloadavg()[0], 2),
+    }
+
+
+def _fit(points: list[dict[str, Any]], key: str) -> dict[str, float] | None:
+    """Least-squares line key = a + b * obus, and the log-log slope (1: linear growth)."""
+    if len(points) < 2:
+        return None
+    xs = [p["obus"] for p in points]
+    ys = [p[key] for p in points]
+    n = len(xs)
+    mx, my = sum(xs) / n, sum(ys) / n
+    sxx = sum((x - mx) ** 2 for x in xs)
+    slope = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx
+    lx = [math.log(x) for x in xs]
+    ly = [math.log(y) for y in ys]
+    mlx, mly = sum(lx) / n, sum(ly) / n
+    ll = sum((x - mlx) * (y - mly) for x, y in zip(lx, ly, strict=True)) / sum((x - mlx) ** 2 for x in lx)
+    return {"intercept": round(my - slope * mx, 5), "per_obu": round(slope, 7), "loglog_slope": round(ll, 3)}
+
+
+def machines_50km(points: list[dict[str, Any]], alpha: float, cores: int) -> dict[str, Any] | None:
+    """Real time for a 50 km road at ``alpha``, from the largest point's CPU per OBU-step."""
+    if not points:
+        return None
+    p = max(points, key=lambda q: q["obus"])
+    obus = ROAD_50KM_M * obus_per_m(alpha)
+    steps_per_s = p["steps"] / p["window_s"]
+    cpu_per_s = p["cpu_s_per_obu_step"] * obus * steps_per_s
+    simbridge_per_s = p["cpu_s_per_obu_step_simbridge"] * obus * steps_per_s
+    return {"obus": round(obus), "from_point": p["point"], "cpu_s_per_sim_s": round(cpu_per_s, 2),
+            "cores": math.ceil(cpu_per_s), "machines": math.ceil(cpu_per_s / cores),
+            "cores_per_machine": cores,
+            "simbridge_cpu_s_per_sim_s": round(simbridge_per_s, 2),
+            "simbridge_fits_one_core": simbridge_per_s < 1.0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--points", default=",".join(map(str, POINTS)),
+                   help="OBUs on the road at a time, per point")
+    p.add_argument("--alpha", type=float, default=1.0, help="equipment rate (the road is made long enough)")
+    p.add_argument("--warmup-s", type=float, default=4.0)
+    p.add_argument("--window-s", type=float, default=10.0)
+    p.add_argument("--fleet-hosts", type=int, default=2)
+    p.add_argument("--max-memory-gb", type=float, default=16.0)
+    p.add_argument("--tmp", default=None, help="where the run folders go (default: the temporary directory)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario overrides")
+    p.add_argument("--one", type=int, help="run only this point, here, and print its JSON line (internal)")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    if args.one:
+        print(json.dumps(run_point(args.one, args)), flush=True)
+        return 0
+    points: list[dict[str, Any]] = []
+    stopped = None
+    for n in (int(x) for x in args.points.split(",") if x):
+        if points:
+            last = points[-1]
+            per_obu_mb = last["peak_rss_per_obu_mb"] + last["simbridge_peak_rss_mb"] / last["obus"]
+            est_gb = per_obu_mb * n / 1024.0
+            if est_gb > args.max_memory_gb:
+                stopped = f"{n} OBUs would need about {est_gb:.1f} GB (> {args.max_memory_gb} GB)"
+                break
+        point = _one(n, args)
+        points.append(point)
+        print(json.dumps(point), flush=True)
+    cores = psutil.cpu_count() or 1
+    final = {"points": points, "stopped": stopped, "cores": cores,
+             "growth": {k: _fit(points, k) for k in ("cpu_s_per_sim_s", "wall_per_sim_s",
+                                                     "simbridge_cpu_s_per_sim_s")},
+             "real_time_50km": machines_50km(points, args.alpha, cores)}
+    print(json.dumps(final), flush=True)
+    return 0
+
+
+def _one(n: int, args: argparse.Namespace) -> dict[str, Any]:
+    cmd = [sys.executable, __file__, "--one", str(n), "--alpha", str(args.alpha),
+           "--warmup-s", str(args.warmup_s), "--window-s", str(args.window_s),
+           "--fleet-hosts", str(args.fleet_hosts)]
+    cmd += ["--tmp", args.tmp] if args.tmp else []
+    for s in args.set:
+        cmd += ["--set", s]
+    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout  # stderr shows
+    return json.loads(out.strip().splitlines()[-1])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

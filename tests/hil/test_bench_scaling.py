@@ -1,0 +1,44 @@
+"""bench/scaling.py's smallest point end to end: 100 OBUs on a prefilled road, a 2 s window."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
+
+BENCH = Path(__file__).resolve().parents[2] / "bench" / "scaling.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_scaling", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_smallest_point(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bench = _bench()
+    bench.main(["--points", "100", "--warmup-s", "2", "--window-s", "2", "--tmp", str(tmp_path)])
+    lines = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
+    point, final = lines[0], lines[-1]
+    assert final["points"] == [point] and final["stopped"] is None
+    # 100 % equipped at 22.5 veh/km/lane on 4 lanes: 100 OBUs on 100 / 90 km = 1111 m
+    assert 1105.0 < point["road_length_m"] < 1117.0
+    assert 90 <= point["obus"] <= 110 and point["steps"] == 8  # 2 s of 0.25 s steps
+    assert point["faults"] == 0
+    assert len(point["stations_per_host"]) == 2 and min(point["stations_per_host"]) >= 30  # both hosts used
+    assert point["wall_per_sim_s"] > 0.0 and point["rtf"] > 0.0
+    assert 0.0 < point["cpu_s_per_obu_step_simbridge"] < point["cpu_s_per_obu_step"] < 0.1
+    assert point["cpu_s_per_obu_step_hosts"] > 0.0
+    assert 0.0 < point["peak_rss_per_obu_mb"] < 100.0 and point["simbridge_peak_rss_mb"] > 10.0
+    # one cycle (t = 4 s) in the window: every OBU broadcasts once, of at least the 55 byte header
+    assert point["packets_per_sim_s"] == point["packets_published_per_sim_s"]
+    assert 0.4 * point["obus"] <= point["packets_per_sim_s"] <= 0.6 * point["obus"]
+    assert point["bytes_per_sim_s"] >= 55 * point["packets_per_sim_s"]
+    big = final["real_time_50km"]
+    assert 4450 <= big["obus"] <= 4550  # 50 km x 4 lanes x 22.5 veh/km
+    assert big["machines"] >= 1 and big["cores"] >= 1
