@@ -12,7 +12,8 @@ at once; the warm-up also holds a communication cycle). Per point one JSON line:
 - ``wall_per_sim_s``: wall seconds per simulated second in the window (1 / real-time factor);
 - ``cpu_s_per_obu_step``: CPU seconds (user + system) of all processes, simbridge (with its zenoh
   router) and the fleet hosts, per OBU and step, in the window; also split (``_simbridge``,
-  ``_hosts``), and ``simbridge_cpu_s_per_sim_s`` (the lockstep's one serial process);
+  ``_hosts``), ``simbridge_cpu_s_per_sim_s`` and ``simbridge_main_thread_cpu_s_per_sim_s``
+  (simbridge's Python thread: the lockstep's serial part, which more machines do not divide);
 - ``peak_rss_per_obu_mb``: the fleet hosts' peak resident sets (VmHWM, summed) per OBU;
   ``simbridge_peak_rss_mb`` beside it;
 - ``packets_per_sim_s``, ``bytes_per_sim_s``: broadcasts on the IVC channel in the window (the
@@ -22,8 +23,11 @@ The last line is one JSON object: every point, the growth (a least-squares line 
 per simulated second against the OBUs, and the log-log slope), and the machines a 50 km road at
 100 % needs in real time from the largest point's cost. A point whose memory, estimated from the
 previous point's RSS per OBU, would pass ``--max-memory-gb`` (default 16) is not run, and the curve
-stops there (``stopped`` says why). Each point runs in a fresh Python process (``--one``), which
-raises RLIMIT_NOFILE for the sockets (each vehicle's CAN bus and zenoh's) before the hosts start.
+stops there (``stopped`` says why), as it does at a point that fails. Each point runs in a fresh
+Python process (``--one``), which raises RLIMIT_NOFILE for the sockets before the hosts start
+(simbridge holds 2 per vehicle bus on udp_multicast, a host 2 per station and its event log); a
+point that needs more than the limit allows is refused with that reason (``--set
+cosim.can_transport='zenoh'`` needs no socket per bus).
 
 Example: ``python bench/scaling.py`` (all five points); ``python bench/scaling.py --points 100
 --window-s 2 --warmup-s 2`` (the smallest, quickly).
@@ -54,6 +58,8 @@ from simbridge.traffic.prefill import equilibrium_speed_of_flow
 POINTS = (100, 300, 1000, 3000, 10000)
 LANES_TOTAL = 4  # the paper road: 2 carriageways of 2 lanes
 ROAD_50KM_M = 50_000.0
+GROWTH_KEYS = ("cpu_s_per_sim_s", "wall_per_sim_s", "simbridge_cpu_s_per_sim_s",
+               "simbridge_main_thread_cpu_s_per_sim_s")
 
 
 def obus_per_m(alpha: float) -> float:
@@ -74,11 +80,26 @@ def raise_fd_limit(need: int) -> int:
     return resource.getrlimit(resource.RLIMIT_NOFILE)[0]
 
 
+def fds_needed(n_obus: int, fleet_hosts: int, can_over_udp: bool) -> int:
+    """File descriptors of the busiest process (measured: simbridge 2 sockets per vehicle bus on
+    udp_multicast, a host 2 per station and its open event log; about 100 besides)."""
+    per_host = math.ceil(n_obus / max(fleet_hosts, 1)) * (3 if can_over_udp else 1)
+    return 100 + max(2 * n_obus if can_over_udp else 0, per_host)
+
+
 def _cpu(proc: psutil.Process) -> float:
     try:
         t = proc.cpu_times()
         return t.user + t.system
     except psutil.Error:
+        return math.nan
+
+
+def _main_thread_cpu(proc: psutil.Process) -> float:
+    """CPU seconds of a process's main thread (Linux: the thread whose id is the pid)."""
+    try:
+        return next(t.user_time + t.system_time for t in proc.threads() if t.id == proc.pid)
+    except (psutil.Error, StopIteration):
         return math.nan
 
 
@@ -121,7 +142,7 @@ class WindowObserver:
 
     def _sample(self) -> dict[str, Any]:
         hosts = self.me.children(recursive=True)
-        return {"wall": time.perf_counter(), "cpu_me": _cpu(self.me),
+        return {"wall": time.perf_counter(), "cpu_me": _cpu(self.me), "cpu_main": _main_thread_cpu(self.me),
                 "cpu_hosts": {p.pid: _cpu(p) for p in hosts}, "hosts": hosts,
                 "counters": dict(self._counters()) if self._counters else {}}
 
@@ -183,7 +204,14 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
     _hosts_ready_before_the_first_step()
 
     length_m = round(n_obus / obus_per_m(args.alpha), 1)
-    nofile = raise_fd_limit(8 * n_obus + 4096)
+    over_udp = not any(s.replace(" ", "").startswith("cosim.can_transport=") and "zenoh" in s
+                       for s in args.set)
+    need = fds_needed(n_obus, args.fleet_hosts, over_udp)
+    nofile = raise_fd_limit(2 * need)
+    if need > nofile:
+        raise SystemExit(f"{n_obus} OBUs need about {need} file descriptors in one process (RLIMIT_NOFILE "
+                         f"{nofile}, not raised further here): more --fleet-hosts, or --set "
+                         f"cosim.can_transport='zenoh' (no socket per vehicle bus)")
     duration_s = args.warmup_s + args.window_s
     overrides = [f"road.length_m={length_m}", "traffic.initial='equilibrium'", "blockage.enabled=false",
                  f"traffic.duration_s={duration_s}", f"equipment.alpha={args.alpha}",
@@ -206,6 +234,7 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
     window_s = args.window_s
     wall_w = b["wall"] - a["wall"]
     cpu_me = b["cpu_me"] - a["cpu_me"]
+    cpu_main = b["cpu_main"] - a["cpu_main"]
     cpu_hosts = sum(b["cpu_hosts"][pid] - a["cpu_hosts"].get(pid, 0.0) for pid in b["cpu_hosts"])
     obu_steps = max(obs.obus_sum, 1)
     obus = obs.obus_sum / max(obs.steps, 1)
@@ -219,6 +248,7 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
         "cpu_s_per_obu_step_hosts": round(cpu_hosts / obu_steps, 7),
         "cpu_s_per_sim_s": round((cpu_me + cpu_hosts) / window_s, 3),
         "simbridge_cpu_s_per_sim_s": round(cpu_me / window_s, 3),
+        "simbridge_main_thread_cpu_s_per_sim_s": round(cpu_main / window_s, 3),
         "peak_rss_per_obu_mb": round(hosts_hwm / max(obus, 1.0), 3),
         "hosts_peak_rss_mb": round(hosts_hwm, 1), "simbridge_peak_rss_mb": round(b["hwm_me_mb"], 1),
         "packets_per_sim_s": round(packets / window_s, 2), "bytes_per_sim_s": round(n_bytes / window_s, 1),
@@ -257,11 +287,13 @@ def machines_50km(points: list[dict[str, Any]], alpha: float, cores: int) -> dic
     steps_per_s = p["steps"] / p["window_s"]
     cpu_per_s = p["cpu_s_per_obu_step"] * obus * steps_per_s
     simbridge_per_s = p["cpu_s_per_obu_step_simbridge"] * obus * steps_per_s
+    main_per_s = p["simbridge_main_thread_cpu_s_per_sim_s"] * obus / p["obus"]
     return {"obus": round(obus), "from_point": p["point"], "cpu_s_per_sim_s": round(cpu_per_s, 2),
             "cores": math.ceil(cpu_per_s), "machines": math.ceil(cpu_per_s / cores),
             "cores_per_machine": cores,
             "simbridge_cpu_s_per_sim_s": round(simbridge_per_s, 2),
-            "simbridge_fits_one_core": simbridge_per_s < 1.0}
+            "simbridge_main_thread_cpu_s_per_sim_s": round(main_per_s, 2),
+            "simbridge_main_thread_fits_real_time": main_per_s < 1.0}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -275,13 +307,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-memory-gb", type=float, default=16.0)
     p.add_argument("--tmp", default=None, help="where the run folders go (default: the temporary directory)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario overrides")
+    p.add_argument("--add-points", type=Path, action="append", default=[], metavar="JSONL",
+                   help="points measured before (this bench's JSON lines): added to the final object's curve")
     p.add_argument("--one", type=int, help="run only this point, here, and print its JSON line (internal)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if args.one:
         print(json.dumps(run_point(args.one, args)), flush=True)
         return 0
-    points: list[dict[str, Any]] = []
+    lines = [line for f in args.add_points for line in f.read_text().splitlines()]
+    points: list[dict[str, Any]] = [json.loads(x) for x in lines
+                                    if x.startswith('{"point"') and '"failed"' not in x]
     stopped = None
     for n in (int(x) for x in args.points.split(",") if x):
         if points:
@@ -292,12 +328,15 @@ def main(argv: list[str] | None = None) -> int:
                 stopped = f"{n} OBUs would need about {est_gb:.1f} GB (> {args.max_memory_gb} GB)"
                 break
         point = _one(n, args)
-        points.append(point)
         print(json.dumps(point), flush=True)
+        if "failed" in point:
+            stopped = f"{n} OBUs: {point['failed']}"
+            break
+        points.append(point)
     cores = psutil.cpu_count() or 1
+    points.sort(key=lambda q: q["obus"])
     final = {"points": points, "stopped": stopped, "cores": cores,
-             "growth": {k: _fit(points, k) for k in ("cpu_s_per_sim_s", "wall_per_sim_s",
-                                                     "simbridge_cpu_s_per_sim_s")},
+             "growth": {k: _fit(points, k) for k in GROWTH_KEYS},
              "real_time_50km": machines_50km(points, args.alpha, cores)}
     print(json.dumps(final), flush=True)
     return 0
@@ -310,8 +349,11 @@ def _one(n: int, args: argparse.Namespace) -> dict[str, Any]:
     cmd += ["--tmp", args.tmp] if args.tmp else []
     for s in args.set:
         cmd += ["--set", s]
-    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout  # stderr shows
-    return json.loads(out.strip().splitlines()[-1])
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
+    sys.stderr.write(proc.stderr[-20000:])
+    if proc.returncode != 0:
+        return {"point": n, "failed": (proc.stderr.strip().splitlines() or ["?"])[-1]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 if __name__ == "__main__":
