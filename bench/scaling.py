@@ -220,17 +220,26 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
                  *args.set]
     sc = load_scenario(SCENARIO_DIR / "paper.toml", overrides)
     obs = WindowObserver(args.warmup_s, duration_s)
-    with tempfile.TemporaryDirectory(prefix=f"bench-scaling-{n_obus}-", dir=args.tmp) as out:
+    shutdown_error = None
+    with tempfile.TemporaryDirectory(prefix=f"bench-scaling-{n_obus}-", dir=args.tmp,
+                                     ignore_cleanup_errors=True) as out:
         t0 = time.perf_counter()
-        result = cosim.run_fleet(sc, out, progress=False, observer=obs)
+        try:
+            cosim.run_fleet(sc, out, progress=False, observer=obs)
+        except Exception as exc:  # after the window (e.g. a host slow to exit): the figures stand
+            if obs.end is None:
+                raise
+            shutdown_error = f"{type(exc).__name__}: {exc}"[:400]
+            psutil.wait_procs(obs.end["hosts"], timeout=600)
         wall = time.perf_counter() - t0
-        report = json.loads((Path(out) / "cosim.json").read_text())
-        faults = report["faults"]
-        assigned = sorted(h["assigned"] for h in report["hosts"].values())
+        cj = Path(out) / "cosim.json"
+        report = json.loads(cj.read_text()) if cj.exists() else None
+        faults = len(report["faults"]) if report else obs.end["counters"].get("faults", -1)
+        assigned = sorted(h["assigned"] for h in report["hosts"].values()) if report else None
         packets, n_bytes = sent_in_window(Path(out) / "events", args.warmup_s, duration_s)
     a, b = obs.start, obs.end
     if a is None or b is None:
-        raise RuntimeError(f"the run ended before its window ({result.sim_s} s simulated)")
+        raise RuntimeError(f"the run ended before its window ended ({duration_s} s)")
     window_s = args.window_s
     wall_w = b["wall"] - a["wall"]
     cpu_me = b["cpu_me"] - a["cpu_me"]
@@ -255,7 +264,8 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
         "packets_published_per_sim_s": round((b["counters"].get("packets_published", 0)
                                               - a["counters"].get("packets_published", 0)) / window_s, 2),
         "setup_wall_s": round(a["wall"] - obs.wall_open, 2), "total_wall_s": round(wall, 2),
-        "faults": len(faults), "stations_per_host": assigned, "rlimit_nofile": nofile,
+        "faults": faults, "stations_per_host": assigned, "shutdown_error": shutdown_error,
+        "rlimit_nofile": nofile,
         "fds_simbridge": b["fds"][0], "fds_hosts_max": max(b["fds"][1:], default=0),
         "load_avg_1m": round(psutil.getloadavg()[0], 2),
     }
