@@ -13,8 +13,9 @@ the vehicle's buses, two per vehicle as on a HIL rig:
   (one poll of all output buses finds those with frames), decodes, checks and logs to
   ``obu_frames.jsonl``.
 
-Encoding is split from sending (``encode_messages`` / ``send``): the bridge encodes step k+1 while
-the OBUs still process step k. With ``record_dir`` every vehicle's two buses are recorded to one
+Encoding is split from sending (``encode_step`` / ``send``): the bridge encodes step k+1, down to
+the udp_multicast datagrams (``simbridge.udpframes``), while the OBUs still process step k; a send
+is then one burst of ``sendto``. With ``record_dir`` every vehicle's two buses are recorded to one
 candump ``.log`` (``DIR/can/obu-<vid>.log``), timestamped with simulated time. ``virtual`` buses
 (one process, no sockets) serve the unit tests.
 
@@ -58,6 +59,7 @@ from obu.wire.canframes import (
     VehicleFrameEncoder,
     load_dbc,
 )
+from simbridge.udpframes import StepFrames, Templates, send_datagrams
 
 log = logging.getLogger(__name__)
 
@@ -177,6 +179,8 @@ class _Channel:
     out_bus: can.BusABC      # the output bus: the OBU writes, simbridge reads
     decoder: ObuOutputDecoder
     recorder: can.Listener | None
+    sock: Any = None         # udp_multicast: the input bus's socket and destination (datagrams)
+    dest: Any = None
 
 
 class VehicleBusBank:
@@ -204,6 +208,7 @@ class VehicleBusBank:
         self._base_port = base_port
         self._next_slot = 0
         self._encoders: dict[int, VehicleFrameEncoder] = {}
+        self._templates = Templates()
         self._open: dict[int, _Channel] = {}
         self._sel: selectors.BaseSelector | None = None  # udp output buses: one poll finds those with frames
         self._unpolled: set[int] = set()         # virtual output buses: drained every time
@@ -234,6 +239,11 @@ class VehicleBusBank:
                         carriageway: int) -> list[can.Message]:
         """``encode`` as python-can messages stamped ``t_s``, ready for ``send``."""
         return [make_message(fid, data, t_s) for fid, data in self.encode(vid, t_s, v_mps, x_m, carriageway)]
+
+    def encode_step(self, vid: int, t_s: float, v_mps: float, x_m: float, carriageway: int) -> StepFrames:
+        """``encode`` and the frames' udp_multicast datagrams, ready for ``send``."""
+        frames = self.encode(vid, t_s, v_mps, x_m, carriageway)
+        return StepFrames(float(t_s), frames, self._templates.datagrams(float(t_s), frames))
 
     def forget(self, vid: int, t_s: float = 0.0) -> None:
         """The vehicle left: close its buses (draining them at ``t_s``) and drop its encoder."""
@@ -283,7 +293,10 @@ class VehicleBusBank:
         except Exception:
             bus.shutdown()
             raise
-        self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec)
+        mc = getattr(bus, "_multicast", None) if ep.interface == "udp_multicast" else None
+        dest = getattr(mc, "_send_destination", None)
+        self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec,
+                                   getattr(mc, "_socket", None) if dest is not None else None, dest)
         if ep.interface in ("udp_multicast", ZENOH):
             if ep.interface == "udp_multicast":
                 stop_receiving(bus)           # the bridge only writes to the vehicle's input bus
@@ -295,10 +308,14 @@ class VehicleBusBank:
             self._unpolled.add(vid)
         return ep
 
-    def send(self, vid: int, msgs: list[can.Message]) -> int:
+    def send(self, vid: int, msgs: list[can.Message] | StepFrames) -> int:
         """Send a step's messages on the vehicle's input bus, in order; the number sent (a frame
         the socket refuses is counted in ``send_errors`` and lost, as on a full CAN bus)."""
         ch = self._open[vid]
+        if isinstance(msgs, StepFrames):
+            if ch.sock is not None and msgs.datagrams is not None and ch.recorder is None:
+                return self._send_datagrams(vid, ch, msgs)
+            msgs = msgs.messages()
         bus, rec = ch.bus, ch.recorder
         sent = 0
         for m in msgs:
@@ -311,6 +328,15 @@ class VehicleBusBank:
             sent += 1
             if rec is not None:
                 rec.on_message_received(m)
+        self.frames_sent += sent
+        return sent
+
+    def _send_datagrams(self, vid: int, ch: _Channel, step: StepFrames) -> int:
+        """The datagrams python-can's ``bus.send`` would write, straight to its socket."""
+        sent, refused = send_datagrams(ch.sock, ch.dest, step)
+        for fid, reason in refused:
+            self.send_errors += 1
+            log.warning("vehicle %d: frame 0x%X not sent: %s", vid, fid, reason)
         self.frames_sent += sent
         return sent
 

@@ -255,7 +255,7 @@ class Bridge:
         for vid, v, x, cw in zip(snap.vid[eq].tolist(), snap.v_mps[eq].tolist(), snap.x_m[eq].tolist(),
                                  snap.carriageway[eq].tolist(), strict=True):
             try:
-                frames[vid] = (x, self.bank.encode_messages(vid, t_s, v, x, cw))
+                frames[vid] = (x, self.bank.encode_step(vid, t_s, v, x, cw))
             except ValueError as exc:  # a value CAN cannot carry: the bus sees no frame this step
                 frames[vid] = (x, None)
                 self.counters["encode_errors"] += 1

@@ -1,0 +1,114 @@
+"""python-can's udp_multicast datagrams of the vehicle frames, made from one template per frame
+layout (shell helper of ``simbridge.canbus``).
+
+A udp_multicast datagram is python-can's ``pack_message`` of the frame: a msgpack map of every
+``can.Message`` field. Per step only the timestamp (a float64) and the data bytes change, so a
+template of the frame id and data length, made by ``pack_message`` itself, with those two slots
+cut out, gives the same bytes without building a ``can.Message`` and a dict per frame. The
+template checks itself against ``pack_message`` when it is made; a python-can whose datagrams do
+not have that shape gives no template (``DatagramTemplate.of`` returns None) and the caller sends
+through the bus as before.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+import can
+from can.interfaces.udp_multicast.utils import pack_message
+
+from obu.io.canio import make_message
+
+__all__ = ["DatagramTemplate", "StepFrames", "Templates", "send_datagrams"]
+
+_FLOAT64 = b"\xcb"   # msgpack: float 64, big-endian
+_BIN8 = b"\xc4"      # msgpack: bin 8 (length byte, then the bytes)
+_pack_float64 = struct.Struct(">d").pack
+_PROBE_T_S = 1234.5678125  # an exact binary fraction: its 8 bytes are found once in the template
+
+
+class DatagramTemplate:
+    """The datagram of frame ``arbitration_id`` with ``length`` data bytes (standard id, classic
+    CAN), as ``pack_message(make_message(arbitration_id, data, t_s))`` gives it."""
+
+    __slots__ = ("_head", "_middle", "_tail", "arbitration_id", "length")
+
+    def __init__(self, arbitration_id: int, length: int, head: bytes, middle: bytes, tail: bytes) -> None:
+        self.arbitration_id = arbitration_id
+        self.length = length
+        self._head, self._middle, self._tail = head, middle, tail
+
+    @staticmethod
+    def of(arbitration_id: int, length: int) -> DatagramTemplate | None:
+        """The template, or None if python-can's datagram is not of the expected shape."""
+        if not 0 <= length <= 8:
+            return None
+        probe = bytes(range(0xA1, 0xA1 + length))
+        packed = pack_message(make_message(arbitration_id, probe, _PROBE_T_S))
+        t_slot = _FLOAT64 + _pack_float64(_PROBE_T_S)
+        d_slot = _BIN8 + bytes((length,)) + probe
+        i, j = packed.find(t_slot), packed.find(d_slot)
+        if i < 0 or j < 0 or packed.count(t_slot) != 1 or packed.count(d_slot) != 1 or j < i + len(t_slot):
+            return None
+        t_end, d_start = i + len(t_slot), j + 2
+        tpl = DatagramTemplate(arbitration_id, length, packed[:i + 1], packed[t_end:d_start],
+                               packed[d_start + length:])
+        for t_s, data in ((0.0, bytes(length)), (-1.5, b"\xff" * length), (86400.25, probe[::-1])):
+            if tpl.pack(t_s, data) != pack_message(make_message(arbitration_id, data, t_s)):
+                return None
+        return tpl
+
+    def pack(self, t_s: float, data: bytes) -> bytes:
+        """The datagram of this frame with ``data`` (of ``length`` bytes) stamped ``t_s``."""
+        return b"".join((self._head, _pack_float64(t_s), self._middle, data, self._tail))
+
+
+class Templates:
+    """The templates met so far, by (frame id, length); a layout without one: None."""
+
+    def __init__(self) -> None:
+        self._by_layout: dict[tuple[int, int], DatagramTemplate | None] = {}
+
+    def datagrams(self, t_s: float, frames: list[tuple[int, bytes]]) -> list[bytes] | None:
+        """The datagrams of ``frames`` stamped ``t_s``; None if a frame has no template."""
+        out = []
+        by_layout = self._by_layout
+        for fid, data in frames:
+            key = (fid, len(data))
+            tpl = by_layout[key] if key in by_layout else by_layout.setdefault(key, DatagramTemplate.of(*key))
+            if tpl is None:
+                return None
+            out.append(tpl.pack(t_s, data))
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class StepFrames:
+    """One vehicle's frames of a step as (id, data), GnssTime last, and their datagrams (or None)."""
+
+    t_s: float
+    frames: list[tuple[int, bytes]]
+    datagrams: list[bytes] | None
+
+    def messages(self) -> list[can.Message]:
+        return [make_message(fid, data, self.t_s) for fid, data in self.frames]
+
+
+def send_datagrams(sock: socket.socket, dest: Any, step: StepFrames) -> tuple[int, list[tuple[int, str]]]:
+    """Write a step's datagrams to a udp_multicast bus's socket, in order, as python-can's
+    ``send`` does; (number sent, [(frame id, why not)] of those the socket refused)."""
+    sendto = sock.sendto
+    sent = 0
+    refused: list[tuple[int, str]] = []
+    for (fid, _data), datagram in zip(step.frames, step.datagrams or (), strict=True):
+        try:
+            if sendto(datagram, dest) == len(datagram):
+                sent += 1
+                continue
+            refused.append((fid, "partial write"))
+        except OSError as exc:
+            refused.append((fid, str(exc)))
+    return sent, refused
