@@ -30,6 +30,7 @@ from simbridge.cosim.settings import CosimSettings
 log = logging.getLogger(__name__)
 
 ROOT = str(Path(__file__).resolve().parents[2])  # the hosts' working directory (python -m obu)
+LOOK_EVERY_S = 0.002  # Zygote.refresh: how stale a look at the zygote a host's poll may use
 
 
 class CosimError(RuntimeError):
@@ -49,6 +50,8 @@ class Zygote:
         self.exited: dict[int, int] = {}
         self._pids: dict[str, int | str] = {}
         self._next = 0
+        self._looked_at = -1.0  # refresh(): when the pipe and the zygote were last looked at
+        self._alive = True
 
     @property
     def pid(self) -> int:
@@ -56,6 +59,16 @@ class Zygote:
 
     def alive(self) -> bool:
         return self.proc.poll() is None
+
+    def refresh(self) -> bool:
+        """``pump`` and ``alive`` at most once per ``LOOK_EVERY_S``: a reap polls every host, and
+        one look at the pipe serves them all. Whether the zygote is alive."""
+        now = time.monotonic()
+        if now - self._looked_at >= LOOK_EVERY_S:
+            self.pump()
+            self._alive = self.alive()
+            self._looked_at = now
+        return self._alive
 
     def pump(self) -> None:
         """Take every reply waiting on the pipe."""
@@ -128,10 +141,10 @@ class ForkedProc:
     def poll(self) -> int | None:
         if self.returncode is None:
             z = self._zygote
-            z.pump()
+            zygote_alive = z.refresh()
             if self.pid in z.exited:
                 self.returncode = z.exited.pop(self.pid)
-            elif not z.alive():
+            elif not zygote_alive:
                 try:
                     os.kill(self.pid, 0)
                 except ProcessLookupError:
