@@ -59,7 +59,8 @@ from obu.wire.canframes import (
     VehicleFrameEncoder,
     load_dbc,
 )
-from simbridge.udpframes import StepFrames, Templates, send_datagrams
+from simbridge.udpframes import StepFrames, Templates, datagram_socket, send_datagrams
+from simbridge.vehframes import StepFramePlan
 
 log = logging.getLogger(__name__)
 
@@ -207,7 +208,8 @@ class VehicleBusBank:
         self._ports: PortBlocks | None = None
         self._base_port = base_port
         self._next_slot = 0
-        self._encoders: dict[int, VehicleFrameEncoder] = {}
+        self._plan = StepFramePlan.of(db, self.geometry)  # None: a DBC it cannot do (VehicleFrameEncoder)
+        self._encoders: dict[int, Any] = {}
         self._templates = Templates()
         self._open: dict[int, _Channel] = {}
         self._sel: selectors.BaseSelector | None = None  # udp output buses: one poll finds those with frames
@@ -232,7 +234,8 @@ class VehicleBusBank:
         carriageway as a GNSS fix on ``geometry``; ValueError if CAN cannot carry a value."""
         enc = self._encoders.get(vid)
         if enc is None:
-            enc = self._encoders[vid] = VehicleFrameEncoder(self._db, self.geometry)
+            p = self._plan
+            enc = self._encoders[vid] = p.encoder() if p else VehicleFrameEncoder(self._db, self.geometry)
         return enc.encode_step(t_s, v_mps, x_m, carriageway)
 
     def encode_messages(self, vid: int, t_s: float, v_mps: float, x_m: float,
@@ -293,10 +296,7 @@ class VehicleBusBank:
         except Exception:
             bus.shutdown()
             raise
-        mc = getattr(bus, "_multicast", None) if ep.interface == "udp_multicast" else None
-        dest = getattr(mc, "_send_destination", None)
-        self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec,
-                                   getattr(mc, "_socket", None) if dest is not None else None, dest)
+        self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec, *datagram_socket(bus))
         if ep.interface in ("udp_multicast", ZENOH):
             if ep.interface == "udp_multicast":
                 stop_receiving(bus)           # the bridge only writes to the vehicle's input bus
@@ -331,8 +331,7 @@ class VehicleBusBank:
         self.frames_sent += sent
         return sent
 
-    def _send_datagrams(self, vid: int, ch: _Channel, step: StepFrames) -> int:
-        """The datagrams python-can's ``bus.send`` would write, straight to its socket."""
+    def _send_datagrams(self, vid: int, ch: _Channel, step: StepFrames) -> int:  # python-can's bytes
         sent, refused = send_datagrams(ch.sock, ch.dest, step)
         for fid, reason in refused:
             self.send_errors += 1

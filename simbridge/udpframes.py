@@ -22,7 +22,7 @@ from can.interfaces.udp_multicast.utils import pack_message
 
 from obu.io.canio import make_message
 
-__all__ = ["DatagramTemplate", "StepFrames", "Templates", "send_datagrams"]
+__all__ = ["DatagramTemplate", "StepFrames", "Templates", "datagram_socket", "send_datagrams"]
 
 _FLOAT64 = b"\xcb"   # msgpack: float 64, big-endian
 _BIN8 = b"\xc4"      # msgpack: bin 8 (length byte, then the bytes)
@@ -95,6 +95,13 @@ class StepFrames:
 
     def messages(self) -> list[can.Message]:
         return [make_message(fid, data, self.t_s) for fid, data in self.frames]
+
+
+def datagram_socket(bus: can.BusABC) -> tuple[socket.socket | None, Any]:
+    """A python-can udp_multicast bus's socket and destination, (None, None) for any other bus."""
+    mc = getattr(bus, "_multicast", None)
+    sock, dest = getattr(mc, "_socket", None), getattr(mc, "_send_destination", None)
+    return (sock, dest) if isinstance(sock, socket.socket) and dest is not None else (None, None)
 
 
 def send_datagrams(sock: socket.socket, dest: Any, step: StepFrames) -> tuple[int, list[tuple[int, str]]]:
