@@ -177,31 +177,9 @@ def sent_in_window(events_dir: Path, t0_s: float, t1_s: float) -> tuple[int, int
     return n, nb
 
 
-def _hosts_ready_before_the_first_step() -> None:
-    """Make the fleet wait until every host it started said Hello before the first step.
-
-    A vehicle goes to a ready host, and on a prefilled road every OBU starts in the first step:
-    without the wait, all of them go to the host that happens to be ready first, and stay there
-    (seen: 282 stations against 16 at 300 OBUs). Patched here, in the bench's own process only;
-    simbridge/cosim/hosts.py ``start_fleet`` is the place for it."""
-    from simbridge.cosim.hosts import HostPool
-
-    start = HostPool.start_fleet
-
-    def start_fleet(pool: HostPool) -> None:
-        start(pool)
-        deadline = time.monotonic() + pool.settings.ready_timeout_s
-        while not all(h.hello for h in pool.hosts.values()) and time.monotonic() < deadline:
-            pool._wait(0.05)
-
-    HostPool.start_fleet = start_fleet  # type: ignore[method-assign]
-
-
 def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
     """One point, in this process: a fleet run, measured over the window."""
     from simbridge import cosim
-
-    _hosts_ready_before_the_first_step()
 
     length_m = round(n_obus / obus_per_m(args.alpha), 1)
     over_udp = not any(s.replace(" ", "").startswith("cosim.can_transport=") and "zenoh" in s

@@ -347,8 +347,14 @@ class HostPool:
             self.spawn()
 
     def start_fleet(self) -> None:
+        """Start the fleet hosts and wait (up to ``ready_timeout_s``) until each one alive said Hello:
+        a vehicle goes to a ready host, and on a road filled at the start every OBU comes in the
+        first step, so without the wait they all went to the host that was ready first."""
         for _ in range(self.settings.fleet_hosts):
             self.spawn()
+        deadline = time.monotonic() + self.settings.ready_timeout_s
+        while time.monotonic() < deadline and not all(h.hello for h in self.hosts.values() if self.alive(h)):
+            self._wait(0.05)
 
     def _candidate(self) -> tuple[Host | None, bool]:
         """A host with room for one more station, and whether none is even starting."""
@@ -415,14 +421,18 @@ class HostPool:
             else:  # still starting: it may not listen yet, so a message could be lost
                 h.proc.terminate()
             h.leaving = True
-        deadline = time.monotonic() + 10.0
+        # a host closes every station's log and bus on its way out: thousands take seconds
+        deadline = time.monotonic() + 10.0 + 0.005 * sum(len(h.stations) for h in hosts)
         for h in hosts:
             try:
                 h.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 log.warning("host %s did not exit; killing it", h.host_id)
                 h.proc.kill()
-                h.proc.wait(timeout=5)
+                try:
+                    h.proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:  # the run's results are written; never fail on it
+                    log.error("host %s (pid %s) did not end 5 s after SIGKILL; left", h.host_id, h.proc.pid)
         for h in self.hosts.values():
             if h.log_file is not None:
                 h.log_file.close()
