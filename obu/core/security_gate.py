@@ -34,6 +34,7 @@ from typing import Any
 from obu.core.agecache import AgeCache
 from obu.core.crl_check import CRL_REASONS, HELD, apply_crl
 from obu.core.plausibility import PLAUSIBILITY_REASONS, Plausibility
+from obu.core.shared_checks import MessageChecks
 from obu.core.verify import DEFAULT_RETAIN_US, Reason, VerifyService
 from obu.wire.secprofile import den_ssp_permits
 
@@ -60,6 +61,7 @@ class SecurityGate:
         # alone, and a stored message comes back in many broadcasts (kept while it is on the air)
         self._content: AgeCache[bytes, tuple[bool, str | None]] = AgeCache(DEFAULT_RETAIN_US,
                                                                           CONTENT_CACHE_ENTRIES)
+        self._profile: tuple[Any, ...] | None = None  # what shared judgements must agree on
 
     @property
     def counters(self) -> dict[str, int]:
@@ -105,6 +107,76 @@ class SecurityGate:
         return None
 
     def check_messages(self, view: Any, t_ms: int) -> Any:
+        """The broadcast with only the message frames that pass (``_check_alone``), judged once
+        for the cores sharing this gate's verdict cache (``obu/core/shared_checks.py``)."""
+        memo = getattr(self.verify.cache, "packets", None)
+        if memo is None:
+            return self._check_alone(view, t_ms)
+        if self._profile is None:
+            trust = self.verify.trust
+            self._profile = (self.verify.max_frame_bytes, self.plausibility.config,
+                             self.timebase.time64_us(0.0), tuple(trust._cas))
+        checks = memo.get(view, t_ms, self._profile)
+        if checks is None:
+            checks = self._judge(view, t_ms)
+            memo.put(view, t_ms, self._profile, checks)
+        trust = self.verify.trust
+        if trust.revocations.revoked_from_us:
+            now_us = self.timebase.time64_us(t_ms / 1000.0)
+            if any(trust.revoked(c, now_us) for c in checks.certificates):
+                return self._check_alone(view, t_ms)  # frame by frame, with this core's revocations
+        for cert in checks.certificates:
+            trust.accept(cert)
+        counters = {"verify": self.verify.counters, "gate": self._counters,
+                    "plaus": self.plausibility.counters}
+        for which, name, n in checks.increments:
+            counters[which][name] += n
+        return checks.view
+
+    def _judge(self, view: Any, t_ms: int) -> MessageChecks:
+        """``_check_alone`` for a core that revoked none of the signers, counting nothing: the
+        result, the counter increments and the certificates of the ok verdicts."""
+        inc: dict[tuple[str, str], int] = {}
+        ended = len(getattr(view, "terminations", ()))
+        if ended:
+            inc["gate", "termination_unbound"] = ended
+            view = view.subset(range(len(view.ids)), terminations=False)
+        n = len(view.ids)
+        if not n:
+            return MessageChecks(view, tuple((*k, v) for k, v in inc.items()), ())
+        now_us = self.timebase.time64_us(t_ms / 1000.0)
+        latest_its_ms = now_us // 1000 + self.plausibility.config.max_skew_ms
+        certs: dict[bytes, Any] = {}
+        keep = []
+        for i in range(n):
+            info = view.info(i)
+            if not info.secured:
+                key: tuple[str, str] = ("gate", "unsigned")
+            else:
+                record = view.record(i)
+                v = self.verify.message_verdict(record, now_us)
+                cert = v.packet.certificate if v.packet is not None else None
+                if v.ok and cert is not None:
+                    certs.setdefault(cert.digest, cert)
+                if not v.ok:
+                    key = ("verify", str(v.reason))
+                else:
+                    inc["verify", "message_ok"] = inc.get(("verify", "message_ok"), 0) + 1
+                    ssp_ok, front = self._content_verdict(record, v, info, now_us)
+                    if not ssp_ok:
+                        key = ("gate", "ssp")
+                    elif info.detection_its_ms > latest_its_ms:
+                        key = ("plaus", "detection_in_future")
+                    elif front is not None:
+                        key = ("plaus", front)
+                    else:
+                        keep.append(i)
+                        continue
+            inc[key] = inc.get(key, 0) + 1
+        out = view if len(keep) == n else view.subset(keep)
+        return MessageChecks(out, tuple((*k, v) for k, v in inc.items()), tuple(certs.values()))
+
+    def _check_alone(self, view: Any, t_ms: int) -> Any:
         """The broadcast with only the message frames that pass (the view itself if all do).
         DENM terminations are dropped and counted (``termination_unbound``): a signature shows who
         signed a termination, not that it is the originator of the actionID it ends, and without

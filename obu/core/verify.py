@@ -39,6 +39,7 @@ from enum import StrEnum
 from typing import TYPE_CHECKING, Protocol
 
 from obu.core.agecache import AgeCache
+from obu.core.shared_checks import PacketMemo, SenderFacts, SenderMemo
 from obu.wire import geonet
 from obu.wire.geonet import GeoNetError, GnFrame, SecuredFrame
 from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError, sha256
@@ -169,6 +170,9 @@ class VerdictCache:
         self.max_entries = max_entries
         self._d: AgeCache[bytes, Verdict] = AgeCache(retain_us, max_entries)
         self.hits = 0
+        # what the cores sharing this cache also share of the other checks (obu/core/shared_checks.py)
+        self.senders = SenderMemo()
+        self.packets = PacketMemo()
 
     def __len__(self) -> int:
         return len(self._d)
@@ -253,7 +257,8 @@ class VerifyService:
         """Check a sender frame received at Time64 ``now_us`` (``station_id``: who the radio says
         sent it, if it says)."""
         self._backend.advance(now_us)
-        p = self._decode(frame)
+        facts = self._sender_facts(frame, now_us)
+        p = facts.packet
         if isinstance(p, Reason):
             return self._refuse(p)
         cert = self._signer(p, now_us)
@@ -271,9 +276,9 @@ class VerifyService:
         key = (cert.digest, p.generation_time_us)
         if key in self._seen:
             return self._refuse(Reason.REPLAY, p)
-        if not self._backend.verify(cert.verification_key, p.signature, p.tbs, cert.encoded):
+        if not self._signature_ok(facts, p, cert):
             return self._refuse(Reason.BAD_SIGNATURE, p)
-        inner = self._consistent(p, cert, station_id)
+        inner = self._consistent(facts, cert, station_id)
         if inner is None:
             return self._refuse(Reason.INCONSISTENT, p)
         self._seen[key] = sha256(p.tbs)
@@ -282,18 +287,34 @@ class VerifyService:
         self.counters["sender_ok"] += 1
         return Verdict(None, p, inner, ssp)
 
-    def _consistent(self, p: SignedPacket, cert: Certificate, station_id: int | None) -> GnFrame | None:
-        try:
-            inner = geonet.decode_inner(p.payload)
-        except GeoNetError:
+    def _sender_facts(self, frame: bytes, now_us: int) -> SenderFacts:
+        """The frame's receiver-independent facts, from the memo the cores of a host share
+        (``shared_checks.SenderMemo``; a frame that does not parse is refused again each time)."""
+        memo = getattr(self.cache, "senders", None)
+        if memo is None or not isinstance(frame, bytes) or len(frame) > self.max_frame_bytes:
+            return SenderFacts(self._decode(frame))
+        facts = memo.get(frame, now_us)
+        if facts is None:
+            facts = SenderFacts(self._decode(frame))
+            if not isinstance(facts.packet, Reason):
+                memo.put(frame, facts, now_us)
+        return facts
+
+    def _signature_ok(self, facts: SenderFacts, p: SignedPacket, cert: Certificate) -> bool:
+        sig = facts.signature
+        if sig is not None and (sig[0] is cert.encoded or sig[0] == cert.encoded):
+            return sig[1]
+        ok = self._backend.verify(cert.verification_key, p.signature, p.tbs, cert.encoded)
+        facts.signature = (cert.encoded, ok)
+        return ok
+
+    def _consistent(self, facts: SenderFacts, cert: Certificate, station_id: int | None) -> GnFrame | None:
+        if facts.inner is None:
+            facts.inner = _inner_consistent(facts.packet)
+        inner = facts.inner
+        if inner is False:
             return None
         src = inner.source
-        if inner.header_type is not geonet.HeaderType.SHB or inner.btp_port != geonet.BTP_PORT_SENDER_SUMMARY:
-            return None
-        if src.timestamp_ms != geonet.tst_ms(p.generation_time_us // 1000):
-            return None
-        if p.location_e7 is not None and p.location_e7 != (src.lat_e7deg, src.lon_e7deg):
-            return None
         if station_id is not None and station_id != src.station_id:
             return None
         bound = self._stations.get(cert.digest)
@@ -303,14 +324,19 @@ class VerifyService:
 
     def verify_message(self, frame: bytes, now_us: int) -> Verdict:
         """Check a message frame (a forwarded, originator-signed DENM) received at ``now_us``."""
+        return self._replay_cached(self.message_verdict(frame, now_us), now_us)
+
+    def message_verdict(self, frame: bytes, now_us: int) -> Verdict:
+        """What ``verify_message`` finds from the bytes alone (cached), before this receiver's
+        revocation check; nothing is counted."""
         self._backend.advance(now_us)
         cached = self.cache.get(frame, now_us) if isinstance(frame, bytes) else None
         if cached is not None:
-            return self._replay_cached(cached, now_us)
+            return cached
         verdict = self._message_verdict(frame)
         if verdict.reason not in (Reason.TOO_LARGE, Reason.UNDECODABLE) and isinstance(frame, bytes):
             self.cache.put(frame, verdict, now_us)  # undecodable junk is cheap to refuse again: not kept
-        return self._replay_cached(verdict, now_us)
+        return verdict
 
     def _message_verdict(self, frame: bytes) -> Verdict:
         """Everything that depends on the bytes alone (not counted: the caller counts)."""
@@ -348,6 +374,23 @@ class VerifyService:
         else:
             self.counters[verdict.reason.value] += 1
         return verdict
+
+
+def _inner_consistent(p: SignedPacket) -> GnFrame | bool:
+    """The inner GN frame of a sender frame if its header agrees with the signed header (an SHB
+    to the sender-summary port, the same timestamp and position), else False."""
+    try:
+        inner = geonet.decode_inner(p.payload)
+    except GeoNetError:
+        return False
+    src = inner.source
+    if inner.header_type is not geonet.HeaderType.SHB or inner.btp_port != geonet.BTP_PORT_SENDER_SUMMARY:
+        return False
+    if src.timestamp_ms != geonet.tst_ms(p.generation_time_us // 1000):
+        return False
+    if p.location_e7 is not None and p.location_e7 != (src.lat_e7deg, src.lon_e7deg):
+        return False
+    return inner
 
 
 __all__ = ["Reason", "RevocationList", "TrustStore", "Verdict", "VerdictCache", "VerifyService"]
