@@ -21,6 +21,7 @@ from obu.core.model import FrontType, JamFrontMessage
 from obu.wire import broadcast as bc
 from obu.wire import denm as dn
 from obu.wire import geonet as gn
+from obu.wire.denm_blocks import Block, BlockCache
 from obu.wire.ivc_base import DENM_SEQ_MODULUS, HISTORY_MAX_AGE_S, BroadcastDecodeError, OwnState
 from obu.wire.packet import PacketError, first_index, key_id
 from obu.wire.timebase import GN_TST_MODULUS, TimeBase
@@ -161,6 +162,7 @@ class DenmWire:
         self._frames: AgeCache[bytes, _Decoded | tuple[type[PacketError | dn.DenmError], str]] = AgeCache(
             max(validity_s, 1) * 1000, _FRAME_CACHE_LIMIT)
         self._now_ms = 0
+        self._blocks = BlockCache()  # the message frames of a broadcast, once per distinct block
 
     # ------------------------------------------------------------------ sending
     def _lpv(self, station_id: int, state: OwnState) -> gn.LongPositionVector:
@@ -278,9 +280,15 @@ class DenmWire:
     def decode(self, data: bytes) -> DenmBroadcastView:
         """A broadcast (sender frame + message frames) as a view; raises BroadcastDecodeError (a
         PacketError) and nothing else on a defect (message frames that are no DENM of ours are
-        skipped and counted in ``unsupported``)."""
+        skipped and counted in ``unsupported``). The message frames of a block seen before come
+        from the block cache (``obu/wire/denm_blocks.py``), with the same result."""
+        fast = self._blocks.split(data)
+        key = block = None
+        if fast is not None:
+            key = self._blocks.key(fast[1])
+            block = self._blocks.get(key, fast[2] - 1, self._now_ms)
         try:
-            frames = bc.split_frames(data)
+            frames = (fast[0],) if block is not None else bc.split_frames(data)  # type: ignore[index]
             sender = gn.decode_frame(frames[0])
             sender_frame = b""
             if isinstance(sender, gn.SecuredFrame):
@@ -294,12 +302,16 @@ class DenmWire:
             summary = bc.decode_summary(sender.payload)
         except gn.GeoNetError as exc:
             raise BroadcastDecodeError(f"sender summary: {exc}") from exc
-        messages = frames[1:]
+        messages = block.frames if block is not None else frames[1:]
         if summary.n_messages != len(messages):
             raise BroadcastDecodeError(f"sender summary counts {summary.n_messages} message frames, "
                                        f"the broadcast has {len(messages)}")
-        if summary.digest and bc.summary_of(messages, True).digest != summary.digest:
-            raise BroadcastDecodeError("sender summary digest does not match the message frames")
+        digest = block.digest if block is not None else None
+        if summary.digest:
+            if digest is None:
+                digest = bc.summary_of(messages, True).digest
+            if digest != summary.digest:
+                raise BroadcastDecodeError("sender summary digest does not match the message frames")
         src = sender.source
         m = self.geometry.match(src.lat_e7deg / 1e7, src.lon_e7deg / 1e7, src.heading_ddeg / 10.0,
                                 max_distance_m=self.max_offset_m)
@@ -307,6 +319,17 @@ class DenmWire:
             raise BroadcastDecodeError(f"sender position: {m.reason}: {m.detail}")
         t_ms = (src.timestamp_ms - self.timebase.start_its_ms) % GN_TST_MODULUS
         self._now_ms = t_ms
+        if block is None:
+            block = self._messages(messages, digest)
+            if key is not None:
+                self._blocks.put(key, block, t_ms)
+        return DenmBroadcastView(src.station_id, m.carriageway, m.s_m, t_ms / 1000.0,
+                                 tuple(d.ident for d in block.decoded), block.records, block.decoded, self,
+                                 block.unsupported, sender_frame, summary.digest, block.terminations)
+
+    def _messages(self, messages: Sequence[bytes], digest: bytes | None) -> Block:
+        """The message frames decoded (``frame_info``), their frames interned."""
+        messages = tuple(map(self._blocks.intern, messages))
         records, decoded, terminations = [], [], []
         unsupported = 0
         for frame in messages:
@@ -320,9 +343,9 @@ class DenmWire:
                 continue
             records.append(frame)
             decoded.append(info)
-        return DenmBroadcastView(src.station_id, m.carriageway, m.s_m, t_ms / 1000.0,
-                                 tuple(d.ident for d in decoded), tuple(records), tuple(decoded), self,
-                                 unsupported, sender_frame, summary.digest, tuple(terminations))
+        if digest is None:
+            digest = bc.summary_of(messages, True).digest
+        return Block(messages, digest, tuple(records), tuple(decoded), tuple(terminations), unsupported)
 
 
 def _unwrap(f: gn.SecuredFrame) -> gn.GnFrame:
