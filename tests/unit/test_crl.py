@@ -18,6 +18,7 @@ from obu.wire.secprofile import PSID_SENDER_SUMMARY, SecuredError, sha256
 from obu.wire.secured import sign
 from obu.wire.timebase import TimeBase
 from simbridge.pki import TEST_SALT, build_pki
+from tests.corepair import cruise
 
 # the subset of Ieee1609Dot2CrlBaseTypes (IEEE 1609.2-2022) that obu.wire.crl writes; Uint8/16/32,
 # HashedId8/10 and Time32 spelled out. fullHashCrl and deltaHashCrl are the CHOICE's first two
@@ -91,22 +92,10 @@ def _pair(pki):
     return a, b
 
 
-def _drive(a: ObuCore, b: ObuCore, k0: int, k1: int) -> None:
-    """a on carriageway 0, b 100 m ahead on carriageway 1, both at 28 m/s; b hears a."""
-    for k in range(k0, k1):
-        t = round(k * 0.1, 3)
-        a.on_sample(t, 28.0, 1000.0 + 28.0 * t, 0)
-        b.on_sample(t, 28.0, 1100.0 + 28.0 * t, 1)
-        if a.cycle_due(t):
-            pa, _ = a.on_cycle(t)
-            b.on_cycle(t)
-            b.on_packet(t, pa)
-
-
 def test_a_forged_list_revoking_an_honest_vehicle_is_refused_and_its_messages_stay_accepted():
     pki = build_pki(3, TEST_SALT, [], T32)
     a, b = _pair(pki)
-    _drive(a, b, 0, 51)  # 0 .. 5 s: 11 broadcasts of a
+    cruise(a, b, 0, 51)  # 0 .. 5 s: 11 broadcasts of a
     ok = b.counters["sec_sender_ok"]
     assert ok == 11
     # the attacker: a PKI of its own (another salt), its root "revoking" vehicle 1
@@ -135,14 +124,14 @@ def test_a_forged_list_revoking_an_honest_vehicle_is_refused_and_its_messages_st
     assert (c["sec_crl_unknown_signer"], c["sec_crl_bad_signature"], c["sec_crl_undecodable"],
             c["sec_crl_profile"], c["sec_crl_ok"]) == (2, 2, 1, 1, 0)
     assert not b.security.verify.trust.revocations.revoked_from_us
-    _drive(a, b, 51, 101)  # 5.1 .. 10 s: 10 more broadcasts, all accepted
+    cruise(a, b, 51, 101)  # 5.1 .. 10 s: 10 more broadcasts, all accepted
     assert b.counters["sec_sender_ok"] == ok + 10 and b.counters["sec_revoked"] == 0
 
 
 def test_the_roots_list_revokes_an_older_one_is_refused_and_the_same_one_is_no_refusal():
     pki = build_pki(3, TEST_SALT, [], T32)
     a, b = _pair(pki)
-    _drive(a, b, 0, 51)
+    cruise(a, b, 0, 51)
     empty0 = pki.issue_crl(TB.time64_us(2.0))  # serial 0: nobody revoked
     pki.revoke(1, TB.time64_us(5.0))
     list1 = pki.issue_crl(TB.time64_us(5.0))  # serial 1: vehicle 1
@@ -154,7 +143,7 @@ def test_the_roots_list_revokes_an_older_one_is_refused_and_the_same_one_is_no_r
     assert gate.apply_crl("not bytes") == "too_large"  # type: ignore[arg-type]
     c = b.counters
     assert (c["sec_crl_ok"], c["sec_crl_old"], c["sec_crl_too_large"]) == (1, 1, 2)
-    _drive(a, b, 51, 71)  # 5.1 .. 7 s: a's 4 broadcasts refused
+    cruise(a, b, 51, 71)  # 5.1 .. 7 s: a's 4 broadcasts refused
     assert b.counters["sec_revoked"] == 4
     # a list whose nextCrl is not after its issueDate, signed by the root: invalid
     bad = encode_crl_contents(CrlContents(pki.root.digest, T32 + 9, T32 + 9, 5))

@@ -25,6 +25,7 @@ from obu.wire.secsigner import Credentials
 from obu.wire.secured import parse_signed
 from obu.wire.timebase import TimeBase
 from simbridge.pki import TEST_SALT, build_pki
+from tests.corepair import cruise
 
 CFG = ObuConfig(cycle_s=0.5)
 TB = TimeBase.from_utc(CFG.start_utc)
@@ -127,14 +128,7 @@ def test_a_revoked_vehicle_is_refused_from_the_revocation_on():
     pki = build_pki(3, TEST_SALT, [], TB.start_its_ms // 1000)  # PKI's twin: a list of its own
     pki.revoke(1, TB.time64_us(10.5))
     assert b.security.apply_crl(pki.issue_crl(TB.time64_us(10.5))) is None
-    for k in range(101, 121):
-        t = round(k * 0.1, 3)
-        a.on_sample(t, 28.0, 1000.0 + 28.0 * t, 0)
-        b.on_sample(t, 28.0, 1100.0 + 28.0 * t, 1)
-        if a.cycle_due(t):
-            pa, _ = a.on_cycle(t)
-            b.on_cycle(t)
-            b.on_packet(t, pa)
+    cruise(a, b, 101, 121)  # a cruises on, b still hears it
     assert b.counters["sec_sender_ok"] == ok  # 10.5 .. 12.0: 4 broadcasts, all refused
     assert b.counters["sec_revoked"] == 4
 
