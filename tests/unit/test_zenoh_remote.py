@@ -7,6 +7,7 @@ import datetime as dt
 import json
 import logging
 import random
+import select
 import time
 
 import can
@@ -147,11 +148,18 @@ def test_can_over_zenoh_is_a_python_can_interface():
             assert [(m.arbitration_id, bytes(m.data), m.timestamp, m.dlc) for m in got] == \
                    [(m.arbitration_id, bytes(m.data), 12.25, 2) for m in sent]
             assert rx.recv(timeout=0) is None  # nothing more, and no wait
-            assert len(canio.drain(echo)) == 20  # another bus on the sender's session hears it
+            # another bus on the sender's session hears it (zenoh delivers on its own threads:
+            # what is waiting is drained until all 20 came, under load that can take a moment)
+            heard: list[can.Message] = []
+            deadline = time.monotonic() + 5.0
+            while len(heard) < 20 and time.monotonic() < deadline:
+                heard += canio.drain(echo)
+                if len(heard) < 20:
+                    select.select([echo], [], [], 0.1)
+            assert [m.arbitration_id for m in heard] == [m.arbitration_id for m in sent]
             # the bus does not hear its own frames; it is selectable while frames wait
             rx.send(sent[0])
             assert canio.drain(rx) == []
-            import select
             assert select.select([rx], [], [], 0)[0] == []
             tx.send(sent[1])
             assert select.select([rx], [], [], 2.0)[0] == [rx]
