@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import logging
 import os
@@ -145,6 +146,11 @@ def serve(parent_pid: int) -> int:
         if os.getppid() != parent_pid:
             return 3
     _preload()
+    # what the preload built lives as long as every child: out of the collector's sight (a full
+    # collection in a child then walks only the child's own objects, and never writes to the
+    # inherited pages, which stay shared)
+    gc.collect()
+    gc.freeze()
     me = os.getpid()
     out = sys.stdout
     stdin_fd = sys.stdin.fileno()
