@@ -34,7 +34,7 @@ from typing import Any
 from obu.core.agecache import AgeCache
 from obu.core.crl_check import CRL_REASONS, HELD, apply_crl
 from obu.core.plausibility import PLAUSIBILITY_REASONS, Plausibility
-from obu.core.shared_checks import MessageChecks
+from obu.core.shared_checks import BlockChecks, MessageChecks
 from obu.core.verify import DEFAULT_RETAIN_US, Reason, VerifyService
 from obu.wire.secprofile import den_ssp_permits
 
@@ -118,7 +118,7 @@ class SecurityGate:
                              self.timebase.time64_us(0.0), tuple(trust._cas))
         checks = memo.get(view, t_ms, self._profile)
         if checks is None:
-            checks = self._judge(view, t_ms)
+            checks = self._judge_block(view, t_ms)
             memo.put(view, t_ms, self._profile, checks)
         trust = self.verify.trust
         if trust.revocations.revoked_from_us:
@@ -133,17 +133,30 @@ class SecurityGate:
             counters[which][name] += n
         return checks.view
 
-    def _judge(self, view: Any, t_ms: int) -> MessageChecks:
-        """``_check_alone`` for a core that revoked none of the signers, counting nothing: the
-        result, the counter increments and the certificates of the ok verdicts."""
+    def _judge_block(self, view: Any, t_ms: int) -> MessageChecks:
+        """``_judge``, replayed from an earlier receive time when the view carries a block judged
+        then (``obu/core/shared_checks.py``: ``BlockMemo``)."""
+        blocks = getattr(self.verify.cache, "blocks", None)
+        key_of = getattr(view, "block_key", None)
+        key = key_of() if blocks is not None and key_of is not None else None
+        if key is not None:
+            hit = blocks.get(key, t_ms, self._profile)
+            if hit is not None:
+                return hit.checks(view)
+        judged, later_too = self._judge(view, t_ms)
+        if key is not None and later_too:
+            blocks.put(key, self._profile, judged)
+        return judged.checks(view)
+
+    def _judge(self, view: Any, t_ms: int) -> tuple[BlockChecks, bool]:
+        """``_check_alone`` for a core that revoked none of the signers, counting nothing: which
+        frames pass, the counter increments and the certificates of the ok verdicts; and whether
+        the same holds at any later time (no frame refused as detected in the future)."""
         inc: dict[tuple[str, str], int] = {}
         ended = len(getattr(view, "terminations", ()))
         if ended:
             inc["gate", "termination_unbound"] = ended
-            view = view.subset(range(len(view.ids)), terminations=False)
         n = len(view.ids)
-        if not n:
-            return MessageChecks(view, tuple((*k, v) for k, v in inc.items()), ())
         now_us = self.timebase.time64_us(t_ms / 1000.0)
         latest_its_ms = now_us // 1000 + self.plausibility.config.max_skew_ms
         certs: dict[bytes, Any] = {}
@@ -173,8 +186,9 @@ class SecurityGate:
                         keep.append(i)
                         continue
             inc[key] = inc.get(key, 0) + 1
-        out = view if len(keep) == n else view.subset(keep)
-        return MessageChecks(out, tuple((*k, v) for k, v in inc.items()), tuple(certs.values()))
+        judged = BlockChecks(None if len(keep) == n else tuple(keep), ended,
+                             tuple((*k, v) for k, v in inc.items()), tuple(certs.values()), t_ms)
+        return judged, ("plaus", "detection_in_future") not in inc
 
     def _check_alone(self, view: Any, t_ms: int) -> Any:
         """The broadcast with only the message frames that pass (the view itself if all do).

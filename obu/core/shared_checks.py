@@ -17,6 +17,12 @@ each core's own counters, tickets, revocations, replay window and station bindin
   increments that judgement makes, and the certificates of the frames whose verdict was ok (each
   core learns them, and checks its own revocation list against them: a core that revoked one of
   them judges the broadcast frame by frame, as without sharing).
+- ``BlockChecks`` (per block of message frames, ``SecurityGate.check_messages``): the same
+  judgement kept across receive times. A sender repeats its block unchanged every cycle while its
+  store does not change, and what the gate finds of it depends on the bytes and the trust anchors
+  alone, but for the detection-time check, which a later time can only pass more easily: a
+  judgement with no ``detection_in_future`` refusal holds at any later time, and is replayed on
+  the new broadcast's view (which frames it keeps, the counts, the certificates).
 
 The result for each core (what passes, its counters, what it learned) is the one of judging alone
 (``tests/unit/test_shared_checks.py`` compares the two on random inputs).
@@ -70,6 +76,47 @@ class MessageChecks:
     certificates: tuple[Any, ...]
 
 
+@dataclass(frozen=True, slots=True)
+class BlockChecks:
+    """``MessageChecks`` of a block, apart from its view: the positions of the frames kept (None:
+    all of them), the terminations dropped, and the receive time it was judged at."""
+
+    keep: tuple[int, ...] | None
+    ended: int
+    increments: tuple[tuple[str, str, int], ...]
+    certificates: tuple[Any, ...]
+    t_ms: int
+
+    def checks(self, view: Any) -> MessageChecks:
+        """The ``MessageChecks`` of ``view`` (a broadcast carrying this block)."""
+        if self.ended:
+            view = view.subset(range(len(view.ids)), terminations=False)
+        if self.keep is not None:
+            view = view.subset(self.keep)
+        return MessageChecks(view, self.increments, self.certificates)
+
+
+BLOCK_RETAIN_MS = 5000  # a sender repeats its block every cycle (2 s in the paper)
+BLOCK_ENTRIES = 4096
+
+
+class BlockMemo:
+    """``BlockChecks`` by a view's ``block_key()`` (its message frames and its count of
+    terminations), for the gate's profile; only judgements that hold at a later time are kept."""
+
+    def __init__(self) -> None:
+        self._d: AgeCache[Any, tuple[Any, BlockChecks]] = AgeCache(BLOCK_RETAIN_MS, BLOCK_ENTRIES)
+
+    def get(self, key: Any, t_ms: int, profile: Any) -> BlockChecks | None:
+        hit = self._d.get(key, t_ms)
+        if hit is None or hit[0] != profile or hit[1].t_ms > t_ms:
+            return None
+        return hit[1]
+
+    def put(self, key: Any, profile: Any, checks: BlockChecks) -> None:
+        self._d.put(key, (profile, checks), checks.t_ms)
+
+
 class PacketMemo:
     """``MessageChecks`` of the broadcasts of the current receive time, by view identity (the
     views of an earlier time are dropped when a later one comes: a cycle's broadcasts are judged
@@ -95,4 +142,4 @@ class PacketMemo:
         self._d[id(view)] = (view, checks)  # the view is held, so its id is not reused meanwhile
 
 
-__all__ = ["MessageChecks", "PacketMemo", "SenderFacts", "SenderMemo"]
+__all__ = ["BlockChecks", "BlockMemo", "MessageChecks", "PacketMemo", "SenderFacts", "SenderMemo"]

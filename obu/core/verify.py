@@ -39,7 +39,7 @@ from enum import StrEnum
 from typing import TYPE_CHECKING, Protocol
 
 from obu.core.agecache import AgeCache
-from obu.core.shared_checks import PacketMemo, SenderFacts, SenderMemo
+from obu.core.shared_checks import BlockMemo, PacketMemo, SenderFacts, SenderMemo
 from obu.wire import geonet
 from obu.wire.geonet import GeoNetError, GnFrame, SecuredFrame
 from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError, sha256
@@ -173,6 +173,7 @@ class VerdictCache:
         # what the cores sharing this cache also share of the other checks (obu/core/shared_checks.py)
         self.senders = SenderMemo()
         self.packets = PacketMemo()
+        self.blocks = BlockMemo()
 
     def __len__(self) -> int:
         return len(self._d)

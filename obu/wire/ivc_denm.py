@@ -100,6 +100,11 @@ class DenmBroadcastView:
                                  self.sender_frame, self.summary_digest,
                                  self.terminations if terminations else ())
 
+    def block_key(self) -> tuple[tuple[bytes, ...], int]:
+        """What the gate's judgement of the message frames depends on besides the time and the
+        trust anchors (``obu.core.shared_checks.BlockMemo``): the frames and the terminations' count."""
+        return self._records, len(self.terminations)
+
     def message(self, i: int) -> JamFrontMessage:
         return self._decoded[i].message
 

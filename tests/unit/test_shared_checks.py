@@ -17,7 +17,7 @@ from obu.core.config import ObuConfig
 from obu.core.events import to_json
 from obu.core.model import FrontType, JamFrontMessage
 from obu.core.obu_core import ObuCore
-from obu.core.shared_checks import PacketMemo, SenderMemo
+from obu.core.shared_checks import BlockMemo, PacketMemo, SenderMemo
 from obu.core.verify import VerdictCache
 from obu.wire.ivc_base import OwnState
 from obu.wire.ivc_denm import denm_wire_of
@@ -36,6 +36,7 @@ class _Unshared(VerdictCache):
         super().__init__()
         self.senders = None  # type: ignore[assignment]
         self.packets = None  # type: ignore[assignment]
+        self.blocks = None  # type: ignore[assignment]
 
 
 def _insider_packet(wire, signer, t_s: float, x_m: float, kind: int, seq: int) -> bytes:
@@ -126,3 +127,50 @@ def test_the_memos_keep_one_receive_time_and_refuse_an_earlier_one():
     assert memo.get(view, 1000, "p") is None and memo.get(other, 1500, "p") == "next"
     senders = SenderMemo()
     assert senders.get(b"x", 0) is None and len(senders) == 0
+
+
+def _gate_counts(gate) -> dict:
+    return {"verify": dict(gate.verify.counters), "gate": dict(gate._counters),
+            "plaus": dict(gate.plausibility.counters)}
+
+
+def test_a_block_judged_once_holds_later_but_a_future_detection_is_judged_again():
+    """A sender's block repeated in the next cycles is judged at its first time and replayed: the
+    same frames kept and the same counts as judging alone at each time; a block with a frame
+    detected in the future (refused then) is judged again later, when that frame passes."""
+    pki = build_pki(2, TEST_SALT, [], TB.start_its_ms // 1000)
+    signer = pki.credentials(2).signer()
+    wire = denm_wire_of(CFG)
+    here = OwnState(10.0, 1000.0, 20.0, 0)
+    honest = JamFrontMessage(2, 1, FrontType.UPSTREAM, 0, 1000.0, 9.0)
+    ahead = JamFrontMessage(2, 2, FrontType.UPSTREAM, 0, 1000.0, 12.0)  # 2 s after the first broadcast
+    for msgs, kept_by_time, judged_ms in (([honest], {10.0: 1, 11.0: 1, 12.5: 1}, 10_000),
+                                          ([honest, ahead], {10.0: 1, 11.0: 1, 12.5: 2}, 12_500)):
+        recs = [wire.own_record(2, m, here, [], signer=signer)[0] for m in msgs]
+        block = wire.block(recs)
+        cache = VerdictCache()
+        shared, alone = pki.credentials(1).gate(CFG, cache), pki.credentials(1).gate(CFG, _Unshared())
+        for t_s, kept in kept_by_time.items():
+            state = OwnState(t_s, 1000.0 + 20.0 * (t_s - 10.0), 20.0, 0)
+            data = wire.broadcast(2, state, block, len(recs), signer, wire.frames_digest(recs), True)
+            view = wire.decode(data)
+            t_ms = round(t_s * 1000)
+            got, want = shared.check_messages(view, t_ms), alone.check_messages(view, t_ms)
+            assert len(got.ids) == len(want.ids) == kept
+            assert got.ids == want.ids
+            assert _gate_counts(shared) == _gate_counts(alone)
+        held = cache.blocks.get(view.block_key(), 13_000, shared._profile)
+        assert held is not None and held.t_ms == judged_ms  # kept from the first time all may pass
+
+
+def test_the_block_memo_refuses_another_profile_and_an_earlier_time():
+    from obu.core.shared_checks import BlockChecks
+
+    memo = BlockMemo()
+    judged = BlockChecks(None, 0, (("verify", "message_ok", 2),), (), 4000)
+    memo.put(("k",), "p", judged)
+    assert memo.get(("k",), 4000, "p") is judged and memo.get(("k",), 6000, "p") is judged
+    assert memo.get(("k",), 3999, "p") is None  # judged later than asked: not replayed backwards
+    assert memo.get(("k",), 6000, "q") is None and memo.get(("other",), 6000, "p") is None
+    memo.put(("later",), "p", BlockChecks(None, 0, (), (), 60_000))
+    assert memo.get(("k",), 60_000, "p") is None  # unused for longer than a few cycles: gone
