@@ -81,10 +81,11 @@ def raise_fd_limit(need: int) -> int:
 
 
 def fds_needed(n_obus: int, fleet_hosts: int, can_over_udp: bool) -> int:
-    """File descriptors of the busiest process (measured: simbridge 2 sockets per vehicle bus on
-    udp_multicast, a host 2 per station and its open event log; about 100 besides)."""
+    """File descriptors of the busiest process (simbridge: one socket per vehicle on udp_multicast,
+    its output bus, the input buses sharing one; a host 2 per station and its open event log;
+    about 100 besides)."""
     per_host = math.ceil(n_obus / max(fleet_hosts, 1)) * (3 if can_over_udp else 1)
-    return 100 + max(2 * n_obus if can_over_udp else 0, per_host)
+    return 100 + max(n_obus if can_over_udp else 0, per_host)
 
 
 def _cpu(proc: psutil.Process) -> float:

@@ -7,7 +7,7 @@ The in-process mode hands them straight to its OBU cores; the co-simulation mode
 the vehicle's buses, two per vehicle as on a HIL rig:
 
 - the input bus simbridge writes (``canio.udp_endpoint``: group 239.77.x.y, one port per vehicle;
-  send-only, so its own frames are not looped back into a buffer nobody reads);
+  written through one send-only socket for all vehicles, ``udpframes.SharedInputSocket``);
 - the output bus the OBU writes its JamWarning and ObuStatus frames on (``canio.udp_out_endpoint``:
   group 239.78.x.y on the input bus's port), which simbridge drains after the step's barrier
   (one poll of all output buses finds those with frames), decodes, checks and logs to
@@ -48,7 +48,6 @@ from obu.io.canio import (
     open_bus,
     open_recorder,
     recv_nowait,
-    stop_receiving,
     udp_endpoint,
     udp_out_endpoint,
 )
@@ -59,7 +58,7 @@ from obu.wire.canframes import (
     VehicleFrameEncoder,
     load_dbc,
 )
-from simbridge.udpframes import StepFrames, Templates, datagram_socket, send_datagrams
+from simbridge.udpframes import SharedInputSocket, StepFrames, Templates, datagram_socket, send_datagrams
 from simbridge.vehframes import StepFramePlan
 
 log = logging.getLogger(__name__)
@@ -211,6 +210,7 @@ class VehicleBusBank:
         self._plan = StepFramePlan.of(db, self.geometry)  # None: a DBC it cannot do (VehicleFrameEncoder)
         self._encoders: dict[int, Any] = {}
         self._templates = Templates()
+        self._inputs = SharedInputSocket()  # udp_multicast: the input buses' one socket
         self._open: dict[int, _Channel] = {}
         self._sel: selectors.BaseSelector | None = None  # udp output buses: one poll finds those with frames
         self._unpolled: set[int] = set()         # virtual output buses: drained every time
@@ -289,7 +289,8 @@ class VehicleBusBank:
             ep = self._endpoint(vid, self._next_slot)
             self._next_slot += 1
         session = self._zenoh if ep.interface == ZENOH else None
-        bus = open_bus(ep.interface, ep.channel, port=ep.port, session=session, receive=False)
+        bus = (self._inputs.bus_for(ep.channel, ep.port) if ep.interface == "udp_multicast"
+               else open_bus(ep.interface, ep.channel, port=ep.port, session=session, receive=False))
         try:
             out_bus = open_bus(ep.interface, ep.out_channel, port=ep.out_port, session=session)
             rec = open_recorder(self._record_dir / f"obu-{vid}.log") if self._record_dir is not None else None
@@ -299,7 +300,6 @@ class VehicleBusBank:
         self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec, *datagram_socket(bus))
         if ep.interface in ("udp_multicast", ZENOH):
             if ep.interface == "udp_multicast":
-                stop_receiving(bus)           # the bridge only writes to the vehicle's input bus
                 hear_only_own_group(out_bus)  # not the input group on the same port
             if self._sel is None:
                 self._sel = selectors.DefaultSelector()
@@ -434,6 +434,7 @@ class VehicleBusBank:
         if self._frames is not None:
             self._frames.close()
             self._frames = None
+        self._inputs.close()
         if self._ports is not None:
             self._ports.close()
 

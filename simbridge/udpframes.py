@@ -8,6 +8,12 @@ cut out, gives the same bytes without building a ``can.Message`` and a dict per 
 template checks itself against ``pack_message`` when it is made; a python-can whose datagrams do
 not have that shape gives no template (``DatagramTemplate.of`` returns None) and the caller sends
 through the bus as before.
+
+The vehicles' input buses share one socket (``SharedInputSocket``): python-can's udp_multicast
+``send`` is one ``sendto`` of that datagram to the bus's (group, port), which any socket of the
+same kind can do, so a vehicle's input bus is a ``DestinationBus`` on the shared socket and
+simbridge holds one socket per vehicle (its output bus) instead of two: 10,000 vehicles fit in
+a process's 20,000 file descriptors.
 """
 
 from __future__ import annotations
@@ -20,9 +26,10 @@ from typing import Any
 import can
 from can.interfaces.udp_multicast.utils import pack_message
 
-from obu.io.canio import make_message
+from obu.io.canio import make_message, open_bus, stop_receiving
 
-__all__ = ["DatagramTemplate", "StepFrames", "Templates", "datagram_socket", "send_datagrams"]
+__all__ = ["DatagramTemplate", "DestinationBus", "SharedInputSocket", "StepFrames", "Templates",
+           "datagram_socket", "send_datagrams"]
 
 _FLOAT64 = b"\xcb"   # msgpack: float 64, big-endian
 _BIN8 = b"\xc4"      # msgpack: bin 8 (length byte, then the bytes)
@@ -97,8 +104,60 @@ class StepFrames:
         return [make_message(fid, data, self.t_s) for fid, data in self.frames]
 
 
+class DestinationBus(can.BusABC):
+    """A send-only udp_multicast bus to (group, port) through a socket it does not own: ``send``
+    writes python-can's datagram of the frame, as python-can's bus would (classic CAN only)."""
+
+    def __init__(self, sock: socket.socket, group: str, port: int, **kwargs: Any) -> None:
+        self.sock, self.dest = sock, (group, port)
+        self.channel_info = f"udp_multicast {group}:{port} (shared socket)"
+        super().__init__(channel=group, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.is_fd:
+            raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
+        data = pack_message(msg)
+        try:
+            sent = self.sock.sendto(data, self.dest)
+        except OSError as exc:
+            raise can.CanOperationError(f"failed to send via {self.channel_info}: {exc}") from exc
+        if sent != len(data):
+            raise can.CanOperationError(f"partial write via {self.channel_info}")
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False  # never receives: the vehicle's OBU reads this bus
+
+    def shutdown(self) -> None:
+        super().shutdown()  # the socket is the SharedInputSocket's
+
+
+class SharedInputSocket:
+    """The one socket every vehicle's input bus writes through: a python-can udp_multicast bus
+    opened by ``canio.open_bus`` (hop_limit 0) on the first vehicle's group, made send-only."""
+
+    def __init__(self) -> None:
+        self._bus: can.BusABC | None = None
+
+    def bus_for(self, group: str, port: int) -> DestinationBus:
+        if self._bus is None:
+            bus = open_bus("udp_multicast", group, port=port, receive=False)
+            stop_receiving(bus)
+            self._bus = bus
+        sock, _dest = datagram_socket(self._bus)
+        if sock is None:  # a python-can without that socket: no sharing possible
+            raise OSError("python-can's udp_multicast bus has no socket to share")
+        return DestinationBus(sock, group, port)
+
+    def close(self) -> None:
+        if self._bus is not None:
+            bus, self._bus = self._bus, None
+            bus.shutdown()
+
+
 def datagram_socket(bus: can.BusABC) -> tuple[socket.socket | None, Any]:
     """A python-can udp_multicast bus's socket and destination, (None, None) for any other bus."""
+    if isinstance(bus, DestinationBus):
+        return bus.sock, bus.dest
     mc = getattr(bus, "_multicast", None)
     sock, dest = getattr(mc, "_socket", None), getattr(mc, "_send_destination", None)
     return (sock, dest) if isinstance(sock, socket.socket) and dest is not None else (None, None)

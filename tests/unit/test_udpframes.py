@@ -76,8 +76,7 @@ def test_send_datagrams_counts_what_the_socket_refuses():
 @pytest.mark.hil
 @pytest.mark.usefixtures("private_netns")
 def test_bank_sends_step_frames_on_udp_as_python_can_would():
-    port = random.randint(30000, 37000)
-    with VehicleBusBank("udp_multicast", base_port=port) as bank:
+    with VehicleBusBank("udp_multicast") as bank:  # a free block of ports (another run may hold some)
         ep = bank.open(5)
         rx = open_bus(ep.interface, ep.channel, port=ep.port)
         hear_only_own_group(rx)
@@ -100,3 +99,47 @@ def test_bank_sends_step_frames_on_udp_as_python_can_would():
             assert bank.frames_sent == 12 and bank.send_errors == 0
         finally:
             rx.shutdown()
+
+
+def _open_fds() -> int:
+    import os
+
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.hil
+@pytest.mark.usefixtures("private_netns")
+def test_the_input_buses_share_one_socket_and_each_vehicle_hears_only_its_own():
+    """40 vehicles cost the bank 41 sockets (their output buses and the one shared input socket),
+    not 80; each OBU-side bus gets its own vehicle's frames, sent through the shared socket both as
+    datagrams and, with a recorder (python-can's send path), as frames."""
+    before = _open_fds()
+    with VehicleBusBank("udp_multicast") as bank:
+        eps = {vid: bank.open(vid) for vid in range(1, 41)}
+        assert _open_fds() - before <= 41 + 2  # (+ the port block's lock file and the selector)
+        rxs = {}
+        for vid in (3, 17, 40):
+            rxs[vid] = open_bus(eps[vid].interface, eps[vid].channel, port=eps[vid].port)
+            hear_only_own_group(rxs[vid])
+        try:
+            sent = {}
+            for vid in rxs:
+                step = bank.encode_step(vid, 0.25, 10.0 + vid, 100.0 * vid, 0)
+                assert bank.send(vid, step) == 4
+                assert bank.send(vid, step.messages()) == 4  # python-can's send path (DestinationBus)
+                sent[vid] = [(m.arbitration_id, bytes(m.data)) for m in step.messages()] * 2
+            for vid, rx in rxs.items():
+                got: list[can.Message] = []
+                deadline = time.monotonic() + 5.0
+                while len(got) < 8 and time.monotonic() < deadline:
+                    m = recv_nowait(rx)
+                    if m is None:
+                        time.sleep(0.005)
+                    else:
+                        got.append(m)
+                assert [(m.arbitration_id, bytes(m.data)) for m in got] == sent[vid]
+                assert recv_nowait(rx) is None
+        finally:
+            for rx in rxs.values():
+                rx.shutdown()
+    assert _open_fds() <= before + 1  # all closed again
