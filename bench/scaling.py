@@ -25,9 +25,9 @@ per simulated second against the OBUs, and the log-log slope), and the machines 
 previous point's RSS per OBU, would pass ``--max-memory-gb`` (default 16) is not run, and the curve
 stops there (``stopped`` says why), as it does at a point that fails. Each point runs in a fresh
 Python process (``--one``), which raises RLIMIT_NOFILE for the sockets before the hosts start
-(simbridge holds 2 per vehicle bus on udp_multicast, a host 2 per station and its event log); a
-point that needs more than the limit allows is refused with that reason (``--set
-cosim.can_transport='zenoh'`` needs no socket per bus).
+(simbridge holds one socket per vehicle on udp_multicast, its output bus, the input buses
+sharing one; a host 2 per station and its event log); a point that needs more than the limit
+allows is refused with that reason (``--set cosim.can_transport='zenoh'`` needs no socket per bus).
 
 Example: ``python bench/scaling.py`` (all five points); ``python bench/scaling.py --points 100
 --window-s 2 --warmup-s 2`` (the smallest, quickly).
