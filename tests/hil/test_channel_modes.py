@@ -27,7 +27,7 @@ FAULTS = ["obu.ivc.loss_probability=0.05", "obu.ivc.burst_p_good_to_bad=0.1",
 
 def _scenario():
     ports = [f"cosim.router_port={random.randint(20000, 29999)}",
-             f"cosim.can_base_port={random.randint(30000, 39000)}"]
+             "cosim.can_base_port=0"]
     return load_scenario(SCENARIO_DIR / "paper.toml", [*SHORT, *FAULTS, *ports])
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import random
 import socket
 import subprocess
 import sys
@@ -44,7 +43,7 @@ def _free_port() -> int:
 
 def _scenario(*extra: str):
     return load_scenario(SCENARIO_DIR / "paper.toml",
-                         [*SHORT, f"cosim.can_base_port={random.randint(30000, 39000)}", *extra])
+                         [*SHORT, "cosim.can_base_port=0", *extra])
 
 
 def _logs(run_dir: Path) -> dict[str, bytes]:

@@ -34,7 +34,7 @@ SHORT = ["road.length_m=2000", "blockage.x_m=1500", "blockage.start_s=20", "traf
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("obu-frames")
     ports = [f"cosim.router_port={random.randint(40000, 44999)}",
-             f"cosim.can_base_port={random.randint(45000, 49000)}", "cosim.record_can=true"]
+             "cosim.can_base_port=0", "cosim.record_can=true"]
     cosim.run_process(load_scenario(SCENARIO_DIR / "paper.toml", [*SHORT, *ports]), out, progress=False)
     return out
 

@@ -54,7 +54,7 @@ def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
         sc = load_scenario(SCENARIO_DIR / "paper.toml", [
             "road.length_m=2000", "blockage.x_m=1500", "traffic.duration_s=600", "equipment.alpha=0.1",
             "cosim.router_port={random.randint(20000, 29999)}",
-            "cosim.can_base_port={random.randint(30000, 39000)}"])
+            "cosim.can_base_port=0"])
         cosim.run_{mode}(sc, {str(tmp_path)!r}, progress=False)
     """)
     sim = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.DEVNULL,

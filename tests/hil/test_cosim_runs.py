@@ -36,7 +36,7 @@ SHORT = ["road.length_m=2000", "blockage.x_m=1500", "blockage.start_s=20", "traf
 
 def _ports() -> list[str]:
     return [f"cosim.router_port={random.randint(20000, 29999)}",
-            f"cosim.can_base_port={random.randint(30000, 39000)}"]
+            "cosim.can_base_port=0"]
 
 
 def _scenario(*extra: str):

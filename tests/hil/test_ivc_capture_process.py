@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[2]
 def _scenario(*extra: str):
     return load_scenario(SCENARIO_DIR / "paper.toml", [
         *SHORT, f"cosim.router_port={random.randint(20000, 29999)}",
-        f"cosim.can_base_port={random.randint(30000, 39000)}", *extra])
+        "cosim.can_base_port=0", *extra])
 
 
 class _AttachCapture:

@@ -34,7 +34,7 @@ FORGED_AT_S = 30.0
 
 def _scenario(*extra: str):
     ports = [f"cosim.router_port={random.randint(20000, 29999)}",
-             f"cosim.can_base_port={random.randint(30000, 39000)}"]
+             "cosim.can_base_port=0"]
     return load_scenario(SCENARIO_DIR / "paper.toml", [*SHORT, *ports, *extra])
 
 

@@ -6,7 +6,6 @@ subscribes to the control keys sees every Assign, and opens none of them."""
 from __future__ import annotations
 
 import json
-import random
 import socket
 import subprocess
 import sys
@@ -73,7 +72,7 @@ class Snooper:
 
 def test_a_joined_host_in_a_signed_run_gets_sealed_credentials(tmp_path):
     p1 = _free_port()
-    sets = [*SHORT, f"cosim.can_base_port={random.randint(30000, 39000)}", f"cosim.router_port={p1}",
+    sets = [*SHORT, "cosim.can_base_port=0", f"cosim.router_port={p1}",
             "cosim.joined_hosts=1", "cosim.fleet_hosts=0"]
     scenario = load_scenario(SCENARIO_DIR / "paper.toml", sets)
     assert scenario.obu_config().secured

@@ -26,7 +26,7 @@ pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]
 def _scenario(*extra: str):
     require_libsumo()
     ports = [f"cosim.router_port={random.randint(20000, 29999)}",
-             f"cosim.can_base_port={random.randint(30000, 39000)}"]
+             "cosim.can_base_port=0"]
     return load_scenario(DATA / "short.toml", [*ports, *extra])
 
 

@@ -109,7 +109,7 @@ def _events(out: Path) -> dict[int, list[dict]]:
 
 def _start_run(out: Path):
     ports = [f"cosim.router_port={random.randint(20000, 29999)}",
-             f"cosim.can_base_port={random.randint(30000, 39000)}"]
+             "cosim.can_base_port=0"]
     cmd = [sys.executable, "-m", "simbridge", "run", str(SCENARIO_DIR / "paper.toml"), "--out", str(out),
            "--mode", "process", "--no-progress", "--no-figures", "--view", "--view-keep", "300"]
     for s in [*SHORT, *ports]:
