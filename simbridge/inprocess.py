@@ -5,10 +5,13 @@ buses or zenoh:
 
 - an OBU (``ObuCore(station_id=vid, config, seed)``) is created when an equipped vehicle enters
   and removed when it leaves; its events go to ``events/obu-<vid>.jsonl``;
-- per step at time t, in ascending vid: the vehicle's frames are encoded by the vehicle-bus
-  bank (``simbridge/canbus.py``, as in every mode) and fed through ``VehicleInputDecoder.feed`` as on
-  the CAN bus, and the decoded sample goes to the core (``apply_sample``); so positions and speeds
-  are quantised as in the process mode;
+- per step at time t, in ascending vid: the vehicle's frames are made as in every mode and read by
+  the OBU's ``VehicleInputDecoder`` as on the CAN bus, and the decoded sample goes to the core
+  (``apply_sample``); so positions and speeds are quantised as in the process mode. The frames
+  go over as what decoding their bytes gives (``simbridge.vehframes.StepReader``: the same
+  quantisation, alive counters and checks, no bytes, CRC or bit unpacking: maker and reader are
+  this process); as bytes through the bank (``simbridge/canbus.py``) where they are recorded
+  (``[record] can``) or the DBC is one the plan does not know;
 - then, for every OBU whose cycle is due, ``on_cycle(t)`` (ascending vid) collects the packets;
 - then the cycle's packets, published on the in-memory air (``InProcessRadio``), are handed to the
   OBUs by the rule of every run mode (``obu.io.reception.route``: decoded once, own station
@@ -35,6 +38,7 @@ from obu.io.seclog import refusals
 from obu.wire.canframes import VehicleInputDecoder, VehicleSample, load_dbc
 from obu.wire.ivc import wire_of
 from simbridge.canbus import VehicleBusBank
+from simbridge.vehframes import StepFramePlan, StepReader
 
 log = logging.getLogger(__name__)
 
@@ -116,14 +120,16 @@ class InProcessRadio:
 
 
 class _Obu:
-    __slots__ = ("core", "decoder", "events", "radio")
+    __slots__ = ("core", "decoder", "events", "frames", "radio")
 
     def __init__(self, vid: int, config: ObuConfig, seed: int, db: Any, air: InProcessAir,
-                 security: Any = None) -> None:
+                 security: Any = None, plan: StepFramePlan | None = None) -> None:
         self.core = ObuCore(vid, config, seed, None if security is None else security(vid))
         self.decoder = VehicleInputDecoder.from_config(config, db)
         self.radio = InProcessRadio(air, vid)
         self.events: list[str] = []
+        # the vehicle's frames as what its decoder reads (None: as bytes, by the bank)
+        self.frames = None if plan is None else plan.encoder()
 
 
 class InProcessFleet:
@@ -143,9 +149,17 @@ class InProcessFleet:
         self._db = load_dbc(config.dbc_path)
         # the frame encoding of every run mode (no buses here), GNSS fixes on the OBUs' own road
         self._bank = VehicleBusBank(db=self._db, geometry=geometry_of(config))
+        # the frames are made and read in this process: handed over as the values a decoder of
+        # their bytes reads (the same quantisation and checks but CRC and bit packing; the bytes
+        # only where they are recorded, and for a DBC the plan does not know)
+        self._plan = None if can_dir is not None else StepFramePlan.of(self._db, geometry_of(config))
+        self._reader = StepReader.of(self._plan)
+        if self._reader is None:
+            self._plan = None
         self._obus: dict[int, _Obu] = {}
         self._air = InProcessAir()
         self._on_close = on_close
+        self._decode = wire_of(config).decode  # the run's one wire format (a lookup per cycle otherwise)
         # prefilter False: every packet to every OBU (the core's exact rule alone; for tests)
         self._reach_m = config.range_m + PREFILTER_MARGIN_M if prefilter else math.inf
         self.counters: dict[str, int] = {"obus_started": 0, "obus_stopped": 0, "encode_errors": 0,
@@ -196,23 +210,32 @@ class InProcessFleet:
             vid = int(vids[i])
             obu = obus.get(vid)
             if obu is None:
-                obu = obus[vid] = _Obu(vid, self.config, self.seed, self._db, self._air, self._security)
+                obu = obus[vid] = _Obu(vid, self.config, self.seed, self._db, self._air, self._security,
+                                       self._plan)
                 self.counters["obus_started"] += 1
+            state = (t_s, float(v_mps[i]), float(x_m[i]), int(carriageway[i]))
             try:
-                frames = encode(vid, t_s, float(v_mps[i]), float(x_m[i]), int(carriageway[i]))
+                if obu.frames is not None:
+                    sample = self._reader.read(obu.frames, obu.decoder, *state)
+                else:
+                    sample = self._feed(obu, vid, encode(vid, *state), t_s)
             except ValueError as exc:  # a value CAN cannot carry: the bus would see no frame
                 self.counters["encode_errors"] += 1
                 log.warning("vehicle %d at t=%.3f: %s", vid, t_s, exc)
                 continue
-            if self._can_dir is not None:
-                self._record_can(vid, t_s, frames)
-            sample = None
-            for fid, data in frames:
-                s = obu.decoder.feed(fid, data)
-                if s is not None:
-                    sample = s
             self._log(obu, apply_sample(obu.core, sample))
         self._cycle(t_s)
+
+    def _feed(self, obu: _Obu, vid: int, frames: list[tuple[int, bytes]], t_s: float) -> VehicleSample | None:
+        """The vehicle's frames as bytes through its decoder (recorded with ``[record] can``)."""
+        if self._can_dir is not None:
+            self._record_can(vid, t_s, frames)
+        sample = None
+        for fid, data in frames:
+            s = obu.decoder.feed(fid, data)
+            if s is not None:
+                sample = s
+        return sample
 
     def _record_can(self, vid: int, t_s: float, frames: list[tuple[int, bytes]]) -> None:
         """The frames as the process mode records the vehicle's input bus (stamped ``t_s``)."""
@@ -246,7 +269,7 @@ class InProcessFleet:
             self.capture.write_cycle(round(t_s * 1000.0), heard)
         order = sorted(obus)
         handed = route(heard, [(vid, obus[vid].core.x_m) for vid in order], self._reach_m,
-                       decode=wire_of(self.config).decode)
+                       decode=self._decode)
         for rvid in order:
             items = handed[rvid]
             if not items:

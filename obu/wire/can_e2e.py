@@ -285,7 +285,25 @@ class FrameChecker:
         except Exception:
             self.rejected[R_DECODE] += 1
             return None
-        if prot.has_counter:
+        return self.accept(arbitration_id, values)
+
+    def passed(self, counters: list[tuple[int, int]]) -> None:
+        """Count frames ``accept`` would pass, given as (id, alive counter) in order (made by a
+        sender in this process that knows they pass: ``simbridge.vehframes.StepReader``)."""
+        for frame_id, counter in counters:
+            self._last_counter[frame_id] = counter
+        self.accepted += len(counters)
+
+    def accept(self, arbitration_id: int, values: dict[str, Any]) -> tuple[str, dict[str, Any]] | None:
+        """The checks ``check`` makes after decoding (counter continuity, signal range), on the
+        values of a well-formed frame of standard id (length and CRC right, no car checksum: as a
+        sender in this process made it, ``simbridge.vehframes.StepFramePlan.values``); counted as
+        ``check`` counts them."""
+        msg = self._by_id.get(arbitration_id)
+        if msg is None:
+            self.ignored += 1
+            return None
+        if self._prot[arbitration_id].has_counter:
             counter = int(values[COUNTER_SIGNAL])
             last = self._last_counter.get(arbitration_id)
             self._last_counter[arbitration_id] = counter  # resynchronise on any counter seen

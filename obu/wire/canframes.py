@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
+from typing import Any
 
 from cantools.database import Database, Message
 
@@ -197,6 +198,9 @@ class VehicleInputDecoder:
         self._speed_signal = speed_signal
         self._speed_scale = speed_scale_to_kmh
         self._timeout_ms = round(stale_timeout_s * 1000.0)
+        # speed and fix in this DBC's own frames (what ``feed_own_step`` stands for)
+        self.own_layout = (speed_message == speed_signal == VEHICLE_SPEED and not checksums
+                           and self._roles == GnssLayout().roles())
         self._v_mps = math.nan
         self._x_m = math.nan
         self._carriageway = 0
@@ -242,9 +246,27 @@ class VehicleInputDecoder:
     def feed(self, arbitration_id: int, data: bytes | bytearray, is_extended: bool = False, *,
              is_remote: bool = False, is_error: bool = False) -> VehicleSample | None:
         checked = self._checker.check(arbitration_id, data, is_extended, is_remote, is_error)
-        if checked is None:
-            return None
-        name, values = checked
+        return None if checked is None else self._take(*checked)
+
+    def feed_values(self, arbitration_id: int, values: dict[str, Any]) -> VehicleSample | None:
+        """``feed`` of a frame made in this process, given as its values (what decoding its bytes
+        gives; ``simbridge.vehframes.StepFramePlan.values``): the same checks but CRC and decoding."""
+        checked = self._checker.accept(arbitration_id, values)
+        return None if checked is None else self._take(*checked)
+
+    def feed_own_step(self, counters: list[tuple[int, int]], speed_kmh: float, lat_deg: float,
+                      heading_deg: float, lon_deg: float, t_ms: int) -> VehicleSample | None:
+        """``feed`` of a step's VehicleSpeed, GnssLatHeading (3D fix, valid heading), GnssLonSpeed
+        and GnssTime frames known to pass every check (``counters``: their (id, alive counter)),
+        given as their decoded signals; only with ``own_layout``."""
+        self._checker.passed(counters)
+        self._v_mps = kmh_to_mps(float(speed_kmh) * self._speed_scale)
+        self._speed_pending = True
+        self._fix = [float(lat_deg), float(lon_deg), float(heading_deg)]
+        self._fix_usable = self._heading_valid = True
+        return self._complete(int(t_ms))
+
+    def _take(self, name: str, values: dict[str, Any]) -> VehicleSample | None:
         if name == GNSS_TIME:
             return self._complete(int(values[GNSS_TIME]))
         if name == self._speed_message:
