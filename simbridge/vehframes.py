@@ -151,9 +151,13 @@ class StepReader:
 
     def __init__(self, plan: StepFramePlan, quantisers: list[tuple[Any, float, float]]) -> None:
         self._plan = plan
-        self._ids = [fid for fid, _, _ in plan._parts]
-        # (quantise, lo, hi) of VehicleSpeed, Latitude, Heading, Longitude, SpeedOverGround, GnssTime
-        self._q = quantisers
+        self._fix = plan._geometry.fix_deg
+        self._ids = tuple(fid for fid, _, _ in plan._parts)
+        # of VehicleSpeed, Latitude, Heading, Longitude, SpeedOverGround, GnssTime: the quantiser
+        # and the range (the sender's check of the value, the receiver's of what it reads)
+        self._q = tuple(q for q, _, _ in quantisers)
+        self._lo = tuple(lo for _, lo, _ in quantisers)
+        self._hi = tuple(hi for _, _, hi in quantisers)
 
     @staticmethod
     def of(plan: StepFramePlan | None) -> StepReader | None:
@@ -199,22 +203,20 @@ class StepReader:
         if carriageway not in (0, 1):
             return None
         v_kmh = mps_to_kmh(max(v_mps, 0.0) if v_mps > -1e-9 else v_mps)  # as StepFramePlan._frames
-        lat, lon, heading = self._plan._geometry.fix_deg(x_m, carriageway)
+        lat, lon, heading = self._fix(x_m, carriageway)
         heading = round(heading * 100.0) % 36000 / 100.0
-        read = []
-        for (quantise, lo, hi), v in zip(self._q, (v_kmh, lat, heading, lon, max(v_kmh, 0.0),
-                                                   round(t_s * 1000.0)), strict=True):
-            if not lo <= v <= hi:  # the sender's check
-                return None
-            try:
-                q = quantise(v)
-            except ValueError:
-                return None
-            if not lo <= q <= hi:  # the receiver's
-                return None
-            read.append(q)
+        sog, t_ms = max(v_kmh, 0.0), round(t_s * 1000.0)
+        lo, hi, (q0, q1, q2, q3, q4, q5) = self._lo, self._hi, self._q
+        if not (lo[0] <= v_kmh <= hi[0] and lo[1] <= lat <= hi[1] and lo[2] <= heading <= hi[2]
+                and lo[3] <= lon <= hi[3] and lo[4] <= sog <= hi[4] and lo[5] <= t_ms <= hi[5]):
+            return None  # the sender refuses a value
+        try:
+            r = (q0(v_kmh), q1(lat), q2(heading), q3(lon), q4(sog), q5(t_ms))
+        except ValueError:  # a raw value beyond its bits
+            return None
+        if not (lo[0] <= r[0] <= hi[0] and lo[1] <= r[1] <= hi[1] and lo[2] <= r[2] <= hi[2]
+                and lo[3] <= r[3] <= hi[3] and lo[4] <= r[4] <= hi[4] and lo[5] <= r[5] <= hi[5]):
+            return None  # the receiver refuses what it reads
         counters = encoder._counters
-        passed = list(zip(self._ids, counters, strict=True))
         encoder._counters = [(c + 1) % COUNTER_MODULUS for c in counters]
-        return (decoder.feed_own_step(passed, read[0], read[1], read[2], read[3], read[5]),)
-
+        return (decoder.feed_own_step(self._ids, counters, r[0], r[1], r[2], r[3], r[5]),)

@@ -287,12 +287,11 @@ class FrameChecker:
             return None
         return self.accept(arbitration_id, values)
 
-    def passed(self, counters: list[tuple[int, int]]) -> None:
-        """Count frames ``accept`` would pass, given as (id, alive counter) in order (made by a
-        sender in this process that knows they pass: ``simbridge.vehframes.StepReader``)."""
-        for frame_id, counter in counters:
-            self._last_counter[frame_id] = counter
-        self.accepted += len(counters)
+    def passed(self, frame_ids: tuple[int, ...], counters: list[int]) -> None:
+        """Count frames ``accept`` would pass, given as their ids and alive counters in order (made
+        by a sender in this process that knows they pass: ``simbridge.vehframes.StepReader``)."""
+        self._last_counter.update(zip(frame_ids, counters, strict=True))
+        self.accepted += len(frame_ids)
 
     def accept(self, arbitration_id: int, values: dict[str, Any]) -> tuple[str, dict[str, Any]] | None:
         """The checks ``check`` makes after decoding (counter continuity, signal range), on the

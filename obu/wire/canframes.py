@@ -254,12 +254,12 @@ class VehicleInputDecoder:
         checked = self._checker.accept(arbitration_id, values)
         return None if checked is None else self._take(*checked)
 
-    def feed_own_step(self, counters: list[tuple[int, int]], speed_kmh: float, lat_deg: float,
+    def feed_own_step(self, frame_ids: tuple[int, ...], counters: list[int], speed_kmh: float, lat_deg: float,
                       heading_deg: float, lon_deg: float, t_ms: int) -> VehicleSample | None:
         """``feed`` of a step's VehicleSpeed, GnssLatHeading (3D fix, valid heading), GnssLonSpeed
-        and GnssTime frames known to pass every check (``counters``: their (id, alive counter)),
-        given as their decoded signals; only with ``own_layout``."""
-        self._checker.passed(counters)
+        and GnssTime frames known to pass every check (their ids and alive counters), given as
+        their decoded signals; only with ``own_layout``."""
+        self._checker.passed(frame_ids, counters)
         self._v_mps = kmh_to_mps(float(speed_kmh) * self._speed_scale)
         self._speed_pending = True
         self._fix = [float(lat_deg), float(lon_deg), float(heading_deg)]
