@@ -7,9 +7,10 @@ Record format (the contract, one row per vehicle and sample time):
 
 Crash safety: rows are buffered and every ``rows_per_chunk`` rows written as one complete
 Parquet file ``trajectories.parts/part-NNNNN.parquet`` (written to a temporary name, then renamed).
-``close()`` merges the parts into ``trajectories.parquet`` (each part one row group) and removes
-them. If a run aborts before ``close()``, everything flushed so far stays readable:
-``read_trajectories`` falls back to the parts. ``run.json`` beside holds the scenario tree, the
+The same rows go, part by part, to ``trajectories.parquet`` (each part one row group; under a
+temporary name until ``close()``, which then removes the parts). If a run aborts before
+``close()``, everything flushed so far stays readable: ``read_trajectories`` falls back to the
+parts. ``run.json`` beside holds the scenario tree, the
 seed and the versions.
 """
 
@@ -74,6 +75,10 @@ class TrajectoryRecorder:
         if self.path.exists():
             log.info("%s exists: replaced by this run", self.path)
             self.path.unlink()
+        # trajectories.parquet as it grows, under a temporary name until close (the parts are
+        # what a crashed run leaves readable; this file has the same row groups)
+        self._merged = self.path.with_suffix(".parquet.tmp")
+        self._writer: pq.ParquetWriter | None = None
         self._buf: list[dict[str, np.ndarray]] = []
         self._buf_rows = 0
         self._n_parts = 0
@@ -122,6 +127,9 @@ class TrajectoryRecorder:
         tmp = final.with_suffix(".tmp")
         pq.write_table(table, tmp, **_WRITE_OPTIONS)
         os.replace(tmp, final)
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self._merged, SCHEMA, **_WRITE_OPTIONS)
+        self._writer.write_table(table)  # the merged file, row group by row group (no read-back)
         self._n_parts += 1
         self.rows_written += table.num_rows
         self._buf = []
@@ -132,11 +140,10 @@ class TrajectoryRecorder:
         if self.closed:
             return self.path
         self.flush()
-        tmp = self.path.with_suffix(".parquet.tmp")
-        with pq.ParquetWriter(tmp, SCHEMA, **_WRITE_OPTIONS) as writer:
-            for part in sorted(self._parts.glob("part-*.parquet")):
-                writer.write_table(pq.read_table(part, schema=SCHEMA))
-        os.replace(tmp, self.path)
+        if self._writer is None:  # no rows: the schema alone
+            self._writer = pq.ParquetWriter(self._merged, SCHEMA, **_WRITE_OPTIONS)
+        self._writer.close()
+        os.replace(self._merged, self.path)
         shutil.rmtree(self._parts)
         self.closed = True
         log.info("wrote %d trajectory rows to %s", self.rows_written, self.path)

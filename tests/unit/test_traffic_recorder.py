@@ -48,6 +48,37 @@ def test_aborted_run_keeps_the_flushed_rows(tmp_path: Path) -> None:
     assert set(trajectory_arrays(table)["t_s"]) == {0.0, 1.0, 2.0}
 
 
+def test_trajectories_are_the_parts_merged(tmp_path: Path) -> None:
+    """The file written as the parts are flushed is, byte for byte, the parts read back and
+    written one row group each (pyarrow's own writer over pyarrow's reading of the parts)."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from simbridge.recorder import _WRITE_OPTIONS, SCHEMA
+
+    rec = TrajectoryRecorder(tmp_path / "run", interval_s=1.0, rows_per_chunk=10)
+    for k in range(9):
+        rec.record(_snap(float(k), 4 + k % 3, x0=0.5 * k))
+    rec.flush()
+    shutil.copytree(tmp_path / "run" / "trajectories.parts", tmp_path / "parts")
+    rec.close()
+    with pq.ParquetWriter(tmp_path / "expected.parquet", SCHEMA, **_WRITE_OPTIONS) as writer:
+        for part in sorted((tmp_path / "parts").glob("part-*.parquet")):
+            writer.write_table(pq.read_table(part, schema=SCHEMA))
+    merged = tmp_path / "run" / "trajectories.parquet"
+    assert merged.read_bytes() == (tmp_path / "expected.parquet").read_bytes()
+    assert pq.ParquetFile(merged).num_row_groups == len(list((tmp_path / "parts").glob("*.parquet"))) == 3
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["trajectories.parquet"]
+
+
+def test_a_run_without_rows_writes_the_schema(tmp_path: Path) -> None:
+    with TrajectoryRecorder(tmp_path, interval_s=1.0):
+        pass
+    table = read_trajectories(tmp_path)
+    assert table.num_rows == 0 and table.column_names[0] == "t_s"
+
+
 def test_run_json(tmp_path: Path) -> None:
     sc = load_scenario(PAPER)
     info = json.loads(write_run_json(tmp_path, sc, {"mode": "traffic"}).read_text())
