@@ -200,6 +200,8 @@ class InProcessFleet:
             self._close(vid)
 
     def step(self, t_s: float, vids, v_mps, x_m, carriageway) -> None:
+        # numpy columns as Python numbers once (each item of an array would be a numpy scalar)
+        vids, v_mps, x_m, carriageway = (_items(a) for a in (vids, v_mps, x_m, carriageway))
         present = {int(v) for v in vids}
         for vid in [v for v in self._obus if v not in present]:
             self._close(vid)
@@ -289,6 +291,10 @@ class InProcessFleet:
             self.counters["events"] += len(events)
             if self.live is not None:
                 self.live.append((obu.core.station_id, lines))
+
+
+def _items(column: Any) -> list:
+    return column.tolist() if hasattr(column, "tolist") else list(column)
 
 
 def write_event_log(events_dir: Path, vid: int, lines: list[str]) -> Path:
