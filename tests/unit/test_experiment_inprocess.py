@@ -85,3 +85,16 @@ def test_vehicle_leaving_closes_its_obu(paper_short):
     assert closed == [1] and fleet.active == [3]
     fleet.close_all()
     assert closed == [1, 3] and fleet.counters["obus_started"] == 2
+
+
+def test_frames_as_values_and_as_recorded_bytes_give_the_same_logs(tmp_path):
+    """The default run hands its CAN frames over as values (``vehframes.StepReader``); a run that
+    records them (``[record] can``) makes the bytes and decodes them frame by frame: same logs."""
+    paper = "config/scenarios/paper.toml"
+    direct = run_inprocess(load_scenario(paper, SHORT), tmp_path / "v", progress=False)
+    recorded = run_inprocess(load_scenario(paper, [*SHORT, "record.can=true"]),
+                             tmp_path / "b", progress=False)
+    assert not (tmp_path / "v" / "can").exists() and any((tmp_path / "b" / "can").glob("obu-*.log"))
+    la, lb = _logs(tmp_path / "v"), _logs(tmp_path / "b")
+    assert la == lb and len(la) > 5
+    assert direct.counters == {k: v for k, v in recorded.counters.items() if k in direct.counters}
