@@ -75,8 +75,7 @@ class StepFramePlan:
                carriageway: int) -> list[tuple[int, bytes]]:
         """One vehicle's frames as (id, data), GnssTime last; ``counters`` (its four alive
         counters, from [0, 0, 0, 0]) are advanced. ValueError for a value CAN cannot carry."""
-        return [(fid, bytes((e2e_crc(fid, data),)) + data[1:])
-                for fid, data in self._frames(counters, t_s, v_mps, x_m, carriageway, False)]
+        return self._frames(counters, t_s, v_mps, x_m, carriageway, False)
 
     def values(self, counters: list[int], t_s: float, v_mps: float, x_m: float,
                carriageway: int) -> list[tuple[int, dict[str, Any]]]:
@@ -104,7 +103,7 @@ class StepFramePlan:
         return out
 
     def _frame(self, i: int, counters: list[int], values: dict[str, Any], as_values: bool) -> tuple[int, Any]:
-        """Frame i as (id, bytes with CRC 0) or, ``as_values``, (id, what decoding it gives)."""
+        """Frame i as (id, bytes) or, ``as_values``, (id, what decoding its bytes gives)."""
         frame_id, layout, ranges = self._parts[i]
         values[COUNTER_SIGNAL] = counters[i]
         counters[i] = (counters[i] + 1) % COUNTER_MODULUS
@@ -114,9 +113,12 @@ class StepFramePlan:
             if not lo <= v <= hi:  # also false for NaN
                 raise ValueError(f"cannot encode {FRAMES[i]}: {sig} = {v!r} outside [{lo:g}, {hi:g}]")
         try:
-            return frame_id, (layout.roundtrip(values) if as_values else layout.encode(values))
+            if as_values:
+                return frame_id, layout.roundtrip(values)
+            data = layout.encode(values)
         except Exception as exc:  # a raw value beyond its bits
             raise ValueError(f"cannot encode {FRAMES[i]}: {exc}") from exc
+        return frame_id, bytes((e2e_crc(frame_id, data),)) + data[1:]
 
 
 class VehicleStepEncoder:
