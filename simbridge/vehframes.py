@@ -183,8 +183,9 @@ class StepReader:
 
     def read(self, encoder: VehicleStepEncoder, decoder: Any, t_s: float, v_mps: float, x_m: float,
              carriageway: int) -> Any:
-        """The sample the decoder makes of the vehicle's step (None if none); ValueError as
-        ``values_step`` raises it (the step then reached the decoder not at all)."""
+        """The sample ``decoder`` (a ``VehicleInputDecoder`` over the plan's DBC) makes of the
+        vehicle's step (None if none); ValueError as ``values_step`` raises it (the step then
+        reached the decoder not at all)."""
         if encoder.direct and decoder.own_layout:
             read = self._direct(encoder, decoder, t_s, v_mps, x_m, carriageway)
             if read is not None:

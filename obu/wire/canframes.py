@@ -198,9 +198,9 @@ class VehicleInputDecoder:
         self._speed_signal = speed_signal
         self._speed_scale = speed_scale_to_kmh
         self._timeout_ms = round(stale_timeout_s * 1000.0)
-        # speed and fix in this DBC's own frames (what ``feed_own_step`` stands for)
+        # speed and fix in this DBC's own frames, a counter step of one passes (``feed_own_step``)
         self.own_layout = (speed_message == speed_signal == VEHICLE_SPEED and not checksums
-                           and self._roles == GnssLayout().roles())
+                           and self._roles == GnssLayout().roles() and max_delta_counter >= 1)
         self._v_mps = math.nan
         self._x_m = math.nan
         self._carriageway = 0

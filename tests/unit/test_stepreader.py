@@ -115,6 +115,12 @@ def test_a_scaled_speed_signal_is_read_alike():
     assert _reader_way(states, speed_scale_to_kmh=1.25)[:2] == _long_way(states, speed_scale_to_kmh=1.25)
 
 
+def test_a_decoder_that_refuses_every_counter_step_is_fed_frame_by_frame():
+    states = _states(12, 60)
+    assert not _decoder(max_delta_counter=0).own_layout
+    assert _reader_way(states, max_delta_counter=0)[:2] == _long_way(states, max_delta_counter=0)
+
+
 def test_values_step_is_decoding_of_the_plans_bytes():
     plan = StepFramePlan.of(DB, GEOMETRY)
     by_bytes, by_values = plan.encoder(), plan.encoder()
