@@ -18,7 +18,10 @@ issue 11: process >= 0.9).
 
 ``--security on,off`` does the same for ``obu.ivc.security`` (signed against unsigned frames, the
 runs interleaved); then ``security_on_over_off`` gives the ratio per mode (target of issue 12:
-process >= 0.9). A fixed ``security.salt`` keeps the runs comparable.
+process >= 0.9). A fixed ``security.salt`` keeps the runs comparable. With either comparison,
+``pair_ratios`` gives the first variant's rtf over the second's, repeat by repeat (the two runs of
+a repeat are neighbours in time, so a drift of the machine's speed moves both), and ``cpu_s``
+the CPU seconds of every run (all processes).
 
 Each run is made in a fresh Python process (``--one MODE``), as a user would start it: a run
 made after a co-simulation in the same interpreter shares it with that run's leftovers (zenoh's
@@ -143,6 +146,7 @@ def main() -> int:
     flag = "--security" if args.security else "--wire"
     wires = [w for w in (args.security or args.wire).split(",") if w] or [""]
     rtf: dict[str, dict[str, list[float]]] = {w: {} for w in wires}
+    cpu: dict[str, dict[str, list[float]]] = {w: {} for w in wires}
     info: dict[str, dict] = {}
     peak = 0.0
     for key, _mode, _alpha in RUNS:
@@ -152,6 +156,7 @@ def main() -> int:
             for w in (wires if rep % 2 == 0 else wires[::-1]):  # A B, B A, ...: fair under load
                 one = _one(key, args, w, flag)
                 rtf[w].setdefault(key, []).append(one["rtf"])
+                cpu[w].setdefault(key, []).append(one["info"].get("cpu_s", float("nan")))
                 info[f"{key}/{w}" if w else key] = one["info"]
                 peak = max(peak, one["peak_rss_mb"])
                 print(f"{key:11s} {w or '-':5s} rtf {one['rtf']:8.2f}  {one['info']}", flush=True)
@@ -168,6 +173,10 @@ def main() -> int:
             result["denm_over_jf1"] = {k: round(med["denm"][k] / med["jf1"][k], 3) for k in med["jf1"]}
         if "on" in med and "off" in med:
             result["security_on_over_off"] = {k: round(med["on"][k] / med["off"][k], 3) for k in med["off"]}
+        a, b = wires[0], wires[1]  # the runs of a repeat are neighbours in time: their ratio, pair by pair
+        result["pair_ratios"] = {k: [round(x / y, 3) for x, y in zip(rtf[a][k], rtf[b][k], strict=True)]
+                                 for k in rtf[b]}
+        result["cpu_s"] = {w: {k: [round(x, 2) for x in v] for k, v in by.items()} for w, by in cpu.items()}
     flat = med[wires[0]]
     if "process" in flat and "inprocess" in flat:
         info["inprocess_over_process"] = round(flat["inprocess"] / flat["process"], 2)
