@@ -178,7 +178,7 @@ def event_to_dict(event: Event) -> dict[str, Any]:
 def to_json(event: Event) -> str:
     """One deterministic line: sorted keys, compact, floats as ``repr`` (shortest exact)."""
     kind = type(event)
-    # the two events of every received packet, written directly: the same bytes as json.dumps
+    # the events of every received packet and every cycle, written directly: the same bytes as json.dumps
     # (tests), used only for plain ints and finite floats; anything else takes the general path
     if kind is Received:
         t, x = event.t_s, event.sender_x_m  # type: ignore[union-attr]
@@ -187,6 +187,10 @@ def to_json(event: Event) -> str:
                 and all(type(i) is int for i in ints)):
             return (f'{{"kind":"received","n_messages":{ints[0]},"n_new":{ints[1]},'
                     f'"sender_id":{ints[2]},"sender_x_m":{x!r},"t_s":{t!r}}}')
+    elif kind is Sent:
+        t, n, b = event.t_s, event.n_messages, event.n_bytes  # type: ignore[union-attr]
+        if type(t) is float and -_INF < t < _INF and type(n) is int and type(b) is int:
+            return f'{{"kind":"sent","n_bytes":{b},"n_messages":{n},"t_s":{t!r}}}'
     elif kind is Dropped:
         t = event.t_s  # type: ignore[union-attr]
         o, q, r = event.origin_id, event.seq, event.reason  # type: ignore[union-attr]

@@ -125,8 +125,9 @@ class SecurityGate:
             now_us = self.timebase.time64_us(t_ms / 1000.0)
             if any(trust.revoked(c, now_us) for c in checks.certificates):
                 return self._check_alone(view, t_ms)  # frame by frame, with this core's revocations
-        for cert in checks.certificates:
-            trust.accept(cert)
+        if not trust.knows_all(checks.by_digest):
+            for cert in checks.certificates:
+                trust.accept(cert)
         counters = {"verify": self.verify.counters, "gate": self._counters,
                     "plaus": self.plausibility.counters}
         for which, name, n in checks.increments:
@@ -174,7 +175,7 @@ class SecurityGate:
                         continue
             inc[key] = inc.get(key, 0) + 1
         out = view if len(keep) == n else view.subset(keep)
-        return MessageChecks(out, tuple((*k, v) for k, v in inc.items()), tuple(certs.values()))
+        return MessageChecks(out, tuple((*k, v) for k, v in inc.items()), tuple(certs.values()), certs)
 
     def _check_alone(self, view: Any, t_ms: int) -> Any:
         """The broadcast with only the message frames that pass (the view itself if all do).

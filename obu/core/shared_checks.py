@@ -10,7 +10,8 @@ each core's own counters, tickets, revocations, replay window and station bindin
 - ``SenderFacts`` (per sender frame, ``VerifyService.verify_sender``): its parse, the signature
   verdict for the signer certificate, and the receiver-independent part of the consistency check
   (the inner GN frame, its header type and port, timestamp and position against the signed
-  header). Kept by the frame's bytes for ``SENDER_RETAIN_US`` of the receivers' clock (a sender
+  header), the signer certificate's validity and permission check, and the digest of the signed
+  data. Kept by the frame's bytes for ``SENDER_RETAIN_US`` of the receivers' clock (a sender
   frame older than the freshness window is refused anyway).
 - ``MessageChecks`` (per broadcast and receive time, ``SecurityGate.check_messages``): which
   message frames pass for a receiver that has revoked none of their signers, the counter
@@ -24,7 +25,7 @@ The result for each core (what passes, its counters, what it learned) is the one
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from obu.core.agecache import AgeCache
@@ -40,6 +41,9 @@ class SenderFacts:
     packet: Any  # the SignedPacket, or the Reason its decoding failed for
     signature: tuple[bytes, bool] | None = None  # (signer certificate's encoding, verdict), once asked
     inner: Any = None  # the inner GnFrame when consistent with the signed header, else False; None: not yet
+    # (signer certificate's encoding, its validity and permission check for the sender PSID), once asked
+    certificate: tuple[bytes, Any] | None = None
+    tbs_digest: bytes | None = None  # the SHA-256 of the packet's toBeSigned (the replay window keeps it)
 
 
 class SenderMemo:
@@ -68,6 +72,9 @@ class MessageChecks:
     view: Any
     increments: tuple[tuple[str, str, int], ...]
     certificates: tuple[Any, ...]
+    # the same certificates by digest: a core that knows them all as they are learns nothing
+    # (``TrustStore.knows_all``, one test in C instead of an ``accept`` per certificate)
+    by_digest: dict[bytes, Any] = field(default_factory=dict, compare=False)
 
 
 class PacketMemo:

@@ -33,7 +33,7 @@ starts with ``threading``, which the pure core may not import).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import TYPE_CHECKING, Protocol
@@ -136,6 +136,11 @@ class TrustStore:
 
     def ticket(self, digest: bytes) -> Certificate | None:
         return self._tickets.get(digest)
+
+    def knows_all(self, by_digest: Mapping[bytes, Certificate]) -> bool:
+        """Whether every certificate of ``by_digest`` (by its digest) is a learned ticket equal to
+        it, so that ``accept`` would return None for each and change nothing."""
+        return self._tickets.items() >= by_digest.items()
 
     def accept(self, cert: Certificate) -> Reason | None:
         """Check a ticket's chain (issuer a known AA, validity inside it, psids it may issue, its
@@ -264,7 +269,7 @@ class VerifyService:
         cert = self._signer(p, now_us)
         if isinstance(cert, Reason):
             return self._refuse(cert, p)
-        ssp = self._certificate_checks(p, cert, PSID_SENDER_SUMMARY)
+        ssp = self._sender_certificate_checks(facts, p, cert)
         if isinstance(ssp, Reason):
             return self._refuse(ssp, p)
         age_us = now_us - p.generation_time_us
@@ -281,7 +286,9 @@ class VerifyService:
         inner = self._consistent(facts, cert, station_id)
         if inner is None:
             return self._refuse(Reason.INCONSISTENT, p)
-        self._seen[key] = sha256(p.tbs)
+        if facts.tbs_digest is None:
+            facts.tbs_digest = sha256(p.tbs)
+        self._seen[key] = facts.tbs_digest
         self._seen_order.append((p.generation_time_us, key))
         self._stations.setdefault(cert.digest, inner.source.station_id)
         self.counters["sender_ok"] += 1
@@ -299,6 +306,17 @@ class VerifyService:
             if not isinstance(facts.packet, Reason):
                 memo.put(frame, facts, now_us)
         return facts
+
+    def _sender_certificate_checks(self, facts: SenderFacts, p: SignedPacket, cert: Certificate
+                                   ) -> Reason | bytes | None:
+        """``_certificate_checks`` for the sender PSID: a function of the packet and the certificate
+        alone, so asked once per sender frame and certificate."""
+        got = facts.certificate
+        if got is not None and (got[0] is cert.encoded or got[0] == cert.encoded):
+            return got[1]
+        out = self._certificate_checks(p, cert, PSID_SENDER_SUMMARY)
+        facts.certificate = (cert.encoded, out)
+        return out
 
     def _signature_ok(self, facts: SenderFacts, p: SignedPacket, cert: Certificate) -> bool:
         sig = facts.signature

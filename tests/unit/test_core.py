@@ -397,13 +397,13 @@ def test_property_bytes_view_and_packet_paths_agree(packets, capacity: int) -> N
        a=st.one_of(st.integers(-2**40, 2**40), st.booleans()), b=st.integers(0, 300),
        reason=st.sampled_from(["capacity", "expired", "passed", 'we"ird\\', "é"]))
 def test_event_lines_written_directly_equal_json_dumps(t, x, a, b, reason):
-    """Received and Dropped lines are formatted by hand: byte for byte json.dumps (sorted keys,
+    """Received, Sent and Dropped lines are formatted by hand: byte for byte json.dumps (sorted keys,
     compact, repr floats), and a value json.dumps refuses (NaN, inf) is refused the same way."""
     import json
 
-    from obu.core.events import Dropped, Received, event_to_dict, to_json
+    from obu.core.events import Dropped, Received, Sent, event_to_dict, to_json
 
-    for e in (Received(t, a, x, b, b // 2), Dropped(t, reason, a, b)):
+    for e in (Received(t, a, x, b, b // 2), Dropped(t, reason, a, b), Sent(t, b, a), Sent(x, a, b)):
         try:
             ref = json.dumps(event_to_dict(e), sort_keys=True, separators=(",", ":"), allow_nan=False)
         except ValueError:
