@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from cryptography.hazmat.primitives.asymmetric import ec
 
 from obu.core.agecache import AgeCache
 from obu.core.verify import DEFAULT_RETAIN_US
 from obu.wire import seccrypto
 from obu.wire.secprofile import SecuredError
-from obu.wire.secured import SignedPacket, parse_signed
+from obu.wire.secured import Certificate, SignedPacket, parse_signed
 
 
 class CryptoBackend:
@@ -19,10 +21,12 @@ class CryptoBackend:
                  retain_us: int = DEFAULT_RETAIN_US) -> None:
         # what depends on the bytes alone is computed once per process (the cores of a host share
         # this backend): decompressed keys by their point, parsed packets by their bytes, ECDSA
-        # verdicts by all their inputs; each kept while in use on the receivers' clock (``advance``:
-        # the verify service passes its time; obu/core/agecache.py says why)
+        # verdicts by all their inputs, certificates by their encoding; each kept while in use on
+        # the receivers' clock (``advance``: the verify service passes its time; obu/core/agecache.py
+        # says why)
         self._keys: AgeCache[bytes, ec.EllipticCurvePublicKey] = AgeCache(retain_us, max_keys)
         self._parsed: AgeCache[bytes, SignedPacket] = AgeCache(retain_us, max_cached)
+        self._certs: AgeCache[bytes, Certificate] = AgeCache(retain_us, max_cached)  # by their encoding
         self._verdicts: AgeCache[tuple[bytes, bytes, bytes, bytes], bool] = AgeCache(retain_us, max_cached)
         self._now_us = 0
         self.ecdsa_verifications = 0
@@ -35,8 +39,22 @@ class CryptoBackend:
         p = self._parsed.get(data, self._now_us)
         if p is None:
             p = parse_signed(data)  # SecuredError for junk: not kept
+            p = self._intern(p)
             self._parsed.put(bytes(data), p, self._now_us)
         return p
+
+    def _intern(self, p: SignedPacket) -> SignedPacket:
+        """The packet with the certificate object parsed first from the same bytes: a sender signs
+        every broadcast with its certificate, and each core's trust store then finds its learned
+        ticket to be the very object (``TrustStore.accept``: ``known is cert``)."""
+        cert = p.certificate
+        if cert is None:
+            return p
+        known = self._certs.get(cert.encoded, self._now_us)
+        if known is None:
+            self._certs.put(cert.encoded, cert, self._now_us)
+            return p
+        return dataclasses.replace(p, certificate=known) if known is not cert and known == cert else p
 
     def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes) -> bool:
         """Whether ``signature`` over ``tbs`` is valid for the key ``point`` (a bad point: False)."""

@@ -78,3 +78,22 @@ def test_knows_all_is_true_exactly_when_accept_would_learn_nothing():
     before = dict(trust._tickets)
     assert all(trust.accept(c) is None for c in (c1, c2, copy1)) and trust._tickets == before
     assert trust.accept(c3) is None and trust.knows_all({c3.digest: c3})
+
+
+def test_the_backend_hands_out_one_certificate_object_per_encoding():
+    from obu.wire import geonet
+    from obu.wire.secbackend import CryptoBackend
+    from obu.wire.secured import parse_signed
+
+    backend = CryptoBackend()
+    frames = [_sender_frame(s, T_MS + dt) for s, dt in ((1, 0), (1, 500), (2, 0))]
+    secured = [geonet.decode_frame(f).secured for f in frames]
+    parsed = [backend.parse(b) for b in secured]
+    assert parsed == [parse_signed(b) for b in secured]  # the same values as a parse of its own
+    assert parsed[0].certificate is parsed[1].certificate
+    assert parsed[2].certificate is not parsed[0].certificate
+    assert parsed[2].certificate == PKI.tickets[2][0].certificate
+    # a trust store that learned the ticket from the first frame holds the second's very object
+    trust = PKI.trust_store()
+    assert trust.accept(parsed[0].certificate) is None
+    assert trust.ticket(parsed[1].certificate.digest) is parsed[1].certificate
