@@ -175,7 +175,7 @@ class SecurityGate:
                         continue
             inc[key] = inc.get(key, 0) + 1
         out = view if len(keep) == n else view.subset(keep)
-        return MessageChecks(out, tuple((*k, v) for k, v in inc.items()), tuple(certs.values()), certs)
+        return MessageChecks(out, tuple((*k, v) for k, v in inc.items()), tuple(certs.values()))
 
     def _check_alone(self, view: Any, t_ms: int) -> Any:
         """The broadcast with only the message frames that pass (the view itself if all do).

@@ -72,9 +72,12 @@ class MessageChecks:
     view: Any
     increments: tuple[tuple[str, str, int], ...]
     certificates: tuple[Any, ...]
-    # the same certificates by digest: a core that knows them all as they are learns nothing
-    # (``TrustStore.knows_all``, one test in C instead of an ``accept`` per certificate)
-    by_digest: dict[bytes, Any] = field(default_factory=dict, compare=False)
+    # the same certificates by digest (made here, from ``certificates``): a core that knows them all
+    # as they are learns nothing (``TrustStore.knows_all``, one test in C instead of an ``accept`` each)
+    by_digest: dict[bytes, Any] = field(init=False, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "by_digest", {c.digest: c for c in self.certificates})
 
 
 class PacketMemo:

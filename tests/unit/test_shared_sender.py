@@ -97,3 +97,11 @@ def test_the_backend_hands_out_one_certificate_object_per_encoding():
     trust = PKI.trust_store()
     assert trust.accept(parsed[0].certificate) is None
     assert trust.ticket(parsed[1].certificate.digest) is parsed[1].certificate
+
+
+def test_message_checks_index_their_certificates_by_digest():
+    from obu.core.shared_checks import MessageChecks
+
+    c1, c2 = (PKI.tickets[s][0].certificate for s in (1, 2))
+    assert MessageChecks(None, (), (c1, c2)).by_digest == {c1.digest: c1, c2.digest: c2}
+    assert MessageChecks(None, (), ()).by_digest == {}  # (knows_all of it: nothing to learn)
