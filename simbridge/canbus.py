@@ -207,7 +207,7 @@ class VehicleBusBank:
         self._ports: PortBlocks | None = None
         self._base_port = base_port
         self._next_slot = 0
-        self._plan = StepFramePlan.of(db, self.geometry)  # None: a DBC it cannot do (VehicleFrameEncoder)
+        self.plan = StepFramePlan.of(db, self.geometry)  # None: a DBC it cannot do (VehicleFrameEncoder)
         self._encoders: dict[int, Any] = {}
         self._templates = Templates()
         self._inputs = SharedInputSocket()  # udp_multicast: the input buses' one socket
@@ -234,7 +234,7 @@ class VehicleBusBank:
         carriageway as a GNSS fix on ``geometry``; ValueError if CAN cannot carry a value."""
         enc = self._encoders.get(vid)
         if enc is None:
-            p = self._plan
+            p = self.plan
             enc = self._encoders[vid] = p.encoder() if p else VehicleFrameEncoder(self._db, self.geometry)
         return enc.encode_step(t_s, v_mps, x_m, carriageway)
 

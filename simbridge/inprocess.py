@@ -152,7 +152,7 @@ class InProcessFleet:
         # the frames are made and read in this process: handed over as the values a decoder of
         # their bytes reads (the same quantisation and checks but CRC and bit packing; the bytes
         # only where they are recorded, and for a DBC the plan does not know)
-        self._plan = None if can_dir is not None else StepFramePlan.of(self._db, geometry_of(config))
+        self._plan = None if can_dir is not None else self._bank.plan
         self._reader = StepReader.of(self._plan)
         if self._reader is None:
             self._plan = None

@@ -91,15 +91,12 @@ class StepFramePlan:
             raise ValueError(f"non-finite vehicle state t_s={t_s} v_mps={v_mps} x_m={x_m}")
         if carriageway not in (0, 1):
             raise ValueError(f"carriageway {carriageway!r} is not 0 or 1")
-        v_kmh = mps_to_kmh(max(v_mps, 0.0) if v_mps > -1e-9 else v_mps)  # -0.0 and float dust -> 0
+        v_kmh, lat, heading, lon, sog, t_ms = step_signals(self._geometry, t_s, v_mps, x_m, carriageway)
         out = [self._frame(0, counters, {VEHICLE_SPEED: v_kmh}, as_values)]
-        lat, lon, heading = self._geometry.fix_deg(x_m, carriageway)
-        heading = round(heading * 100.0) % 36000 / 100.0  # 359.996 is 0.00, not 360.00
         out.append(self._frame(1, counters, {"FixType": FIX_3D, "HeadingValid": 1, "Latitude": lat,
                                              "Heading": heading}, as_values))
-        out.append(self._frame(2, counters, {"Longitude": lon, "SpeedOverGround": max(v_kmh, 0.0)},
-                               as_values))
-        out.append(self._frame(3, counters, {GNSS_TIME: round(t_s * 1000.0)}, as_values))
+        out.append(self._frame(2, counters, {"Longitude": lon, "SpeedOverGround": sog}, as_values))
+        out.append(self._frame(3, counters, {GNSS_TIME: t_ms}, as_values))
         return out
 
     def _frame(self, i: int, counters: list[int], values: dict[str, Any], as_values: bool) -> tuple[int, Any]:
@@ -119,6 +116,16 @@ class StepFramePlan:
         except Exception as exc:  # a raw value beyond its bits
             raise ValueError(f"cannot encode {FRAMES[i]}: {exc}") from exc
         return frame_id, bytes((e2e_crc(frame_id, data),)) + data[1:]
+
+
+def step_signals(geometry: RoadGeometry, t_s: float, v_mps: float, x_m: float,
+                 carriageway: int) -> tuple[float, float, float, float, float, int]:
+    """The step's signal values before quantisation: VehicleSpeed (km/h), Latitude, Heading,
+    Longitude, SpeedOverGround, GnssTime (ms), of a finite state on carriageway 0 or 1."""
+    v_kmh = mps_to_kmh(max(v_mps, 0.0) if v_mps > -1e-9 else v_mps)  # -0.0 and float dust -> 0
+    lat, lon, heading = geometry.fix_deg(x_m, carriageway)
+    heading = round(heading * 100.0) % 36000 / 100.0  # 359.996 is 0.00, not 360.00
+    return v_kmh, lat, heading, lon, max(v_kmh, 0.0), round(t_s * 1000.0)
 
 
 class VehicleStepEncoder:
@@ -153,7 +160,7 @@ class StepReader:
 
     def __init__(self, plan: StepFramePlan, quantisers: list[tuple[Any, float, float]]) -> None:
         self._plan = plan
-        self._fix = plan._geometry.fix_deg
+        self._geometry = plan._geometry
         self._ids = tuple(fid for fid, _, _ in plan._parts)
         # of VehicleSpeed, Latitude, Heading, Longitude, SpeedOverGround, GnssTime: the quantiser
         # and the range (the sender's check of the value, the receiver's of what it reads)
@@ -205,10 +212,7 @@ class StepReader:
             return None
         if carriageway not in (0, 1):
             return None
-        v_kmh = mps_to_kmh(max(v_mps, 0.0) if v_mps > -1e-9 else v_mps)  # as StepFramePlan._frames
-        lat, lon, heading = self._fix(x_m, carriageway)
-        heading = round(heading * 100.0) % 36000 / 100.0
-        sog, t_ms = max(v_kmh, 0.0), round(t_s * 1000.0)
+        v_kmh, lat, heading, lon, sog, t_ms = step_signals(self._geometry, t_s, v_mps, x_m, carriageway)
         lo, hi, (q0, q1, q2, q3, q4, q5) = self._lo, self._hi, self._q
         if not (lo[0] <= v_kmh <= hi[0] and lo[1] <= lat <= hi[1] and lo[2] <= heading <= hi[2]
                 and lo[3] <= lon <= hi[3] and lo[4] <= sog <= hi[4] and lo[5] <= t_ms <= hi[5]):

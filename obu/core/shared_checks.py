@@ -51,6 +51,16 @@ class SenderFacts:
     certificate: tuple[bytes, Any] | None = None
     tbs_digest: bytes | None = None  # the SHA-256 of the packet's toBeSigned (the replay window keeps it)
 
+    def for_certificate(self, slot: str, cert: Any, compute: Any) -> Any:
+        """What ``compute()`` gives for this frame and signer certificate, kept in ``slot``
+        ("signature" or "certificate") with the certificate's encoding: asked once per certificate."""
+        got = getattr(self, slot)
+        if got is not None and (got[0] is cert.encoded or got[0] == cert.encoded):
+            return got[1]
+        out = compute()
+        setattr(self, slot, (cert.encoded, out))
+        return out
+
 
 class SenderMemo:
     """``SenderFacts`` by sender frame bytes, shared by the cores of a host."""

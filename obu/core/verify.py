@@ -312,20 +312,12 @@ class VerifyService:
                                    ) -> Reason | bytes | None:
         """``_certificate_checks`` for the sender PSID: a function of the packet and the certificate
         alone, so asked once per sender frame and certificate."""
-        got = facts.certificate
-        if got is not None and (got[0] is cert.encoded or got[0] == cert.encoded):
-            return got[1]
-        out = self._certificate_checks(p, cert, PSID_SENDER_SUMMARY)
-        facts.certificate = (cert.encoded, out)
-        return out
+        return facts.for_certificate("certificate", cert,
+                                     lambda: self._certificate_checks(p, cert, PSID_SENDER_SUMMARY))
 
     def _signature_ok(self, facts: SenderFacts, p: SignedPacket, cert: Certificate) -> bool:
-        sig = facts.signature
-        if sig is not None and (sig[0] is cert.encoded or sig[0] == cert.encoded):
-            return sig[1]
-        ok = self._backend.verify(cert.verification_key, p.signature, p.tbs, cert.encoded)
-        facts.signature = (cert.encoded, ok)
-        return ok
+        return facts.for_certificate("signature", cert, lambda: self._backend.verify(
+            cert.verification_key, p.signature, p.tbs, cert.encoded))
 
     def _consistent(self, facts: SenderFacts, cert: Certificate, station_id: int | None) -> GnFrame | None:
         if facts.inner is None:

@@ -226,8 +226,6 @@ def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
 
 def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int) -> list[can.Message]:
     """``drain`` of a udp_multicast bus: ``recv_nowait``'s read and unpack, the socket looked up once."""
-    from can.interfaces.udp_multicast.utils import unpack_message
-
     out: list[can.Message] = []
     recv, dontwait = sock.recv, socket.MSG_DONTWAIT
     while len(out) < max_frames:
@@ -239,9 +237,9 @@ def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int) -> list
             log.warning("dropped an unreadable frame: failed to receive on the udp_multicast socket: %s", exc)
             continue
         try:
-            out.append(unpack_message(data, check=True))
-        except Exception as exc:  # msgpack or field errors: not a frame of python-can's wire format
-            log.warning("dropped an unreadable frame: not a python-can udp_multicast frame: %s", exc)
+            out.append(frame_of_datagram(data))
+        except can.CanOperationError as exc:
+            log.warning("dropped an unreadable frame: %s", exc)
     return out
 
 
