@@ -36,6 +36,7 @@ from pycrate_asn1dir import ITS_IEEE1609_2
 from pycrate_core.charpy import Charpy
 
 from obu.wire import seccrypto
+from obu.wire.seccertform import decode_ticket
 from obu.wire.seccrypto import POINT_BYTES
 from obu.wire.secheader import decode_header, encode_header, payload_of, read_length, tbs_data
 from obu.wire.secprofile import SecuredError, hashed_id8
@@ -289,7 +290,7 @@ def parse_certificate(data: bytes) -> Certificate:
 def _parse_certificate(data: bytes) -> Certificate:
     if not 0 < len(data) <= MAX_CERTIFICATE_BYTES:
         raise SecuredError(f"certificate of {len(data)} bytes is empty or over {MAX_CERTIFICATE_BYTES}")
-    val = _decode(_CERT, data, "certificate")
+    val = decode_ticket(data) or _decode(_CERT, data, "certificate")
     try:
         return _certificate_of(val, data)
     except SecuredError:
