@@ -150,7 +150,7 @@ class LockstepHost:
         if isinstance(msg, cp.Assign):
             self._assign(msg)
         elif isinstance(msg, cp.Release):
-            self._release(msg.station)
+            self._release(msg.station, msg.last_t_ms)
         elif isinstance(msg, cp.CycleClose):
             self._close(msg)
         elif isinstance(msg, cp.Revoke):
@@ -179,14 +179,41 @@ class LockstepHost:
         self._epoll.register(st.bus.fileno(), select.EPOLLIN)
         self.send(cp.Ready(self.opts.host_id, msg.station, True, ""))
 
-    def _release(self, station: int) -> None:
-        st = self.stations.pop(station, None)
+    def _release(self, station: int, last_t_ms: int = -1) -> None:
+        st = self.stations.get(station)
+        read = -1
         if st is not None:
+            self._catch_up(st, last_t_ms)
+            read = st.last_t_ms
+            del self.stations[station]
             self._epoll.unregister(st.bus.fileno())
             self._by_fd.pop(st.bus.fileno(), None)
             st.close()
             if not self.stations:  # a host between vehicles (process mode): a cheap moment
                 memtrace.give_back_free_memory()
+        self.send(cp.Released(self.opts.host_id, station, read))
+
+    def _catch_up(self, st: Station, last_t_ms: int) -> None:
+        """Read the station's frames up to step ``last_t_ms`` (queued ones: steps between barriers
+        are not acked), for at most ``close_timeout_s``; a step that never comes is logged."""
+        acks: list[tuple[int, int, str]] = []
+        deadline = time.monotonic() + self.opts.close_timeout_s
+        self._read_bus(st, acks)
+        while st.last_t_ms < last_t_ms and time.monotonic() < deadline and not self._parent_gone():
+            try:
+                m = st.bus.recv(timeout=0.005)
+            except Exception:  # an unreadable datagram: counted by the drain below
+                m = None
+            if m is not None:
+                done = st.on_frame(m)
+                if done is not None and st.ack_due(*done):
+                    acks.append((done[0], st.station, done[1]))
+            self._read_bus(st, acks)
+        if st.last_t_ms < last_t_ms:
+            self.faults += 1
+            log.warning("host %s: station %d released before its step %d ms came (read up to %d ms)",
+                        self.opts.host_id, st.station, last_t_ms, st.last_t_ms)
+        self._send_acks(acks)
 
     def _listeners(self) -> Iterator[tuple[Reception, list[Station], frozenset[int] | None, int | None]]:
         """Each radio that hears for stations of this host: (radio, its stations in ascending id,
@@ -239,7 +266,8 @@ class LockstepHost:
             for m in frames:
                 done = st.on_frame(m)
                 if done is not None:
-                    acks.append((done[0], st.station, done[1]))
+                    if st.ack_due(*done):  # steps between barriers are not acked
+                        acks.append((done[0], st.station, done[1]))
                     completed = True
             # only a started step is worth waiting for (not the echo of our own output frames)
             if completed or st.node.decoder.accepted == accepted:

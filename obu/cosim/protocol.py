@@ -22,20 +22,29 @@ Lockstep, one step at simulated time t (integer ms on the GNSS time CAN frame)
    ``core.on_cycle(t)`` and publish the packet on its ``ivc`` key (zenoh attachment: the cycle
    time, ``cycle_tag``). It updates its ``ivc``
    subscriptions for its new position *before* it acks (so the router knows them before any later
-   packet is published), then sends ``StepAck(t, [(station, key or "")...])``.
-3. simbridge waits for the acks of every active station. If t is a cycle step, it sends every
-   host a ``CycleClose(t, [(station, key)...])`` listing who published and on which key.
+   packet is published), then, **at a barrier step only** (``ack_due``: the cycle steps and the
+   step before each), sends ``StepAck(t, [(station, key or "")...])``. Other steps are not acked:
+   simbridge sends the next step's frames at once and the hosts work through them in their own
+   time (the frames carry simulated time; nothing an OBU computes depends on wall time).
+3. At a barrier step simbridge waits for the acks of every station sent the step's frames. If t
+   is a cycle step, it sends every host a ``CycleClose(t, [(station, key)...])`` listing who
+   published and on which key.
 4. A host waits until it holds the packet of every listed publisher whose key lies in a cell it
    had subscribed to *before* step t (only those are surely routed to it; a cell added while
    processing step t may or may not have been in place when the sender published; by the
-   ``CellPlanner`` margin it cannot hold a sender in range). zenoh orders per publisher, not
-   globally, so simbridge having A's ack says nothing about B having A's packet. Then it hands
+   ``CellPlanner`` margin it cannot hold a sender in range). The ack of the step before t (a
+   barrier step) is what makes those subscriptions known to the router before anyone publishes.
+   zenoh orders per publisher, not globally, so simbridge having A's ack says nothing about B
+   having A's packet. Then it hands
    the cycle's packets (tag t, or untagged) to the cores in ascending sender id
    (``obu.io.reception.route``, then ``core.on_packet_decoded``) and sends
    ``CloseAck(t, missing)``; packets of an earlier cycle that arrive late are dropped and
    counted, never delivered a cycle late.
 5. Only when all close acks are in does simbridge start the next step.
-Every wait has a timeout; a timeout is a logged, counted fault (``missing`` lists what did not
+A station whose vehicle left gets ``Release(station, last_t_ms)``: its host first reads the
+station's frames up to the step ``last_t_ms`` (they may still be queued: that step may not have
+been a barrier), closes it and answers ``Released``; simbridge reads the OBU's output bus after
+that. Every wait has a timeout; a timeout is a logged, counted fault (``missing`` lists what did not
 arrive), never a hang.
 
 Process lifetime
@@ -43,8 +52,9 @@ Process lifetime
 A host starts, connects to the router (a zenoh session in router mode inside simbridge) and sends
 ``Hello``. simbridge keeps a few warm hosts; when an equipped vehicle enters it sends ``Assign``
 (station, CAN channel, the output CAN channel the OBU writes on, event-log path, OBU config tree,
-seed) and waits for ``Ready``; when the vehicle leaves it sends ``Release`` (the host closes the
-station's buses and log and is free for the next vehicle) or ``Shutdown`` (the host exits).
+seed, the step) and waits for ``Ready``; when the vehicle leaves it sends ``Release`` and waits
+for ``Released`` (the host closes the station's buses and log and is free for the next vehicle),
+then, without ``recycle_hosts``, ``Shutdown`` (the host exits).
 
 All messages are msgpack arrays ``[PROTOCOL_VERSION, kind, *fields]``; ``decode`` validates the
 shape and types and raises ``ProtocolError`` on anything else.
@@ -166,7 +176,7 @@ class Assign(Message):
 
     KIND: ClassVar[str] = "assign"
     TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "int", "str", "dict", "int",
-                                        "float", "str", "bytes")
+                                        "float", "str", "bytes", "int")
     station: int
     can_interface: str
     can_channel: str
@@ -186,6 +196,8 @@ class Assign(Message):
     # a signed run's credentials for a joined host: sealed to the key of its Hello (credbox.seal;
     # only that host can open them), instead of a file
     credentials_box: bytes = b""
+    # the lockstep's step in ms: the station acks only the steps ``ack_due`` names (0: every step)
+    step_ms: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,11 +224,25 @@ class Ready(Message):
 
 @dataclass(frozen=True, slots=True)
 class Release(Message):
-    """bridge -> host: the vehicle left; close the station's bus and log."""
+    """bridge -> host: the vehicle left; read the station's frames up to step ``last_t_ms`` (-1:
+    none was sent), close its bus and log, answer ``Released``."""
 
     KIND: ClassVar[str] = "release"
-    TYPES: ClassVar[tuple[str, ...]] = ("int",)
+    TYPES: ClassVar[tuple[str, ...]] = ("int", "int")
     station: int
+    last_t_ms: int = -1
+
+
+@dataclass(frozen=True, slots=True)
+class Released(Message):
+    """host -> bridge: the station read its frames (``last_t_ms`` is the last step it read, -1:
+    none) and is closed: everything it wrote is on its output bus."""
+
+    KIND: ClassVar[str] = "released"
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "int")
+    host: str
+    station: int
+    last_t_ms: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,6 +297,22 @@ class Bye(Message):
     TYPES: ClassVar[tuple[str, ...]] = ("str", "str")
     host: str
     reason: str
+
+
+# ---------------------------------------------------------------------------------------------
+# which steps are acked
+
+
+def ack_due(t_ms: int, step_ms: int, cycle_ms: int) -> bool:
+    """Whether step ``t_ms`` is a barrier step, acked by every station and waited for by simbridge:
+    a cycle step (a point of the cycle grid ``k * cycle_ms`` in (t - step, t], where
+    ``ObuCore.cycle_due`` fires) or the step before one (a grid point in (t, t + step]: the
+    receivers' subscriptions for that step's positions must be in place before anyone publishes).
+    ``step_ms`` or ``cycle_ms`` <= 0: every step."""
+    if step_ms <= 0 or cycle_ms <= 0:
+        return True
+    # grid points in (a, b] = floor(b / c) - floor(a / c)
+    return (t_ms + step_ms) // cycle_ms > (t_ms - step_ms) // cycle_ms
 
 
 # ---------------------------------------------------------------------------------------------

@@ -130,12 +130,21 @@ class Station:
         # the packet decoder of this OBU's [ivc] wire, [map] and [time] (the stations of a host share them)
         self.decode = wire_of(self.config).decode
         self.open_t_s: float | None = None  # a step waiting for its cycle close
+        self.last_t_ms = -1  # the last step read (its GnssTime)
+        # which steps are acked (protocol.ack_due): the lockstep's step and this OBU's cycle
+        self._step_ms = assign.step_ms
+        self._cycle_ms = round(self.config.cycle_s * 1000.0)
         # the cells subscribed before the current step: only their packets are surely routed here
         self.cells_before_step: frozenset[int] = frozenset()
         if x_hint_m is not None:
             # subscribe before Ready, so that a packet of this very first step cannot be missed
             self.radio.move(x_hint_m)
             self.cells_before_step = self.radio.cells
+
+    def ack_due(self, t_ms: int, key: str) -> bool:
+        """Whether step ``t_ms`` is acked: a barrier step, or (never at a step in the grid) one the
+        station published at, so that simbridge counts it rather than never hearing of it."""
+        return bool(key) or cp.ack_due(t_ms, self._step_ms, self._cycle_ms)
 
     def on_frame(self, msg: Any) -> tuple[int, str] | None:
         """One CAN frame; at a GnssTime returns (t_ms, key published on or "")."""
@@ -160,7 +169,8 @@ class Station:
         else:
             node.deliver(t_s, [])
             node.finish(t_s)
-        return round(t_s * 1000.0), key
+        self.last_t_ms = round(t_s * 1000.0)
+        return self.last_t_ms, key
 
     def finish_cycle(self, packets: list[PacketView | bytes]) -> None:
         """After the close: the cycle's packets in ascending sender id (``reception.route``: decoded

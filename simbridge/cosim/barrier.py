@@ -1,15 +1,18 @@
 """The lockstep barrier (pure): what a step still waits for, given the control messages received.
 
-Three waits make one lockstep step (``obu/cosim/protocol.py``):
+Four waits make one lockstep step (``obu/cosim/protocol.py``):
 
 - station start: after ``Assign``, the station's ``Ready`` from the host it was assigned to;
-- step: a ``StepAck`` for this step's ``t_ms`` from every station that was sent the step's frames;
+- station end: after ``Release``, the station's ``Released`` from its host (it read its frames);
+- step, at a barrier step only (``protocol.ack_due`` of the barrier's ``step_ms`` and
+  ``cycle_ms``: the cycle steps and the step before each): a ``StepAck`` for this step's ``t_ms``
+  from every station that was sent the step's frames; at any other step nothing is waited for;
 - cycle close: after ``CycleClose``, a ``CloseAck`` for this ``t_ms`` from every host that was sent it
   (each host acks once it has fed the cycle's packets, or timed out on them, see CloseAck.missing).
 
-The barrier is fed what came in (``feed``: StepAck, CloseAck, Ready; ``host_died``) and asked what is
-still missing (``step_waiting``, ``close_waiting``, ``ready_waiting``). It holds no clock, socket
-or zenoh object: the bridge owns the deadlines and decides what a timeout means. A message that
+The barrier is fed what came in (``feed``: StepAck, CloseAck, Ready, Released; ``host_died``) and
+asked what is still missing (``step_waiting``, ``close_waiting``, ``ready_waiting``,
+``released_waiting``). It holds no clock, socket or zenoh object: the bridge owns the deadlines and decides what a timeout means. A message that
 does not answer an open wait (late: for an earlier step; a duplicate; from a station or host that
 was not asked or was released) changes nothing and is counted in ``ignored`` by reason.
 A station or host that dies is no longer waited for; the acks it already gave are kept (its
@@ -29,7 +32,9 @@ HOST_DIED = "host died"  # the error of a station start whose host died before i
 class LockstepBarrier:
     """The open waits of one bridge: at most one step, one cycle close and any station starts."""
 
-    def __init__(self) -> None:
+    def __init__(self, step_ms: int = 0, cycle_ms: int = 0) -> None:
+        self.step_ms = step_ms    # the lockstep's step and the OBUs' cycle: which steps are barriers
+        self.cycle_ms = cycle_ms  # (0: every step is one)
         self.step_t_ms: int | None = None
         self._step_hosts: dict[int, str] = {}      # expected station -> its host
         self._step_waiting: set[int] = set()
@@ -38,6 +43,7 @@ class LockstepBarrier:
         self._close_waiting: set[str] = set()
         self._ready_pending: dict[int, str] = {}   # station -> host it was assigned to
         self._ready_done: dict[int, tuple[str, bool, str]] = {}  # station -> (host, ok, error)
+        self._release_pending: dict[int, str] = {}  # station -> host told to release it
         self.ignored: Counter[str] = Counter()
 
     # ------------------------------------------------------------------ what came in
@@ -49,6 +55,12 @@ class LockstepBarrier:
             return self._close_ack(msg)
         if isinstance(msg, cp.Ready):
             return self._ready(msg)
+        if isinstance(msg, cp.Released):
+            if self._release_pending.get(msg.station) != msg.host:
+                self.ignored["released_unexpected"] += 1
+                return False
+            del self._release_pending[msg.station]
+            return True
         return False
 
     def _step_ack(self, msg: cp.StepAck) -> bool:
@@ -92,6 +104,7 @@ class LockstepBarrier:
             self._step_waiting.discard(station)
         self._step_waiting -= {s for s, h in self._step_hosts.items() if h == host}
         self._close_waiting.discard(host)
+        self._release_pending = {s: h for s, h in self._release_pending.items() if h != host}
         for station, h in list(self._ready_pending.items()):
             if h == host:
                 del self._ready_pending[station]
@@ -117,14 +130,34 @@ class LockstepBarrier:
         pending, self._ready_pending = self._ready_pending, {}
         return pending
 
+    # ------------------------------------------------------------------ station ends
+    def expect_released(self, station: int, host: str) -> None:
+        self._release_pending[station] = host
+
+    def released_waiting(self) -> dict[int, str]:
+        """Stations released whose Released has not come: station -> host."""
+        return dict(self._release_pending)
+
+    def give_up_released(self) -> dict[int, str]:
+        """Stop waiting for every pending release (a timeout); the ones given up: station -> host."""
+        pending, self._release_pending = self._release_pending, {}
+        return pending
+
     # ------------------------------------------------------------------ steps
-    def open_step(self, t_ms: int, stations: Mapping[int, str]) -> None:
-        """Step ``t_ms`` waits for the ack of every station in ``stations`` (station -> host);
-        open it before the first frame is sent (an ack may come back at once)."""
+    def is_barrier(self, t_ms: int) -> bool:
+        """Whether step ``t_ms`` is acked and waited for (``protocol.ack_due``)."""
+        return cp.ack_due(t_ms, self.step_ms, self.cycle_ms)
+
+    def open_step(self, t_ms: int, stations: Mapping[int, str]) -> bool:
+        """Step ``t_ms`` waits for the ack of every station in ``stations`` (station -> host) if it
+        is a barrier step, else for nothing; open it before the first frame is sent (an ack may
+        come back at once). Returns whether it is a barrier step."""
+        barrier = self.is_barrier(t_ms)
         self.step_t_ms = t_ms
-        self._step_hosts = dict(stations)
-        self._step_waiting = set(stations)
+        self._step_hosts = dict(stations) if barrier else {}
+        self._step_waiting = set(self._step_hosts)
         self._step_acks = {}
+        return barrier
 
     def step_waiting(self) -> frozenset[int]:
         return frozenset(self._step_waiting)

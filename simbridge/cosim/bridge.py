@@ -2,9 +2,13 @@
 
 Per step (the lockstep protocol of ``obu/cosim/protocol.py``, bridge side):
 
-    engine.step -> leave: Release -> enter: Assign + wait Ready -> CAN frames
-    -> wait StepAck of every station -> (cycle) CycleClose -> wait CloseAck -> drain OBU frames
+    engine.step -> leave: Release + wait Released -> enter: Assign + wait Ready -> CAN frames
+    -> (barrier step) wait StepAck of every station -> (cycle) CycleClose -> wait CloseAck
+    -> (barrier step) drain OBU frames
     -> (real time) sleep until the step's wall-clock deadline, report the lag
+
+Only barrier steps (``LockstepBarrier.is_barrier``: the cycle steps and the step before each) are
+acked and waited for; between them the OBUs work through their frames in their own time.
 
 The pieces are objects of their own: the hosts (``hosts.HostPool``), the control channel
 (``control.ControlChannel``), what a wait still waits for (``barrier.LockstepBarrier``, pure), the
@@ -37,6 +41,7 @@ from simbridge.cosim.hosts import CosimError, Host, HostPool
 from simbridge.cosim.pacing import RateKeeper
 from simbridge.cosim.report import write_report
 from simbridge.cosim.settings import CosimSettings, endpoints, full_obu_tree, router_hosts
+from simbridge.cosim.turnover import StationTurnover
 from simbridge.inprocess import RunResult, StepBar
 from simbridge.recorder import open_recording
 
@@ -47,7 +52,7 @@ __all__ = ["Bridge", "CosimError"]
 REAP_INTERVAL_S = 0.2  # a barrier wait that keeps receiving still looks for dead hosts this often
 
 
-class Bridge:
+class Bridge(StationTurnover):
     """One co-simulation run: ``Bridge(scenario, out_dir, fleet=...).run()``."""
 
     def __init__(self, scenario: Any, out_dir: str | Path, *, fleet: bool, progress: bool,
@@ -64,7 +69,9 @@ class Bridge:
         self.obu_tree = full_obu_tree(scenario)
         self.seed = int(scenario.seed)
         self.t_s = 0.0
-        self.barrier = LockstepBarrier()
+        self.barrier = LockstepBarrier()  # its step and cycle are set in run()
+        self._barrier_step = True  # whether the current step is waited for
+        self._last_sent: dict[int, int] = {}  # vid -> the last step (ms) its frames were sent at
         self.faults: list[dict[str, Any]] = []
         self.restart: set[int] = set()   # vids whose OBU died and is to be restarted
         self.no_obu: set[int] = set()    # vids whose OBU could not be (re)started
@@ -74,6 +81,7 @@ class Bridge:
             "step_ack_timeouts": 0, "close_ack_timeouts": 0, "packets_missing": 0, "bad_keys": 0,
             "ready_failures": 0}
         self.python: str | None = None  # the hosts' interpreter (None: this one)
+        self.step_ms = 0  # the traffic step (set in run())
         self.abort = ""  # why the run must end now (a router of the mesh went), "" = go on
         self.control: ControlChannel | None = None
         self.pool: HostPool | None = None
@@ -161,62 +169,6 @@ class Bridge:
                 last_reap = time.monotonic()
         return True
 
-    # ------------------------------------------------------------------ stations
-    def _assign(self, vid: int, x_m: float) -> None:
-        host = self.pool.acquire()
-        # a host that joined may be on another machine: its vehicles' buses go over zenoh
-        zenoh_can = host.joined or self.settings.can_transport == "zenoh"
-        ep = self.bank.open(vid, transport="zenoh" if zenoh_can else None)
-        events = self.out / "events" / f"obu-{vid}.jsonl"
-        path, box = "", b""
-        if self.keys is not None:  # a joined host: sealed to its key; a local one: a 0600 file
-            if host.joined:
-                box = self.keys.sealed_credentials(vid, host.box_key, self.control.run_id, host.host_id)
-            else:
-                path = self.keys.credentials_file(vid)
-        self.control.send(host.host_id, cp.Assign(
-            vid, ep.interface, ep.channel, int(ep.port or 0), ep.out_channel, int(ep.out_port or 0),
-            str(events), self.obu_tree, self.seed, float(x_m), path, box))
-        self.barrier.expect_ready(vid, host.host_id)
-        host.stations.add(vid)
-        host.assigned += 1
-
-    def _station_failed(self, vid: int, hid: str, kind: str, **info: Any) -> None:
-        self._fault_now(kind, vid=vid, host=hid, **info)
-        self.pool.hosts[hid].stations.discard(vid)
-        self.no_obu.add(vid)
-
-    def _wait_ready(self) -> None:
-        deadline = time.monotonic() + self.settings.ready_timeout_s
-        while True:
-            for vid, hid, ok, error in self.barrier.take_ready():
-                if ok:
-                    self.pool.station_host[vid] = hid
-                else:
-                    self.counters["ready_failures"] += 1
-                    self._station_failed(vid, hid, "station_failed", error=error)
-            if not self.barrier.ready_waiting():
-                return
-            if time.monotonic() > deadline:
-                for vid, hid in sorted(self.barrier.give_up_ready().items()):
-                    self._station_failed(vid, hid, "ready_timeout")
-                return
-            self._wait(0.05)
-
-    def _release(self, vid: int) -> None:
-        host = self.pool.release(vid)
-        self.bank.forget(vid, self.t_s)
-        if self.keys is not None:
-            self.keys.forget(vid)
-        if host is None:
-            return
-        self.counters["obus_stopped"] += 1
-        if self.fleet or self.settings.recycle_hosts:
-            self.control.send(host.host_id, cp.Release(vid))
-        else:
-            self.control.send(host.host_id, cp.Shutdown("vehicle left"))
-            host.leaving = True
-
     # ------------------------------------------------------------------ barriers
     def _wait_steps(self) -> dict[int, str]:
         t_ms = self.barrier.step_t_ms
@@ -262,26 +214,6 @@ class Bridge:
                 log.warning("vehicle %d at t=%.3f: %s", vid, t_s, exc)
         return snap, frames
 
-    def _stations_enter_and_leave(self, frames: dict[int, Any]) -> None:
-        # vehicles that left: their OBUs stop (before this step's frames)
-        for vid in sorted(set(self.station_host) | self.no_obu | self.restart):
-            if vid not in frames:
-                self._release(vid)
-                self.no_obu.discard(vid)
-                self.restart.discard(vid)
-        # vehicles that entered (and killed OBUs to restart): assign, then wait until all are ready
-        entering = [v for v in frames if v not in self.station_host and v not in self.no_obu]
-        for vid in entering:
-            if vid in self.restart:
-                self.restart.discard(vid)
-                self.counters["obus_restarted"] += 1
-            else:
-                self.counters["obus_started"] += 1
-            self._assign(vid, float(frames[vid][0]))
-        if entering:
-            self._wait_ready()
-            self.pool.top_up()
-
     def _begin_step(self, frames: dict[int, Any]) -> None:
         self._reap()
         self._stations_enter_and_leave(frames)
@@ -292,12 +224,17 @@ class Bridge:
         revoke = self.keys.revocations_due(self.t_s) if self.keys is not None else None
         for host in list(self.pool.hosts.values()) if revoke is not None else ():
             self.control.send(host.host_id, revoke)  # before this step's cycle close: ordered
-        self.barrier.open_step(round(self.t_s * 1000.0), sending)
+        t_ms = round(self.t_s * 1000.0)
+        self._barrier_step = self.barrier.open_step(t_ms, sending)
         for vid in sending:
             self.bank.send(vid, frames[vid][1])
+        self._last_sent.update(dict.fromkeys(sending, t_ms))
         self.counters["steps"] += 1
 
     def _end_step(self) -> None:
+        if not self._barrier_step:  # not acked: the OBUs go on with the next step's frames
+            self.barrier.end_step()
+            return
         t_ms = self.barrier.step_t_ms
         published = publishers(self._wait_steps())
         if published:
@@ -308,7 +245,7 @@ class Bridge:
             self._close_cycle(t_ms, published)
             if self.capture is not None and self.capture.cycle(t_ms, published):
                 self._fault("pcap_missing", t_ms=t_ms)
-        # what the OBUs wrote in this step (before their acks): one poll, then only busy buses
+        # what the OBUs wrote up to this step (before their acks): one poll, then only busy buses
         self.bank.drain(self.t_s)
 
     # ------------------------------------------------------------------ the run
@@ -323,6 +260,8 @@ class Bridge:
         (self.out / "obu_exits.jsonl").unlink(missing_ok=True)  # (obu/cosim/station.py EXITS_FILE)
         tls_dir = self._tls_dir()
         obu_config = ObuConfig.from_tree(self.obu_tree, base_dir=DEFAULT_OBU_CONFIG_PATH.parent)
+        if s.acks == "barrier":  # the steps acked: the cycle steps of the OBUs' grid and the step before
+            self.barrier = LockstepBarrier(self.step_ms, round(obu_config.cycle_s * 1000.0))
         if obu_config.secured:
             from simbridge.cosim.keys import CredentialDrop
 
@@ -402,6 +341,8 @@ class Bridge:
                 if self.abort:
                     log.error("co-simulation ends at t=%.2f s: %s", self.t_s, self.abort)
                     break
+            if not self.abort:  # every OBU reads its last frames (maybe not a barrier step) and closes
+                self._release(sorted(self.station_host), count=False)
         finally:
             if bar is not None:
                 bar.close()
@@ -415,6 +356,7 @@ class Bridge:
         engine = open_traffic(self.scenario)
         n_steps = round(float(self.scenario.traffic.duration_s) / engine.dt_s)
         keeper = RateKeeper(engine.dt_s / s.realtime_factor) if s.mode == "realtime" else None
+        self.step_ms = round(engine.dt_s * 1000.0)
         traj = TrajectoryRecorder(self.out, self.scenario.record_interval_s)
         try:
             self._open()

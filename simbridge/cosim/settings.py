@@ -14,6 +14,7 @@ from obu.wire import keyspace as ks
 from simbridge.scenario import obu_tree_of
 
 CAN_TRANSPORTS = ("udp_multicast", "zenoh")
+ACK_MODES = ("barrier", "every_step")  # which lockstep steps are acked (obu.cosim.protocol.ack_due)
 
 
 def endpoints(text: str) -> list[str]:
@@ -45,6 +46,7 @@ class CosimSettings:
     restart_killed: bool = False    # an OBU process that dies is replaced (its log is appended)
     fleet_hosts: int = 1            # fleet mode: number of ``obu fleet`` processes
     step_timeout_s: float = 10.0    # wait for the step acks, then count a fault and go on
+    acks: str = "barrier"           # barrier: only the cycle steps and the step before are acked | every_step
     close_timeout_s: float = 10.0   # host side: wait for a cycle's packets
     ready_timeout_s: float = 30.0   # wait for a host to start / open a station
     idle_timeout_s: float = 60.0    # a host exits after this long without hearing simbridge
@@ -101,6 +103,8 @@ class CosimSettings:
                               "(0 only with joined_hosts > 0)")
         if not 0 <= s.joined_hosts <= 256:
             raise ConfigError(f"[cosim] joined_hosts = {s.joined_hosts} outside 0..256")
+        if s.acks not in ACK_MODES:
+            raise ConfigError(f"[cosim] acks = {s.acks!r}: use {' or '.join(ACK_MODES)}")
         if s.can_transport not in CAN_TRANSPORTS:
             raise ConfigError(f"[cosim] can_transport = {s.can_transport!r}: "
                               f"use {' or '.join(CAN_TRANSPORTS)}")

@@ -1,0 +1,125 @@
+"""Stations entering and leaving a co-simulation run (shell; a part of ``bridge.Bridge``).
+
+Entering: ``Assign`` to a host with room, then wait for every ``Ready`` (the station has
+subscribed at its entry position). Leaving: ``Release(station, last step)``, then wait for every
+``Released`` (the OBU read its frames up to its last step, which need not have been a barrier
+step), then its buses are closed and what it wrote is read at this step.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from obu.cosim import protocol as cp
+
+
+class StationTurnover:
+    """The bridge's station starts and ends (mixed into ``Bridge``, whose state it uses)."""
+
+    # the bridge's (set in Bridge.__init__ / _open)
+    pool: Any
+    bank: Any
+    barrier: Any
+    control: Any
+    keys: Any
+    settings: Any
+    counters: dict[str, int]
+    fleet: bool
+    out: Any
+    obu_tree: dict[str, Any]
+    seed: int
+    t_s: float
+    no_obu: set[int]
+    restart: set[int]
+    _last_sent: dict[int, int]
+
+    def _assign(self, vid: int, x_m: float) -> None:
+        host = self.pool.acquire()
+        # a host that joined may be on another machine: its vehicles' buses go over zenoh
+        zenoh_can = host.joined or self.settings.can_transport == "zenoh"
+        ep = self.bank.open(vid, transport="zenoh" if zenoh_can else None)
+        events = self.out / "events" / f"obu-{vid}.jsonl"
+        path, box = "", b""
+        if self.keys is not None:  # a joined host: sealed to its key; a local one: a 0600 file
+            if host.joined:
+                box = self.keys.sealed_credentials(vid, host.box_key, self.control.run_id, host.host_id)
+            else:
+                path = self.keys.credentials_file(vid)
+        self.control.send(host.host_id, cp.Assign(
+            vid, ep.interface, ep.channel, int(ep.port or 0), ep.out_channel, int(ep.out_port or 0),
+            str(events), self.obu_tree, self.seed, float(x_m), path, box, self.barrier.step_ms))
+        self.barrier.expect_ready(vid, host.host_id)
+        host.stations.add(vid)
+        host.assigned += 1
+
+    def _station_failed(self, vid: int, hid: str, kind: str, **info: Any) -> None:
+        self._fault_now(kind, vid=vid, host=hid, **info)
+        self.pool.hosts[hid].stations.discard(vid)
+        self.no_obu.add(vid)
+
+    def _wait_ready(self) -> None:
+        deadline = time.monotonic() + self.settings.ready_timeout_s
+        while True:
+            for vid, hid, ok, error in self.barrier.take_ready():
+                if ok:
+                    self.pool.station_host[vid] = hid
+                else:
+                    self.counters["ready_failures"] += 1
+                    self._station_failed(vid, hid, "station_failed", error=error)
+            if not self.barrier.ready_waiting():
+                return
+            if time.monotonic() > deadline:
+                for vid, hid in sorted(self.barrier.give_up_ready().items()):
+                    self._station_failed(vid, hid, "ready_timeout")
+                return
+            self._wait(0.05)
+
+    def _release(self, vids: list[int], count: bool = True) -> None:
+        """Vehicles that left: each OBU reads its frames up to its last step and closes (``Release``,
+        wait for ``Released``); then its buses are closed, what it wrote read at this step."""
+        told = []
+        for vid in vids:
+            host = self.pool.release(vid)
+            if host is None:
+                continue
+            self.counters["obus_stopped"] += count
+            self.control.send(host.host_id, cp.Release(vid, self._last_sent.get(vid, -1)))
+            self.barrier.expect_released(vid, host.host_id)
+            told.append(host)
+            if not (self.fleet or self.settings.recycle_hosts):
+                host.leaving = True  # it exits once released
+        if told:
+            s = self.settings
+            if not self._until(self.barrier.released_waiting,
+                               time.monotonic() + s.step_timeout_s + s.close_timeout_s):
+                for vid, hid in sorted(self.barrier.give_up_released().items()):
+                    self._fault_now("release_timeout", vid=vid, host=hid)
+        for vid in vids:
+            self._last_sent.pop(vid, None)
+            self.bank.forget(vid, self.t_s)
+            if self.keys is not None:
+                self.keys.forget(vid)
+        for host in told:
+            if host.leaving and not host.dead:
+                self.control.send(host.host_id, cp.Shutdown("vehicle left"))
+
+    def _stations_enter_and_leave(self, frames: dict[int, Any]) -> None:
+        # vehicles that left: their OBUs stop (before this step's frames)
+        left = [v for v in sorted(set(self.station_host) | self.no_obu | self.restart) if v not in frames]
+        if left:
+            self._release(left)
+            self.no_obu.difference_update(left)
+            self.restart.difference_update(left)
+        # vehicles that entered (and killed OBUs to restart): assign, then wait until all are ready
+        entering = [v for v in frames if v not in self.station_host and v not in self.no_obu]
+        for vid in entering:
+            if vid in self.restart:
+                self.restart.discard(vid)
+                self.counters["obus_restarted"] += 1
+            else:
+                self.counters["obus_started"] += 1
+            self._assign(vid, float(frames[vid][0]))
+        if entering:
+            self._wait_ready()
+            self.pool.top_up()
