@@ -120,7 +120,7 @@ class Bridge(StationTurnover):
         if self.attack is not None and self.attack.feed(msg):  # the attacker's own messages
             return True
         self.barrier.feed(msg)
-        if isinstance(msg, cp.StepAck | cp.Ready):
+        if isinstance(msg, cp.StepAck | cp.Ready | cp.Released):
             pass  # the barrier's
         elif isinstance(msg, cp.CloseAck):
             if msg.missing:
