@@ -12,11 +12,11 @@ Four waits make one lockstep step (``obu/cosim/protocol.py``):
 
 The barrier is fed what came in (``feed``: StepAck, CloseAck, Ready, Released; ``host_died``) and
 asked what is still missing (``step_waiting``, ``close_waiting``, ``ready_waiting``,
-``released_waiting``). It holds no clock, socket or zenoh object: the bridge owns the deadlines and decides what a timeout means. A message that
-does not answer an open wait (late: for an earlier step; a duplicate; from a station or host that
-was not asked or was released) changes nothing and is counted in ``ignored`` by reason.
-A station or host that dies is no longer waited for; the acks it already gave are kept (its
-packets were published and are part of the cycle).
+``released_waiting``). It holds no clock, socket or zenoh object: the bridge owns the deadlines
+and decides what a timeout means. A message that does not answer an open wait (late: for an
+earlier step; a duplicate; from a station or host that was not asked or was released) changes
+nothing and is counted in ``ignored`` by reason. A station or host that dies is no longer waited
+for; the acks it already gave are kept (its packets were published and are part of the cycle).
 """
 
 from __future__ import annotations

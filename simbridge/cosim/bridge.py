@@ -120,8 +120,12 @@ class Bridge(StationTurnover):
         if self.attack is not None and self.attack.feed(msg):  # the attacker's own messages
             return True
         self.barrier.feed(msg)
-        if isinstance(msg, cp.StepAck | cp.Ready | cp.Released):
+        if isinstance(msg, cp.StepAck | cp.Ready):
             pass  # the barrier's
+        elif isinstance(msg, cp.Released):  # the barrier's; an OBU that missed its last steps is a fault
+            if msg.last_t_ms < self._last_sent.get(msg.station, -1):
+                self._fault_now("release_short", vid=msg.station, host=msg.host, read_t_ms=msg.last_t_ms,
+                                last_t_ms=self._last_sent[msg.station])
         elif isinstance(msg, cp.CloseAck):
             if msg.missing:
                 self.counters["packets_missing"] += len(msg.missing)

@@ -155,3 +155,60 @@ def test_other_messages_are_not_the_barriers():
     assert not b.feed(cp.Hello("h1", 123, 1))
     assert not b.feed(cp.Bye("h1", "done"))
     assert b.step_waiting() == {1} and b.ignored == {}
+
+
+def test_only_barrier_steps_wait_for_acks():
+    # 250 ms steps, 2 s cycle: 1500 is an ordinary step, 1750 is before a cycle, 2000 is a cycle
+    b = LockstepBarrier(step_ms=250, cycle_ms=2000)
+    assert not b.open_step(1500, {3: "h1", 7: "h2"})
+    assert b.step_waiting() == frozenset()  # nothing is waited for: the OBUs pipeline this step
+    assert b.end_step() == {}
+    assert b.open_step(1750, {3: "h1", 7: "h2"})
+    assert b.step_waiting() == {3, 7}
+    assert b.feed(ack("h1", 1750, (3, "")))
+    assert b.feed(ack("h2", 1750, (7, "")))
+    assert b.end_step() == {3: "", 7: ""}
+    assert b.open_step(2000, {3: "h1", 7: "h2"})
+    b.feed(ack("h1", 2000, (3, "ivc/road/0/1/3")))
+    b.feed(ack("h2", 2000, (7, "ivc/road/0/2/7")))
+    assert publishers(b.end_step()) == [(3, "ivc/road/0/1/3"), (7, "ivc/road/0/2/7")]
+    assert not b.open_step(2250, {3: "h1"})
+    assert b.ignored == {}
+
+
+def test_an_ack_of_a_step_that_is_no_barrier_is_counted_not_taken():
+    # a host that acks every step (an older one), or a publication off the grid: counted as late
+    b = LockstepBarrier(step_ms=250, cycle_ms=2000)
+    assert not b.open_step(500, {1: "h1"})
+    assert not b.feed(ack("h1", 500, (1, "ivc/road/0/0/1")))
+    assert b.end_step() == {}
+    assert b.ignored == {"step_ack_unknown_station": 1}
+
+
+def test_without_a_schedule_every_step_is_a_barrier():
+    b = LockstepBarrier()
+    for t_ms in (250, 500, 1500):
+        assert b.open_step(t_ms, {1: "h1"}) and b.step_waiting() == {1}
+        b.feed(ack("h1", t_ms, (1, "")))
+        assert b.end_step() == {1: ""}
+
+
+def test_a_release_waits_for_released_from_that_host():
+    b = LockstepBarrier(step_ms=250, cycle_ms=2000)
+    b.expect_released(4, "h1")
+    b.expect_released(5, "h2")
+    assert b.released_waiting() == {4: "h1", 5: "h2"}
+    assert not b.feed(cp.Released("h2", 4, 1500))  # not its host
+    assert b.feed(cp.Released("h1", 4, 1500))
+    assert not b.feed(cp.Released("h1", 4, 1500))  # a duplicate
+    assert b.released_waiting() == {5: "h2"}
+    assert b.ignored == {"released_unexpected": 2}
+
+
+def test_a_host_that_dies_is_no_longer_waited_for_its_releases():
+    b = LockstepBarrier(step_ms=250, cycle_ms=2000)
+    b.expect_released(4, "h1")
+    b.expect_released(5, "h2")
+    b.host_died("h1", [])
+    assert b.released_waiting() == {5: "h2"}
+    assert b.give_up_released() == {5: "h2"} and b.released_waiting() == {}

@@ -86,6 +86,9 @@ def test_messages_roundtrip():
         cp.Assign(8, "virtual", "v8", 0, "", 0, "/tmp/x/obu-8.jsonl", {}, 0, float("inf")),
         cp.Ready("h1", 7, True, ""),
         cp.Release(7),
+        cp.Release(7, 1750),
+        cp.Released("h1", 7, 1750),
+        cp.Assign(9, "virtual", "v9", 0, "", 0, "/tmp/x/obu-9.jsonl", {}, 0, 5.0, "", b"", 250),
         cp.StepAck("h1", 2000, ((7, "ivc/paper/0/3/7"), (9, ""))),
         cp.CycleClose(2000, ((7, "ivc/paper/0/3/7"),)),
         cp.CloseAck("h1", 2000, ((9, 7),), 2),
@@ -150,3 +153,41 @@ def test_expected_senders_respects_cells_and_self():
                                  (6, "ivc/other/0/3/6"), (7, "junk")))
     assert cp.expected_senders(close, "r", {3, 4}, self_station=2) == {1}
     assert cp.expected_senders(close, "r", None, self_station=None) == {1, 2, 5}
+
+
+def test_ack_due_names_the_cycle_steps_and_the_step_before_each():
+    # 0.25 s steps, the 2 s cycle grid: 1750 (before 2000), 2000, 3750, 4000, ... by hand
+    due = [t for t in range(0, 6001, 250) if cp.ack_due(t, 250, 2000)]
+    assert due == [0, 1750, 2000, 3750, 4000, 5750, 6000]
+    # a step that does not divide the cycle: 0.3 s steps, 1 s cycle. The cores' cycles fire at the
+    # first step at or after each grid point: 0, 1200 (>= 1000), 2100 (>= 2000), 3000; the steps
+    # before those: 900, 1800, 2700
+    due = [t for t in range(0, 3001, 300) if cp.ack_due(t, 300, 1000)]
+    assert due == [0, 900, 1200, 1800, 2100, 2700, 3000]
+    # no step or no cycle known: every step is acked (the protocol before barriers)
+    assert all(cp.ack_due(t, 0, 2000) and cp.ack_due(t, 250, 0) for t in (0, 250, 1000))
+
+
+def test_ack_due_matches_the_cores_cycle_grid():
+    """An independent check: the steps at which ``ObuCore.cycle_due`` fires are barrier steps, and
+    so is the step before each."""
+    from obu.core.config import ObuConfig
+    from obu.core.obu_core import ObuCore
+
+    for step_ms, cycle_s in ((250, 2.0), (100, 1.0), (300, 1.0), (500, 2.0)):
+        core = ObuCore(1, ObuConfig(cycle_s=cycle_s), seed=1)
+        cycle_ms = round(cycle_s * 1000)
+        fired = []
+        for t_ms in range(0, 20_001, step_ms):
+            core.on_sample(t_ms / 1000.0, 20.0, 100.0 + t_ms / 50.0, 0)
+            if core.cycle_due(t_ms / 1000.0):
+                core.on_cycle(t_ms / 1000.0)
+                fired.append(t_ms)
+        assert fired
+        for t_ms in fired:
+            assert cp.ack_due(t_ms, step_ms, cycle_ms)
+            assert t_ms == 0 or cp.ack_due(t_ms - step_ms, step_ms, cycle_ms)
+        # and nothing else: the barrier steps are exactly those and the steps before them
+        # (the last step left out: the cycle after it is outside the run)
+        due = {t for t in range(0, 20_001 - step_ms, step_ms) if cp.ack_due(t, step_ms, cycle_ms)}
+        assert due == {t for t in set(fired) | {t - step_ms for t in fired if t > 0} if t < 20_001 - step_ms}
