@@ -79,6 +79,7 @@ class StationTurnover:
         """Vehicles that left: each OBU reads its frames up to its last step and closes (``Release``,
         wait for ``Released``); then its buses are closed, what it wrote read at this step."""
         told = []
+        shut = not (self.fleet or self.settings.recycle_hosts)  # one process per vehicle: it exits
         for vid in vids:
             host = self.pool.release(vid)
             if host is None:
@@ -87,8 +88,7 @@ class StationTurnover:
             self.control.send(host.host_id, cp.Release(vid, self._last_sent.get(vid, -1)))
             self.barrier.expect_released(vid, host.host_id)
             told.append(host)
-            if not (self.fleet or self.settings.recycle_hosts):
-                host.leaving = True  # it exits once released
+            host.leaving = host.leaving or shut  # no new station for it
         if told:
             s = self.settings
             if not self._until(self.barrier.released_waiting,
@@ -100,8 +100,8 @@ class StationTurnover:
             self.bank.forget(vid, self.t_s)
             if self.keys is not None:
                 self.keys.forget(vid)
-        for host in told:
-            if host.leaving and not host.dead:
+        for host in told if shut else ():
+            if not host.dead:
                 self.control.send(host.host_id, cp.Shutdown("vehicle left"))
 
     def _stations_enter_and_leave(self, frames: dict[int, Any]) -> None:
