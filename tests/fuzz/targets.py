@@ -388,7 +388,8 @@ def _cosim_seeds() -> list[bytes]:
     from obu.cosim import protocol as cp
     from obu.io.configfile import default_obu_tree
 
-    msgs = [cp.Hello("h1", 4242, 100), cp.Ready("h1", 7, True, ""), cp.Release(7),
+    msgs = [cp.Hello("h1", 4242, 100), cp.Ready("h1", 7, True, ""), cp.Release(7, 1750),
+            cp.Released("h1", 7, 1750),
             cp.Assign(7, "udp_multicast", "239.0.0.1", 43000, "", 0, "/tmp/ev.jsonl", default_obu_tree(), 5,
                       1234.5),
             cp.StepAck("h1", 500, ((7, "ivc/road/0/4/7"), (8, ""))),
