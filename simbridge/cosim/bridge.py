@@ -2,9 +2,10 @@
 
 Per step (the lockstep protocol of ``obu/cosim/protocol.py``, bridge side):
 
-    engine.step -> leave: Release + wait Released -> enter: Assign + wait Ready -> CAN frames
+    engine.step -> leave: Release -> enter: Assign + wait Ready -> CAN frames
     -> (barrier step) wait StepAck of every station -> (cycle) CycleClose -> wait CloseAck
-    -> (barrier step) drain OBU frames
+    -> (barrier step) wait Released of the stations released since the last one, close their
+       buses -> drain OBU frames
     -> (real time) sleep until the step's wall-clock deadline, report the lag
 
 Only barrier steps (``LockstepBarrier.is_barrier``: the cycle steps and the step before each) are
@@ -72,6 +73,8 @@ class Bridge(StationTurnover):
         self.barrier = LockstepBarrier()  # its step and cycle are set in run()
         self._barrier_step = True  # whether the current step is waited for
         self._last_sent: dict[int, int] = {}  # vid -> the last step (ms) its frames were sent at
+        self._releasing: list[int] = []   # released since the last barrier step (turnover.py)
+        self._shutting: list[Host] = []
         self.faults: list[dict[str, Any]] = []
         self.restart: set[int] = set()   # vids whose OBU died and is to be restarted
         self.no_obu: set[int] = set()    # vids whose OBU could not be (re)started
@@ -249,6 +252,7 @@ class Bridge(StationTurnover):
             self._close_cycle(t_ms, published)
             if self.capture is not None and self.capture.cycle(t_ms, published):
                 self._fault("pcap_missing", t_ms=t_ms)
+        self._finish_releases()  # the stations released since the last barrier step
         # what the OBUs wrote up to this step (before their acks): one poll, then only busy buses
         self.bank.drain(self.t_s)
 
@@ -347,6 +351,7 @@ class Bridge(StationTurnover):
                     break
             if not self.abort:  # every OBU reads its last frames (maybe not a barrier step) and closes
                 self._release(sorted(self.station_host), count=False)
+                self._finish_releases()
         finally:
             if bar is not None:
                 bar.close()

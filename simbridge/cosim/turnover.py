@@ -1,9 +1,9 @@
 """Stations entering and leaving a co-simulation run (shell; a part of ``bridge.Bridge``).
 
 Entering: ``Assign`` to a host with room, then wait for every ``Ready`` (the station has
-subscribed at its entry position). Leaving: ``Release(station, last step)``, then wait for every
-``Released`` (the OBU read its frames up to its last step, which need not have been a barrier
-step), then its buses are closed and what it wrote is read at this step.
+subscribed at its entry position). Leaving: ``Release(station, last step)``; at the next barrier
+step simbridge waits for every ``Released`` (the OBU read its frames up to its last step, which
+need not have been a barrier step), then closes the buses and reads what it wrote.
 """
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ class StationTurnover:
     no_obu: set[int]
     restart: set[int]
     _last_sent: dict[int, int]
+    _releasing: list[int]  # vids released since the last barrier step, in release order
+    _shutting: list[Any]   # their hosts to shut down once released (no recycling)
 
     def _assign(self, vid: int, x_m: float) -> None:
         host = self.pool.acquire()
@@ -76,33 +78,42 @@ class StationTurnover:
             self._wait(0.05)
 
     def _release(self, vids: list[int], count: bool = True) -> None:
-        """Vehicles that left: each OBU reads its frames up to its last step and closes (``Release``,
-        wait for ``Released``); then its buses are closed, what it wrote read at this step."""
-        told = []
+        """Vehicles that left: each OBU is sent ``Release`` with its last step (it reads its frames
+        up to that step, closes and answers ``Released``); the wait for the answers and the close
+        of the buses come at the next barrier step (``_finish_releases``), so that a departure does
+        not make a barrier of its step."""
         shut = not (self.fleet or self.settings.recycle_hosts)  # one process per vehicle: it exits
         for vid in vids:
             host = self.pool.release(vid)
+            self._releasing.append(vid)
             if host is None:
                 continue
             self.counters["obus_stopped"] += count
             self.control.send(host.host_id, cp.Release(vid, self._last_sent.get(vid, -1)))
             self.barrier.expect_released(vid, host.host_id)
-            told.append(host)
-            host.leaving = host.leaving or shut  # no new station for it
-        if told:
-            s = self.settings
-            if not self._until(self.barrier.released_waiting,
-                               time.monotonic() + s.step_timeout_s + s.close_timeout_s):
-                for vid, hid in sorted(self.barrier.give_up_released().items()):
-                    self._fault_now("release_timeout", vid=vid, host=hid)
-        for vid in vids:
+            if shut:
+                host.leaving = True  # no new station for it; Shutdown once released
+                self._shutting.append(host)
+
+    def _finish_releases(self) -> None:
+        """At a barrier step: wait for the ``Released`` of every station released since the last
+        one, then close their buses (what each OBU wrote is read at this step)."""
+        if not self._releasing:
+            return
+        s = self.settings
+        deadline = time.monotonic() + s.step_timeout_s + s.close_timeout_s
+        if not self._until(self.barrier.released_waiting, deadline):
+            for vid, hid in sorted(self.barrier.give_up_released().items()):
+                self._fault_now("release_timeout", vid=vid, host=hid)
+        for vid in self._releasing:
             self._last_sent.pop(vid, None)
             self.bank.forget(vid, self.t_s)
             if self.keys is not None:
                 self.keys.forget(vid)
-        for host in told if shut else ():
+        for host in self._shutting:
             if not host.dead:
                 self.control.send(host.host_id, cp.Shutdown("vehicle left"))
+        self._releasing, self._shutting = [], []
 
     def _stations_enter_and_leave(self, frames: dict[int, Any]) -> None:
         # vehicles that left: their OBUs stop (before this step's frames)
