@@ -5,7 +5,14 @@ veh/h/lane), made long enough for the point's number of OBUs at ``--alpha`` (def
 vehicle equipped) and started full at the equilibrium of the demand (``[traffic] initial =
 "equilibrium"``: 80.0 km/h, 22.5 veh/km/lane), with no blockage: free traffic, so the OBUs'
 stores hold few messages (``--set`` adds a blockage, e.g. ``--set blockage.enabled=true --set
-blockage.x_m=... --set blockage.start_s=0 --set blockage.duration_s=...``). The clock runs over a
+blockage.x_m=... --set blockage.start_s=0 --set blockage.duration_s=...``). ``--jam`` starts
+the road with standing jams instead (``[traffic] initial = "jams"``: a 150 m queue in every km of
+each carriageway, ``--set traffic.jam_every_m=... --set traffic.jam_length_m=...``; the road is
+made long enough for the point at that fill's density, 146 vehicles per km at the defaults): the
+OBUs detect fronts from the first seconds, so the stores fill and the broadcasts carry as many
+message frames as the byte budget lets them (``[ivc] channel_share_bps``), the load that grows
+with deployment; give it a warm-up of 20 s or more (the frames per broadcast level off after
+about 12 s; the stores keep filling). The clock runs over a
 window of ``--window-s`` simulated seconds after ``--warmup-s`` (the first step starts every OBU
 at once; the warm-up also holds a communication cycle). Per point one JSON line:
 
@@ -17,7 +24,11 @@ at once; the warm-up also holds a communication cycle). Per point one JSON line:
 - ``peak_rss_per_obu_mb``: the fleet hosts' peak resident sets (VmHWM, summed) per OBU;
   ``simbridge_peak_rss_mb`` beside it;
 - ``packets_per_sim_s``, ``bytes_per_sim_s``: broadcasts on the IVC channel in the window (the
-  ``sent`` events of the OBU logs: one zenoh sample per broadcast, its payload bytes).
+  ``sent`` events of the OBU logs: one zenoh sample per broadcast, its payload bytes);
+- the load it was measured at, from the same logs (``window_load``): ``frames_per_broadcast``
+  (message frames per broadcast, mean), ``messages_per_store`` (the messages a store held at a
+  broadcast, mean; ``store_max`` the fullest), ``detections_per_sim_s``, ``received_per_sim_s``
+  (packets accepted by the receivers' range and direction rules).
 
 The last line is one JSON object: every point, the growth (a least-squares line of CPU and wall
 per simulated second against the OBUs, and the log-log slope), and the machines a 50 km road at
@@ -45,28 +56,37 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import numpy as np
 import psutil
 
 from simbridge.scenario import SCENARIO_DIR, load_scenario
-from simbridge.traffic.prefill import equilibrium_speed_of_flow
+from simbridge.traffic.prefill import equilibrium_fill, equilibrium_speed_of_flow
 
 POINTS = (100, 300, 1000, 3000, 10000)
 LANES_TOTAL = 4  # the paper road: 2 carriageways of 2 lanes
 ROAD_50KM_M = 50_000.0
+JAM_SETS = ("traffic.initial='jams'", "blockage.enabled=false")
 GROWTH_KEYS = ("cpu_s_per_sim_s", "wall_per_sim_s", "simbridge_cpu_s_per_sim_s",
                "simbridge_main_thread_cpu_s_per_sim_s")
 
 
-def obus_per_m(alpha: float) -> float:
-    """Equipped vehicles per metre of the paper road at the equilibrium of 1800 veh/h/lane."""
-    sc = load_scenario(SCENARIO_DIR / "paper.toml")
-    q = sc.traffic.inflow_veh_h_lane[0] / 3600.0
-    return alpha * LANES_TOTAL * q / equilibrium_speed_of_flow(q, sc.drivers)
+def obus_per_m(alpha: float, jam: bool = False, sets: tuple[str, ...] = ()) -> float:
+    """Equipped vehicles per metre of the paper road at the equilibrium of 1800 veh/h/lane; with
+    ``jam``, of its ``initial = "jams"`` fill (counted on 20 jam periods: ``sets`` may change them)."""
+    if not jam:
+        sc = load_scenario(SCENARIO_DIR / "paper.toml")
+        q = sc.traffic.inflow_veh_h_lane[0] / 3600.0
+        return alpha * LANES_TOTAL * q / equilibrium_speed_of_flow(q, sc.drivers)
+    every_m = load_scenario(SCENARIO_DIR / "paper.toml", list(sets)).traffic.jam_every_m
+    sc = load_scenario(SCENARIO_DIR / "paper.toml", [*sets, *JAM_SETS, f"road.length_m={20 * every_m}"])
+    cw = equilibrium_fill(sc.traffic, np.random.default_rng(0))[0]
+    return alpha * cw.size / sc.traffic.road.length_m
 
 
 def raise_fd_limit(need: int) -> int:
@@ -164,25 +184,73 @@ class WindowObserver:
         pass
 
 
-def sent_in_window(events_dir: Path, t0_s: float, t1_s: float) -> tuple[int, int]:
-    """(broadcasts, bytes) of the ``sent`` events with t0 < t_s <= t1 in every OBU log."""
-    n = nb = 0
-    for path in events_dir.glob("obu-*.jsonl"):
-        with path.open("rb") as fh:
-            for line in fh:
-                if line.startswith(b'{"kind":"sent"'):
-                    e = json.loads(line)
-                    if t0_s < e["t_s"] <= t1_s + 1e-9:
-                        n += 1
-                        nb += int(e["n_bytes"])
-    return n, nb
+LOAD_KEYS = ("broadcasts", "bytes", "frames", "store_sum", "store_max", "detections", "received")
+_LOAD_KINDS = (b'{"kind":"sent"', b'{"kind":"received"', b'{"kind":"dropped"')  # a line's start
+_DETECTION = b'"kind":"detection"'  # (its keys sorted: after "carriageway" and "front")
+
+
+def obu_load(lines: Iterable[bytes], t0_s: float, t1_s: float) -> dict[str, int]:
+    """What one OBU's event log says about the window t0 < t_s <= t1: its broadcasts (``sent``),
+    their bytes and message frames, the messages its store held at each of them (summed, and the
+    most), its detections and the packets it received. The store is counted from the log: own
+    detections plus received messages stored (``n_new``) minus removals (``dropped``), in log order,
+    so at a ``sent`` it is what that broadcast was made from (an honest OBU never updates a DENM
+    in place, which ``n_new`` would count as new)."""
+    out = dict.fromkeys(LOAD_KEYS, 0)
+    store = 0
+    for line in lines:
+        if not (line.startswith(_LOAD_KINDS) or _DETECTION in line):
+            continue
+        e = json.loads(line)
+        kind, inside = e["kind"], t0_s < e["t_s"] <= t1_s + 1e-9
+        if kind == "detection":
+            store += 1
+            out["detections"] += inside
+        elif kind == "received":
+            store += int(e["n_new"])
+            out["received"] += inside
+        elif kind == "dropped":
+            store -= 1
+        elif inside:  # sent
+            out["broadcasts"] += 1
+            out["bytes"] += int(e["n_bytes"])
+            out["frames"] += int(e["n_messages"])
+            out["store_sum"] += store
+            out["store_max"] = max(out["store_max"], store)
+    return out
+
+
+def window_load(per_obu: Iterable[dict[str, int]], window_s: float) -> dict[str, float]:
+    """The window's load over all OBUs: packets and bytes per simulated second, mean message
+    frames per broadcast, mean messages per store at a broadcast (and the fullest store),
+    detections and packets received per simulated second."""
+    tot = dict.fromkeys(LOAD_KEYS, 0)
+    for o in per_obu:
+        for k in LOAD_KEYS:
+            tot[k] = max(tot[k], o[k]) if k == "store_max" else tot[k] + o[k]
+    n = max(tot["broadcasts"], 1)
+    return {"packets_per_sim_s": round(tot["broadcasts"] / window_s, 2),
+            "bytes_per_sim_s": round(tot["bytes"] / window_s, 1),
+            "frames_per_broadcast": round(tot["frames"] / n, 2),
+            "messages_per_store": round(tot["store_sum"] / n, 2), "store_max": tot["store_max"],
+            "detections_per_sim_s": round(tot["detections"] / window_s, 2),
+            "received_per_sim_s": round(tot["received"] / window_s, 1)}
+
+
+def load_in_window(events_dir: Path, t0_s: float, t1_s: float) -> dict[str, float]:
+    """``window_load`` of every OBU log of a run."""
+    def each() -> Iterator[dict[str, int]]:
+        for path in sorted(events_dir.glob("obu-*.jsonl")):
+            with path.open("rb") as fh:
+                yield obu_load(fh, t0_s, t1_s)
+    return window_load(each(), t1_s - t0_s)
 
 
 def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
     """One point, in this process: a fleet run, measured over the window."""
     from simbridge import cosim
 
-    length_m = round(n_obus / obus_per_m(args.alpha), 1)
+    length_m = round(n_obus / obus_per_m(args.alpha, args.jam, tuple(args.set)), 1)
     over_udp = not any(s.replace(" ", "").startswith("cosim.can_transport=") and "zenoh" in s
                        for s in args.set)
     need = fds_needed(n_obus, args.fleet_hosts, over_udp)
@@ -192,7 +260,8 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
                          f"{nofile}, not raised further here): more --fleet-hosts, or --set "
                          f"cosim.can_transport='zenoh' (no socket per vehicle bus)")
     duration_s = args.warmup_s + args.window_s
-    overrides = [f"road.length_m={length_m}", "traffic.initial='equilibrium'", "blockage.enabled=false",
+    initial = JAM_SETS if args.jam else ("traffic.initial='equilibrium'", "blockage.enabled=false")
+    overrides = [f"road.length_m={length_m}", *initial,
                  f"traffic.duration_s={duration_s}", f"equipment.alpha={args.alpha}",
                  f"cosim.fleet_hosts={args.fleet_hosts}", f"cosim.router_port={random.randint(20000, 29999)}",
                  "cosim.step_timeout_s=300", "cosim.close_timeout_s=300", "cosim.ready_timeout_s=600",
@@ -215,7 +284,7 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
         report = json.loads(cj.read_text()) if cj.exists() else None
         faults = len(report["faults"]) if report else obs.end["counters"].get("faults", -1)
         assigned = sorted(h["assigned"] for h in report["hosts"].values()) if report else None
-        packets, n_bytes = sent_in_window(Path(out) / "events", args.warmup_s, duration_s)
+        load = load_in_window(Path(out) / "events", args.warmup_s, duration_s)
     a, b = obs.start, obs.end
     if a is None or b is None:
         raise RuntimeError(f"the run ended before its window ended ({duration_s} s)")
@@ -230,6 +299,8 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
     return {
         "point": n_obus, "obus": round(obus, 1), "road_length_m": length_m, "alpha": args.alpha,
         "fleet_hosts": args.fleet_hosts, "warmup_s": args.warmup_s, "window_s": window_s,
+        "jam": args.jam, **({"jam_every_m": sc.traffic.jam_every_m, "jam_length_m": sc.traffic.jam_length_m}
+                            if args.jam else {}),
         "steps": obs.steps, "wall_per_sim_s": round(wall_w / window_s, 4), "rtf": round(window_s / wall_w, 3),
         "cpu_s_per_obu_step": round((cpu_me + cpu_hosts) / obu_steps, 7),
         "cpu_s_per_obu_step_simbridge": round(cpu_me / obu_steps, 7),
@@ -239,7 +310,7 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
         "simbridge_main_thread_cpu_s_per_sim_s": round(cpu_main / window_s, 3),
         "peak_rss_per_obu_mb": round(hosts_hwm / max(obus, 1.0), 3),
         "hosts_peak_rss_mb": round(hosts_hwm, 1), "simbridge_peak_rss_mb": round(b["hwm_me_mb"], 1),
-        "packets_per_sim_s": round(packets / window_s, 2), "bytes_per_sim_s": round(n_bytes / window_s, 1),
+        **load,
         "packets_published_per_sim_s": round((b["counters"].get("packets_published", 0)
                                               - a["counters"].get("packets_published", 0)) / window_s, 2),
         "setup_wall_s": round(a["wall"] - obs.wall_open, 2), "total_wall_s": round(wall, 2),
@@ -293,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup-s", type=float, default=4.0)
     p.add_argument("--window-s", type=float, default=10.0)
     p.add_argument("--fleet-hosts", type=int, default=2)
+    p.add_argument("--jam", action="store_true",
+                   help="start with standing jams ([traffic] initial = 'jams'): detections and full stores")
     p.add_argument("--max-memory-gb", type=float, default=16.0)
     p.add_argument("--tmp", default=None, help="where the run folders go (default: the temporary directory)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario overrides")
@@ -334,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
 def _one(n: int, args: argparse.Namespace) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--one", str(n), "--alpha", str(args.alpha),
            "--warmup-s", str(args.warmup_s), "--window-s", str(args.window_s),
-           "--fleet-hosts", str(args.fleet_hosts)]
+           "--fleet-hosts", str(args.fleet_hosts), *(["--jam"] if args.jam else [])]
     cmd += ["--tmp", args.tmp] if args.tmp else []
     for s in args.set:
         cmd += ["--set", s]

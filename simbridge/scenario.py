@@ -48,7 +48,8 @@ _KNOWN: dict[str, set[str]] = {
     "run": {"name", "seed"},
     "road": {"length_m", "lanes", "carriageways", "geometry", "origin_deg", "azimuth_deg", "radius_m",
              "points_deg", "carriageway_offset_m"},
-    "traffic": {"backend", "dt_s", "duration_s", "inflow_veh_h_lane", "initial"},
+    "traffic": {"backend", "dt_s", "duration_s", "inflow_veh_h_lane", "initial", "jam_every_m",
+                "jam_length_m"},
     "drivers": {"v0_mean_kmh", "v0_sd_kmh", "v0_min_kmh", "v0_max_kmh", "time_gap_s", "s0_m", "a_mps2",
                 "b_mps2", "delta", "length_m"},
     "mobil": {"enabled", "politeness", "threshold_mps2", "b_safe_mps2", "bias_right_mps2"},
@@ -383,6 +384,8 @@ def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenari
         raise ConfigError(f"[traffic] initial = {initial!r}: use {', '.join(INITIAL_STATES)}")
     if initial != "empty" and sumo is not None:
         raise ConfigError(f"[traffic] initial = {initial!r} applies to backend = 'builtin' only")
+    jam_length_m = _num(tr, "traffic", "jam_length_m", 150.0, lo=0.0, hi=1e5, lo_open=True)
+    jam_every_m = _num(tr, "traffic", "jam_every_m", 1000.0, lo=jam_length_m, hi=1e6, lo_open=True)
     drivers = _drivers(_sect(tree, "drivers"))
     mobil = _mobil(_sect(tree, "mobil"))
     blockage = _blockage(_sect(tree, "blockage"), road)
@@ -400,13 +403,13 @@ def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenari
         record_pcap=record_pcap, record_can=record_can,
         traffic=TrafficConfig(road=road, drivers=drivers, mobil=mobil, blockage=blockage, dt_s=dt_s,
                               duration_s=duration_s, inflow_veh_h_lane=inflow, alpha=alpha, backend=backend,
-                              initial=initial),
+                              initial=initial, jam_every_m=jam_every_m, jam_length_m=jam_length_m),
     )
     try:
-        if initial == "equilibrium":
+        if initial != "empty":
             check_demand(scenario.traffic)  # a demand above capacity has no free-flow equilibrium
     except ValueError as exc:
-        raise ConfigError(f"[traffic] initial = 'equilibrium': {exc}") from exc
+        raise ConfigError(f"[traffic] initial = {initial!r}: {exc}") from exc
     # the OBU sees one sample per step, so its communication cycle must lie on the step grid
     obu = scenario.obu_config()
     if not _multiple(obu.cycle_s, dt_s):

@@ -96,7 +96,7 @@ class TrafficEngine:
         self._ar = np.arange(0)  # 0, 1, 2, ... (views of it replace per-step np.arange calls)
         # a prefilled road's vehicles are on it at t = 0 and count as entered in the first step
         self._initial = self.add_vehicles(*equilibrium_fill(config, self._rng)) \
-            if config.initial == "equilibrium" else _EMPTY_I
+            if config.initial != "empty" else _EMPTY_I
 
     @classmethod
     def from_scenario(cls, scenario: Any) -> TrafficEngine:

@@ -15,6 +15,20 @@ carries traffic (an hour for 50 km); ``[traffic] initial = "equilibrium"`` start
   Generator as for a vehicle that enters, so the fill is a function of the seed;
 - vehicle ids: carriageway 0 first, downstream first (as if they had entered in that order).
 
+``[traffic] initial = "jams"`` starts the same road with standing queues in it (a jam in every
+``jam_every_m`` of each carriageway, so that detections, full stores and long broadcasts come
+within seconds, not after a blockage has built a queue; bench/scaling.py ``--jam``):
+
+- jam ``k`` of a carriageway has its head (downstream end) at ``h = (k + 1/2) * jam_every_m`` (for
+  every ``h`` on the road); in lane ``j`` its vehicles stand (``v = 0``) with fronts at
+  ``h - (i + 1 - j / lanes) * (s0 + l)``, ``i = 0 .. floor(jam_length_m / (s0 + l)) - 1``: the
+  jam spacing ``s0 + l`` front to front, the lanes staggered as above;
+- the equilibrium fronts in ``[h - jam_length_m - l - c, h + l)`` are left out, with the clear
+  stretch ``c = v_e T + v_e^2 / (2 b) + s0`` (the IDM's desired gap ``s0 + v T`` plus the
+  comfortable braking distance): the first vehicle upstream of a jam meets its end as the end of
+  a queue, and the first one downstream of its head is at least half a jam spacing away;
+- everywhere else the equilibrium fill above.
+
 A demand above the road's capacity (the maximum of ``q(v)``) has no free-flow equilibrium: a
 ``ValueError`` (the scenario check reports it as a ConfigError).
 """
@@ -28,7 +42,7 @@ import numpy as np
 from simbridge.traffic.idm import equilibrium_gap_m
 from simbridge.traffic.road import DriverConfig, TrafficConfig
 
-INITIAL_STATES = ("empty", "equilibrium")  # [traffic] initial
+INITIAL_STATES = ("empty", "equilibrium", "jams")  # [traffic] initial
 _GRID = 2000  # speed samples for the capacity maximum (refined by bisection after)
 
 
@@ -94,19 +108,24 @@ def equilibrium_fill(config: TrafficConfig, rng: np.random.Generator
             continue
         v_e = equilibrium_speed_of_flow(q_h / 3600.0, d)
         spacing_m = v_e / (q_h / 3600.0)
-        lane_parts, s_parts = [], []
+        lane_parts, s_parts, v_parts = [], [], []
         for lane in range(road.lanes):
             first_m = spacing_m * lane / road.lanes
             n = max(0, math.ceil((road.length_m - first_m) / spacing_m))  # fronts in [0, length)
-            lane_parts.append(np.full(n, lane, dtype=np.int8))
-            s_parts.append(first_m + spacing_m * np.arange(n))
+            s_lane = first_m + spacing_m * np.arange(n)
+            v_l = np.full(n, v_e)
+            if config.initial == "jams":
+                s_lane, v_l = _with_jams(s_lane, v_l, lane, v_e, config)
+            lane_parts.append(np.full(s_lane.size, lane, dtype=np.int8))
+            s_parts.append(s_lane)
+            v_parts.append(v_l)
         lane_cw = np.concatenate(lane_parts)
         s_cw = np.concatenate(s_parts)
         order = np.lexsort((lane_cw, -s_cw))  # downstream first, lane 0 first at equal s
         cws.append(np.full(s_cw.size, cw, dtype=np.int8))
         lanes.append(lane_cw[order])
         s_all.append(s_cw[order])
-        v_lane.append(np.full(s_cw.size, v_e))
+        v_lane.append(np.concatenate(v_parts)[order])
     if not cws:
         empty = np.zeros(0)
         return np.zeros(0, dtype=np.int8), np.zeros(0, dtype=np.int8), empty, empty, empty, np.zeros(0, bool)
@@ -116,3 +135,31 @@ def equilibrium_fill(config: TrafficConfig, rng: np.random.Generator
     equipped = rng.random(k) < config.alpha
     x = np.where(cw_a == 0, s_a, road.length_m - s_a)
     return cw_a, lane_a, x, np.minimum(v_a, v0), v0, equipped
+
+
+def jam_heads_m(config: TrafficConfig) -> np.ndarray:
+    """Driving coordinates of the jams' heads: ``(k + 1/2) * jam_every_m`` on the road."""
+    every = config.jam_every_m
+    return every * (np.arange(math.floor(config.road.length_m / every + 0.5)) + 0.5)
+
+
+def clear_before_jam_m(v_e_mps: float, d: DriverConfig) -> float:
+    """The empty stretch upstream of a jam's tail: ``v_e T + v_e^2 / (2 b) + s0``."""
+    return v_e_mps * d.time_gap_s + v_e_mps ** 2 / (2.0 * d.b_mps2) + d.s0_m
+
+
+def _with_jams(s_lane: np.ndarray, v_lane: np.ndarray, lane: int, v_e: float, config: TrafficConfig
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """One lane's equilibrium fronts with the jams put in (module docstring): (s, v), any order."""
+    d = config.drivers
+    heads = jam_heads_m(config)
+    tails = heads - config.jam_length_m
+    keep = np.ones(s_lane.size, dtype=bool)
+    for lo, hi in zip(tails - d.length_m - clear_before_jam_m(v_e, d), heads + d.length_m, strict=True):
+        keep &= ~((s_lane >= lo) & (s_lane < hi))
+    jam_spacing_m = d.s0_m + d.length_m
+    n_jam = math.floor(config.jam_length_m / jam_spacing_m)
+    offset_m = jam_spacing_m * lane / config.road.lanes
+    s_jam = (heads[:, None] - jam_spacing_m * np.arange(n_jam)[None, :] - (jam_spacing_m - offset_m)).ravel()
+    s_jam = s_jam[(s_jam >= 0.0) & (s_jam < config.road.length_m)]
+    return np.concatenate((s_lane[keep], s_jam)), np.concatenate((v_lane[keep], np.zeros(s_jam.size)))

@@ -82,7 +82,10 @@ class TrafficConfig:
     inflow_veh_h_lane: tuple[float, ...] = (1800.0, 1800.0)
     alpha: float = 0.03  # probability that an inserted vehicle is equipped
     backend: str = "builtin"  # simbridge.traffic.backend.BACKENDS: which traffic runs
-    initial: str = "empty"  # the road at t = 0: "empty" or "equilibrium" (simbridge/traffic/prefill.py)
+    # the road at t = 0: "empty", "equilibrium" or "jams" (simbridge/traffic/prefill.py)
+    initial: str = "empty"
+    jam_every_m: float = 1000.0  # initial = "jams": one standing jam per this much road and carriageway
+    jam_length_m: float = 150.0  # initial = "jams": each jam's length
 
 
 @dataclass(frozen=True, slots=True)

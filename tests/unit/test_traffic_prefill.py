@@ -149,3 +149,56 @@ def test_prefilled_obus_start_in_the_first_step(tmp_path: Path) -> None:
     for vid in equipped:  # each one's OBU ran from the start: it broadcasts in the first cycle, t = 2 s
         lines = (tmp_path / "events" / f"obu-{vid}.jsonl").read_text().splitlines()
         assert ("sent", 2.0) in [(e["kind"], e["t_s"]) for e in map(json.loads, lines)]
+
+
+def _jams_config(length_m: float = 2000.0) -> TrafficConfig:
+    return TrafficConfig(road=RoadConfig(length_m=length_m, lanes=2, carriageways=2), drivers=DRIVERS,
+                         inflow_veh_h_lane=(Q_20_VEH_H, Q_20_VEH_H), alpha=1.0, initial="jams",
+                         jam_every_m=1000.0, jam_length_m=72.0)
+
+
+def test_jams_fill_by_hand() -> None:
+    # heads at (k + 1/2) * 1000 m: 500 and 1500 m; jam spacing s0 + l = 7 m, floor(72 / 7) = 10 per lane;
+    # clear stretch 20 * 1 + 20^2 / (2 * 2) + 2 = 122 m: equilibrium fronts (k * 29.5588 m in lane 0)
+    # in [500 - 72 - 5 - 122, 505) = [301, 505) are out: k = 11..17 (325.1 .. 502.5 m), 7 of them; in
+    # [1301, 1505): k = 45..50, 6 of them; 68 fronts in [0, 2000) before: 68 - 13 + 20 = 75 in lane 0
+    cw, lane, x, v, _v0, eq = equilibrium_fill(_jams_config(), np.random.default_rng(3))
+    s = driving_s_m(cw, x, 2000.0)
+    for c in (0, 1):
+        for ln in (0, 1):
+            m = (cw == c) & (lane == ln)
+            sl, vl = s[m], v[m]
+            jam = np.sort(sl[vl == 0.0])
+            want = np.sort(np.concatenate([h - 7.0 * (np.arange(10) + 1.0 - ln / 2.0)
+                                           for h in (500.0, 1500.0)]))
+            assert np.allclose(jam, want)  # lane 0: 430, 437, ..., 493 m; lane 1: 433.5 .. 496.5 m
+            free = np.sort(sl[vl > 0.0])
+            assert np.allclose(vl[vl > 0.0], 20.0, atol=1e-6)
+            first = SPACING_20_M * ln / 2.0
+            k = np.round((free - first) / SPACING_20_M)
+            assert np.allclose(free, first + k * SPACING_20_M, atol=1e-6)  # on the equilibrium grid
+            assert not np.any(((free >= 301.0) & (free < 505.0)) | ((free >= 1301.0) & (free < 1505.0)))
+            if ln == 0:
+                assert sl.size == 75
+            both = np.sort(sl)
+            assert np.all(np.diff(both) >= 7.0 / 2.0 - 1e-9)  # no overlap: at least half a jam spacing
+            # the first vehicle upstream of the jam at 500 m: its front 122 m or more behind the rear
+            # of the jam's last one (lane 0: 295.59 m, the rear at 430 - 5 = 425 m: 129.4 m)
+            behind = free[free < 430.0].max()
+            assert (jam[0] - 5.0) - behind >= 122.0
+    assert eq.all()
+
+
+def test_jams_scenario_keys() -> None:
+    sc = load_scenario("paper", ["traffic.initial='jams'", "blockage.enabled=false", "road.length_m=3000",
+                                 "traffic.jam_every_m=1500", "traffic.jam_length_m=100"])
+    t = sc.traffic
+    assert (t.initial, t.jam_every_m, t.jam_length_m) == ("jams", 1500.0, 100.0)
+    snap = TrafficEngine.from_scenario(sc).snapshot()  # two jams per carriageway: 750 and 2250 m
+    stopped = snap.v_mps == 0.0
+    assert stopped.sum() == 2 * 2 * 2 * math.floor(100.0 / 7.0)  # carriageways x jams x lanes x 14
+    with pytest.raises(ConfigError):
+        load_scenario("paper", ["traffic.initial='jams'", "traffic.jam_every_m=100",
+                                "traffic.jam_length_m=150"])
+    with pytest.raises(ConfigError):
+        load_scenario("paper", ["traffic.initial='jams'", "traffic.jam_length_m=0"])
