@@ -47,6 +47,7 @@ Example: ``python bench/scaling.py`` (all five points); ``python bench/scaling.p
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -76,17 +77,30 @@ GROWTH_KEYS = ("cpu_s_per_sim_s", "wall_per_sim_s", "simbridge_cpu_s_per_sim_s",
                "simbridge_main_thread_cpu_s_per_sim_s")
 
 
-def obus_per_m(alpha: float, jam: bool = False, sets: tuple[str, ...] = ()) -> float:
-    """Equipped vehicles per metre of the paper road at the equilibrium of 1800 veh/h/lane; with
-    ``jam``, of its ``initial = "jams"`` fill (counted on 20 jam periods: ``sets`` may change them)."""
+def obus_per_m(alpha: float) -> float:
+    """Equipped vehicles per metre of the paper road at the equilibrium of 1800 veh/h/lane."""
+    sc = load_scenario(SCENARIO_DIR / "paper.toml")
+    q = sc.traffic.inflow_veh_h_lane[0] / 3600.0
+    return alpha * LANES_TOTAL * q / equilibrium_speed_of_flow(q, sc.drivers)
+
+
+def road_length_m(n_obus: int, alpha: float, jam: bool = False, sets: tuple[str, ...] = ()) -> float:
+    """The road for ``n_obus`` at ``alpha``: at the equilibrium density; with ``jam``, the length
+    whose ``initial = "jams"`` fill (with the scenario overrides ``sets``) holds ``n_obus / alpha``
+    vehicles (bisection on the fill's count: a short road holds a whole jam or none)."""
     if not jam:
-        sc = load_scenario(SCENARIO_DIR / "paper.toml")
-        q = sc.traffic.inflow_veh_h_lane[0] / 3600.0
-        return alpha * LANES_TOTAL * q / equilibrium_speed_of_flow(q, sc.drivers)
-    every_m = load_scenario(SCENARIO_DIR / "paper.toml", list(sets)).traffic.jam_every_m
-    sc = load_scenario(SCENARIO_DIR / "paper.toml", [*sets, *JAM_SETS, f"road.length_m={20 * every_m}"])
-    cw = equilibrium_fill(sc.traffic, np.random.default_rng(0))[0]
-    return alpha * cw.size / sc.traffic.road.length_m
+        return round(n_obus / obus_per_m(alpha), 1)
+    base = load_scenario(SCENARIO_DIR / "paper.toml", [*sets, *JAM_SETS]).traffic
+
+    def vehicles(length_m: float) -> int:
+        road = dataclasses.replace(base.road, length_m=length_m)
+        return equilibrium_fill(dataclasses.replace(base, road=road), np.random.default_rng(0))[0].size
+
+    lo, hi = 1.0, 2.0 * n_obus / obus_per_m(alpha)  # the jams only add vehicles
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if alpha * vehicles(mid) < n_obus else (lo, mid)
+    return round(hi, 1)
 
 
 def raise_fd_limit(need: int) -> int:
@@ -250,7 +264,7 @@ def run_point(n_obus: int, args: argparse.Namespace) -> dict[str, Any]:
     """One point, in this process: a fleet run, measured over the window."""
     from simbridge import cosim
 
-    length_m = round(n_obus / obus_per_m(args.alpha, args.jam, tuple(args.set)), 1)
+    length_m = road_length_m(n_obus, args.alpha, args.jam, tuple(args.set))
     over_udp = not any(s.replace(" ", "").startswith("cosim.can_transport=") and "zenoh" in s
                        for s in args.set)
     need = fds_needed(n_obus, args.fleet_hosts, over_udp)

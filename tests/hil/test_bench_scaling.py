@@ -42,3 +42,15 @@ def test_smallest_point(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     big = final["real_time_50km"]
     assert 4450 <= big["obus"] <= 4550  # 50 km x 4 lanes x 22.5 veh/km
     assert big["machines"] >= 1 and big["cores"] >= 1
+
+
+def test_smallest_point_with_jams(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bench = _bench()
+    bench.main(["--points", "100", "--jam", "--warmup-s", "10", "--window-s", "2", "--tmp", str(tmp_path)])
+    point = json.loads(capsys.readouterr().out.strip().splitlines()[0])
+    assert point["jam"] and (point["jam_every_m"], point["jam_length_m"]) == (1000.0, 150.0)
+    assert 95 <= point["obus"] <= 110 and point["faults"] == 0
+    # standing jams from t = 0: by t = 10 s the OBUs have detected fronts and carry messages
+    assert point["detections_per_sim_s"] > 0.0 and point["frames_per_broadcast"] >= 1.0
+    assert point["frames_per_broadcast"] <= point["messages_per_store"] <= point["store_max"] <= 256
+    assert point["received_per_sim_s"] > point["packets_per_sim_s"]  # each broadcast has many receivers
