@@ -50,7 +50,7 @@ def test_smallest_point_with_jams(tmp_path: Path, capsys: pytest.CaptureFixture[
     point = json.loads(capsys.readouterr().out.strip().splitlines()[0])
     assert point["jam"] and (point["jam_every_m"], point["jam_length_m"]) == (1000.0, 150.0)
     # the shortest road with 100 vehicles: one jam per carriageway, its head at 500 m (a shorter road
-    # has none: 45 vehicles at 22.5 veh/km/lane); at 500 m per carriageway in lane 0 fronts at 0, 44.4,
+    # has none: 46 vehicles at 22.5 veh/km/lane); at 500 m per carriageway in lane 0 fronts at 0, 44.4,
     # ..., 177.8 m (below 500 - 150 - 5 - 159 m) and floor(150 / 7) = 21 standing, lane 1 4 + 21: 102
     assert 499.9 <= point["road_length_m"] <= 500.1
     # OBUs on the road, mean over the window: the 102 and the vehicles that entered since
