@@ -27,7 +27,9 @@ from obu.wire.packet import PacketError, first_index, key_id
 from obu.wire.timebase import GN_TST_MODULUS, TimeBase
 
 _FRAME_CACHE_LIMIT = 16_384
-_SENDER_PIECES_LIMIT = 4096  # stations whose last road piece is kept (far more than are in range)
+# stations whose last road piece is kept: more than a fleet host hears on a long road (cleared
+# when full, and then every match searches the whole road)
+_SENDER_PIECES_LIMIT = 65_536
 _LEN = struct.Struct(">H")
 _GN_HEADER = struct.Struct(">2sBH")
 _MAX_SPEED_CM_S = 16_383

@@ -75,8 +75,9 @@ def parse_ivc_key(key: str) -> IvcKey:
 
 
 # a host parses each sender's key at every sample and every cycle close, and a sender keeps a
-# key for several cycles: keep the accepted ones (an IvcKey is immutable; refusals are not kept)
-@functools.lru_cache(maxsize=4096)
+# key for several cycles: keep the accepted ones (an IvcKey is immutable; refusals are not kept),
+# more than the stations a fleet host hears (an LRU smaller than its cycle's senders never hits)
+@functools.lru_cache(maxsize=65_536)
 def _parse_ivc_key(key: str) -> IvcKey:
     parts = key.split("/")
     if len(parts) != 5 or parts[0] != IVC_PREFIX:

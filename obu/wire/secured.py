@@ -286,7 +286,9 @@ def parse_certificate(data: bytes) -> Certificate:
     return _parse_certificate(bytes(data))
 
 
-@functools.lru_cache(maxsize=4096)
+# a fleet host meets every sender's ticket every cycle, in the same order: an LRU smaller than the
+# stations it hears never hits (5,000 a host at the 10,000 point), so it is sized above that
+@functools.lru_cache(maxsize=16_384)
 def _parse_certificate(data: bytes) -> Certificate:
     if not 0 < len(data) <= MAX_CERTIFICATE_BYTES:
         raise SecuredError(f"certificate of {len(data)} bytes is empty or over {MAX_CERTIFICATE_BYTES}")
