@@ -198,16 +198,10 @@ class LockstepHost:
         are not acked), for at most ``close_timeout_s``; a step that never comes is logged."""
         acks: list[tuple[int, int, str]] = []
         deadline = time.monotonic() + self.opts.close_timeout_s
+        fd = st.bus.fileno()  # what the event loop polls for this station
         self._read_bus(st, acks)
         while st.last_t_ms < last_t_ms and time.monotonic() < deadline and not self._parent_gone():
-            try:
-                m = st.bus.recv(timeout=0.005)
-            except Exception:  # an unreadable datagram: counted by the drain below
-                m = None
-            if m is not None:
-                done = st.on_frame(m)
-                if done is not None and st.ack_due(*done):
-                    acks.append((done[0], st.station, done[1]))
+            select.select([fd], [], [], 0.005)  # wait for a frame, then read as the event loop does
             self._read_bus(st, acks)
         if st.last_t_ms < last_t_ms:
             self.faults += 1
