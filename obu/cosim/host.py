@@ -253,7 +253,7 @@ class LockstepHost:
 
     # ------------------------------------------------------------------ main loop
     def _read_bus(self, st: Station, acks: list[tuple[int, int, str]]) -> None:
-        frames = canio.drain(st.bus)
+        frames = canio.drain_frames(st.bus)
         for _ in range(8):  # a step's frames come back to back: wait briefly for its GnssTime
             completed = False
             accepted = st.node.decoder.accepted

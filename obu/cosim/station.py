@@ -119,6 +119,9 @@ class Station:
                 except Exception:
                     self.bus.shutdown()
                     raise
+                # the output group shares the input's port: without this the input socket would
+                # take (and the host read and ignore) every frame this OBU writes
+                canio.hear_only_own_group(self.bus)
         except Exception:
             self._log.close()
             self.radio.close()

@@ -9,11 +9,16 @@ from __future__ import annotations
 import io
 import ipaddress
 import logging
+import math
 import socket
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+from msgpack import packb as _packb
+from msgpack import unpackb as _unpackb
 
 log = logging.getLogger(__name__)
 
@@ -158,6 +163,20 @@ def make_message(arbitration_id: int, data: bytes, timestamp_s: float = 0.0,
                        timestamp=timestamp_s, channel=channel, is_rx=False)
 
 
+def send_frame(bus: can.BusABC, arbitration_id: int, data: bytes, timestamp_s: float = 0.0) -> None:
+    """``bus.send(make_message(arbitration_id, data, timestamp_s))``; on a udp_multicast bus the
+    datagram is packed here, field for field as python-can's ``pack_message`` packs that message
+    (the same bytes), and sent by the bus's own socket wrapper (its errors: ``can.CanOperationError``)."""
+    mc = getattr(bus, "_multicast", None)
+    if mc is None or not isinstance(bus, UdpMulticastBus):
+        bus.send(make_message(arbitration_id, data, timestamp_s))
+        return
+    mc.send(_packb({"timestamp": timestamp_s, "arbitration_id": arbitration_id, "is_extended_id": False,
+                    "is_remote_frame": False, "is_error_frame": False, "channel": None, "dlc": len(data),
+                    "data": data, "is_fd": False, "bitrate_switch": False, "error_state_indicator": False},
+                   use_bin_type=True), None)
+
+
 def send_frames(bus: can.BusABC, frames: Iterable[tuple[int, bytes]], *, timestamp_s: float = 0.0,
                 recorder: can.Listener | None = None, channel: str | None = None) -> int:
     """Send frames in order; each is also handed to ``recorder`` (a can.Logger) if given."""
@@ -205,6 +224,62 @@ def frame_of_datagram(data: bytes) -> can.Message:
         raise can.CanOperationError(f"not a python-can udp_multicast frame: {exc}") from exc
 
 
+class Frame:
+    """A received classic CAN data frame, with the fields of a ``can.Message`` the OBU's decoder
+    reads (``arbitration_id``, ``data``, ``is_extended_id``, ``is_remote_frame``,
+    ``is_error_frame``): what ``drain_frames`` gives for a plain well-formed datagram, without
+    building a python-can Message (which costs more than checking and decoding the frame)."""
+
+    __slots__ = ("arbitration_id", "data", "is_extended_id")
+    is_remote_frame = False
+    is_error_frame = False
+
+    def __init__(self, arbitration_id: int, data: bytes, is_extended_id: bool) -> None:
+        self.arbitration_id = arbitration_id
+        self.data = data
+        self.is_extended_id = is_extended_id
+
+
+# the fields python-can's pack_message writes, every one of them (a datagram with others, or
+# without one of these, goes to python-can's own function and its verdict)
+_WIRE_FIELDS = frozenset(("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame",
+                          "is_error_frame", "channel", "dlc", "data", "is_fd", "bitrate_switch",
+                          "error_state_indicator"))
+_NUMBER = (float, int)
+
+
+def plain_frame_of_datagram(data: bytes) -> Frame | can.Message:
+    """``frame_of_datagram`` for the reader of a step's frames: a classic data frame that python-can
+    would accept (every field of its wire format and no other, of the exact type, a standard or
+    extended id in range, dlc = data length <= 8, a finite timestamp >= 0, no remote, error or FD
+    flag) becomes a ``Frame``; any other datagram gets python-can's own function and its verdict
+    (a Message, or ``can.CanOperationError``). Same fields either way (tests/unit/test_canio_frames.py)."""
+    try:
+        d = _unpackb(data, raw=False)
+    except Exception:  # not msgpack: python-can's function says so in its own words
+        return frame_of_datagram(data)
+    if type(d) is dict and len(d) == len(_WIRE_FIELDS) and d.keys() == _WIRE_FIELDS:
+        arb, payload, ext = d["arbitration_id"], d["data"], d["is_extended_id"]
+        ts, dlc = d["timestamp"], d["dlc"]
+        if (type(arb) is int and type(payload) is bytes and type(dlc) is int and dlc == len(payload) <= 8
+                and type(ts) in _NUMBER and 0.0 <= ts < math.inf
+                and d["is_remote_frame"] is False and d["is_error_frame"] is False and d["is_fd"] is False
+                and d["bitrate_switch"] is False and d["error_state_indicator"] is False
+                and ((ext is False and 0 <= arb < 0x800) or (ext is True and 0 <= arb < 0x20000000))):
+            return Frame(arb, payload, ext)
+    return frame_of_datagram(data)
+
+
+def drain_frames(bus: can.BusABC, max_frames: int = 100_000) -> list[Frame | can.Message]:
+    """``drain`` for a reader that only reads the frames' fields (a lockstep host's station): on a
+    udp_multicast bus each plain datagram becomes a ``Frame`` (``plain_frame_of_datagram``)."""
+    mc = getattr(bus, "_multicast", None)
+    sock = getattr(mc, "_socket", None)
+    if sock is None:
+        return list(drain(bus, max_frames))
+    return _drain_socket(sock, getattr(mc, "max_buffer", 4096), max_frames, plain_frame_of_datagram)
+
+
 def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
     """Every frame already waiting on the bus, without blocking (``recv_nowait``: any fd number)."""
     mc = getattr(bus, "_multicast", None)
@@ -224,9 +299,12 @@ def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
     return out
 
 
-def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int) -> list[can.Message]:
-    """``drain`` of a udp_multicast bus: ``recv_nowait``'s read and unpack, the socket looked up once."""
-    out: list[can.Message] = []
+def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int,
+                  unpack: Callable[[bytes], Any] | None = None) -> list[Any]:
+    """``drain`` of a udp_multicast bus: ``recv_nowait``'s read and unpack (``unpack``: default
+    ``frame_of_datagram``), the socket looked up once."""
+    unpack = unpack if unpack is not None else frame_of_datagram
+    out: list[Any] = []
     recv, dontwait = sock.recv, socket.MSG_DONTWAIT
     while len(out) < max_frames:
         try:
@@ -237,7 +315,7 @@ def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int) -> list
             log.warning("dropped an unreadable frame: failed to receive on the udp_multicast socket: %s", exc)
             continue
         try:
-            out.append(frame_of_datagram(data))
+            out.append(unpack(data))
         except can.CanOperationError as exc:
             log.warning("dropped an unreadable frame: %s", exc)
     return out

@@ -228,16 +228,19 @@ class ObuNode:
         if bus is None:
             self.outbox.append(frame)
             return
-        from obu.io.canio import make_message  # the shell import stays out of replay-only use
+        from obu.io.canio import make_message, send_frame  # the shell import stays out of replay-only use
 
-        msg = make_message(frame[0], frame[1], time.time())
+        msg = make_message(frame[0], frame[1], time.time()) if self.can_log is not None else None
         try:
-            bus.send(msg)
+            if msg is None:  # (no Message to record: the bytes of one, without building it)
+                send_frame(bus, frame[0], frame[1], time.time())
+            else:
+                bus.send(msg)
         except Exception as exc:  # a full socket buffer must not kill the unit; count it
             self.send_errors += 1
             log.warning("could not send frame 0x%X at t=%.3f s: %s", frame[0], t_s, exc)
             return
-        if self.can_log is not None:
+        if msg is not None and self.can_log is not None:
             self.can_log.on_message_received(msg)
 
     def flush_events(self) -> None:

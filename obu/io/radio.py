@@ -286,7 +286,7 @@ class ZenohRadio(Reception):
         cells it had before the step (``cosim_protocol``); by the next move that cycle is closed.
         """
         add, drop = self.planner.update(x_m)
-        if not self._subscribe:
+        if not self._subscribe or not (add or drop or self._drop_later):  # (most steps: no change)
             return
         for cell in sorted(self._drop_later - self.planner.cells):
             sub = self._subs.pop(cell, None)
