@@ -237,21 +237,19 @@ class FrameChecker:
     def __init__(self, db: Database, names: list[str], *, max_delta_counter: int = 1,
                  range_signals: dict[str, set[str] | None] | None = None,
                  checksums: dict[str, Callable[[int, bytes | bytearray], bool]] | None = None) -> None:
-        self._by_id: dict[int, Message] = {}
-        self._prot: dict[int, Protection] = {}
-        self._checksum: dict[int, Callable[[int, bytes | bytearray], bool]] = {}
-        # (signal, lo, hi) range-checked per message; range_signals names a subset (None: all)
-        self._range: dict[int, list[tuple[str, float, float]]] = {}
+        # what every frame of one id is checked with, looked up once per frame: (name, length,
+        # CRC?, counter?, car checksum or None, compiled decode or None, message, range check)
+        self._spec: dict[int, tuple[Any, ...]] = {}
         for n in names:
             m = message_of(db, n)
-            self._by_id[m.frame_id] = m
-            self._prot[m.frame_id] = Protection.of(m)
+            prot = Protection.of(m)
             wanted = (range_signals or {}).get(n)
-            if checksums and n in checksums:
-                self._checksum[m.frame_id] = checksums[n]
-            self._range[m.frame_id] = [(sig.name, *_limits(sig)) for sig in m.signals
-                                       if wanted is None or sig.name in wanted]
-        self._layouts = {fid: CompiledLayout.compile(m) for fid, m in self._by_id.items()}
+            # (signal, lo, hi) range-checked per message; range_signals names a subset (None: all)
+            ranges = [(sig.name, *_limits(sig)) for sig in m.signals if wanted is None or sig.name in wanted]
+            layout = CompiledLayout.compile(m)
+            self._spec[m.frame_id] = (m.name, m.length, prot.has_crc, prot.has_counter,
+                                      checksums.get(n) if checksums else None,
+                                      layout.decode if layout is not None else None, m, _range_check(ranges))
         self._last_counter: dict[int, int] = {}
         self._max_delta = max_delta_counter
         self.rejected: Counter[str] = Counter()
@@ -260,32 +258,30 @@ class FrameChecker:
 
     def check(self, arbitration_id: int, data: bytes | bytearray, is_extended: bool = False,
               is_remote: bool = False, is_error: bool = False) -> tuple[str, dict[str, Any]] | None:
-        msg = self._by_id.get(arbitration_id)
-        if msg is None:
+        spec = self._spec.get(arbitration_id)
+        if spec is None:
             self.ignored += 1
             return None
         if is_extended or is_remote or is_error:
             self.rejected[R_FRAME_KIND] += 1
             return None
-        if len(data) != msg.length:
+        _, length, has_crc, _, car_checksum, decode, msg, _ = spec
+        if len(data) != length:
             self.rejected[R_LENGTH] += 1
             return None
-        prot = self._prot[arbitration_id]
-        if prot.has_crc and data[0] != e2e_crc(arbitration_id, data):
+        if has_crc and data[0] != e2e_crc(arbitration_id, data):
             self.rejected[R_CRC] += 1
             return None
-        car_checksum = self._checksum.get(arbitration_id)
         if car_checksum is not None and not car_checksum(arbitration_id, data):
             self.rejected[R_CAR_CHECKSUM] += 1
             return None
-        layout = self._layouts[arbitration_id]
         try:
-            values = (layout.decode(data) if layout is not None
+            values = (decode(data) if decode is not None
                       else msg.decode(bytes(data), decode_choices=False, scaling=True))
         except Exception:
             self.rejected[R_DECODE] += 1
             return None
-        return self.accept(arbitration_id, values)
+        return self._judge(arbitration_id, spec, values)
 
     def passed(self, frame_ids: tuple[int, ...], counters: list[int]) -> None:
         """Count frames ``accept`` would pass, given as their ids and alive counters in order (made
@@ -298,11 +294,15 @@ class FrameChecker:
         values of a well-formed frame of standard id (length and CRC right, no car checksum: as a
         sender in this process made it, ``simbridge.vehframes.StepFramePlan.values``); counted as
         ``check`` counts them."""
-        msg = self._by_id.get(arbitration_id)
-        if msg is None:
+        spec = self._spec.get(arbitration_id)
+        if spec is None:
             self.ignored += 1
             return None
-        if self._prot[arbitration_id].has_counter:
+        return self._judge(arbitration_id, spec, values)
+
+    def _judge(self, arbitration_id: int, spec: tuple[Any, ...], values: dict[str, Any]
+               ) -> tuple[str, dict[str, Any]] | None:
+        if spec[3]:  # an alive counter
             counter = int(values[COUNTER_SIGNAL])
             last = self._last_counter.get(arbitration_id)
             self._last_counter[arbitration_id] = counter  # resynchronise on any counter seen
@@ -314,9 +314,21 @@ class FrameChecker:
                 if delta > self._max_delta:
                     self.rejected[R_COUNTER_JUMP] += 1
                     return None
-        for name, lo, hi in self._range[arbitration_id]:
-            if not lo <= values[name] <= hi:
-                self.rejected[R_RANGE] += 1
-                return None
+        if not spec[7](values):
+            self.rejected[R_RANGE] += 1
+            return None
         self.accepted += 1
-        return msg.name, values
+        return spec[0], values
+
+
+def _range_check(ranges: list[tuple[str, float, float]]) -> Callable[[dict[str, Any]], bool]:
+    """``all(lo <= values[name] <= hi ...)`` of one message, written out once (no loop per frame);
+    false for NaN, KeyError for a missing signal, as the loop."""
+    namespace: dict[str, Any] = {}
+    terms = []
+    for i, (name, lo, hi) in enumerate(ranges):  # bounds by reference, never by repr
+        namespace[f"lo_{i}"], namespace[f"hi_{i}"] = lo, hi
+        terms.append(f"lo_{i} <= values[{name!r}] <= hi_{i}")
+    source = "def in_range(values):\n    return " + (" and ".join(f"({t})" for t in terms) or "True")
+    exec(compile(source, "<CAN range check>", "exec"), namespace)
+    return namespace["in_range"]
