@@ -10,7 +10,9 @@ import io
 import ipaddress
 import logging
 import math
+import re
 import socket
+import struct
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -248,12 +250,31 @@ _WIRE_FIELDS = frozenset(("timestamp", "arbitration_id", "is_extended_id", "is_r
 _NUMBER = (float, int)
 
 
+# python-can's datagram of a plain standard-id data frame with no channel, byte for byte as msgpack
+# packs pack_message's map (its keys in its order): every such datagram decodes to that map, so
+# reading the slots here reads what msgpack would (any other bytes: the general path below)
+_PLAIN_DATAGRAM = re.compile(
+    rb"\x8b\xa9timestamp\xcb(.{8})\xaearbitration_id(?:([\x00-\x7f])|\xcc(.)|\xcd(..))"
+    rb"\xaeis_extended_id\xc2\xafis_remote_frame\xc2\xaeis_error_frame\xc2\xa7channel\xc0"
+    rb"\xa3dlc([\x00-\x08])\xa4data\xc4([\x00-\x08])(.*)", re.DOTALL)
+_PLAIN_TAIL = b"\xa5is_fd\xc2\xaebitrate_switch\xc2\xb5error_state_indicator\xc2"
+_float64 = struct.Struct(">d").unpack
+
+
 def plain_frame_of_datagram(data: bytes) -> Frame | can.Message:
     """``frame_of_datagram`` for the reader of a step's frames: a classic data frame that python-can
     would accept (every field of its wire format and no other, of the exact type, a standard or
     extended id in range, dlc = data length <= 8, a finite timestamp >= 0, no remote, error or FD
     flag) becomes a ``Frame``; any other datagram gets python-can's own function and its verdict
     (a Message, or ``can.CanOperationError``). Same fields either way (tests/unit/test_canio_frames.py)."""
+    m = _PLAIN_DATAGRAM.match(data)
+    if m is not None:
+        ts_bytes, id7, id8, id16, dlc, n, rest = m.groups()
+        size = n[0]
+        if dlc[0] == size and rest[size:] == _PLAIN_TAIL and 0.0 <= _float64(ts_bytes)[0] < math.inf:
+            arb = id7[0] if id7 is not None else id8[0] if id8 is not None else int.from_bytes(id16, "big")
+            if arb < 0x800:
+                return Frame(arb, rest[:size], False)
     try:
         d = _unpackb(data, raw=False)
     except Exception:  # not msgpack: python-can's function says so in its own words

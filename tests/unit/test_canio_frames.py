@@ -143,3 +143,42 @@ def test_send_frame_on_another_bus_sends_the_message():
     finally:
         bus.shutdown()
         rx.shutdown()
+
+
+def test_plain_datagrams_are_read_without_msgpack(monkeypatch):
+    """python-can's datagram of a plain frame is read from its bytes (the template of
+    ``_PLAIN_DATAGRAM``), ids of every msgpack int width below 0x800, every length to 8."""
+    datagrams = [pack_message(canio.make_message(arb, bytes(range(n)), 1.7e9 + arb))
+                 for arb in (0, 5, 0x7F, 0x80, 0xFF, 0x100, 0x7FF) for n in range(9)]
+    want = [_reference(d) for d in datagrams]
+
+    used = []
+    monkeypatch.setattr(canio, "_unpackb", lambda *a, **k: used.append(a) or msgpack.unpackb(*a, **k))
+    assert [_fast(d) for d in datagrams] == want
+    assert all(isinstance(canio.plain_frame_of_datagram(d), canio.Frame) for d in datagrams)
+    assert used == []
+
+
+def test_template_like_bytes_read_as_python_can_reads_them():
+    """Bytes of the template's shape with a slot off: a non-canonical int width for the id, a
+    data length other than dlc, a short or long tail, a NaN, negative or infinite timestamp, an id
+    of 0x800 and above: python-can's verdict each time."""
+    base = pack_message(canio.make_message(0x120, b"\x01\x02\x03", 5.0))
+    ts_at = base.index(b"\xcb") + 1
+    id_at = base.index(b"arbitration_id") + len(b"arbitration_id")
+    variants = [
+        base[:id_at] + b"\xcd\x01\x20" + base[id_at + 3:],  # (0x120 as uint16: the canonical form)
+        base[:id_at] + b"\xcd\x00\x05" + base[id_at + 3:],  # 5 as uint16: valid msgpack, same value
+        base[:id_at] + b"\xcc\x05" + base[id_at + 3:],
+        base[:id_at] + b"\xcd\x08\x00" + base[id_at + 3:],  # 0x800: not a standard id
+        base[:id_at] + b"\xcd\xff\xff" + base[id_at + 3:],
+        base[:-1], base + b"\xc2", base[:-1] + b"\xc3",
+        base.replace(b"dlc\x03", b"dlc\x02"), base.replace(b"\xc4\x03", b"\xc4\x02"),
+        base.replace(b"\xc4\x03", b"\xc4\x04"),
+    ]
+    nan, minus_one = b"\x7f\xf8" + bytes(6), b"\xbf\xf0" + bytes(6)
+    inf, minus_zero = b"\x7f\xf0" + bytes(6), b"\x80" + bytes(7)
+    for bad_ts in (nan, minus_one, inf, minus_zero):
+        variants.append(base[:ts_at] + bad_ts + base[ts_at + 8:])
+    for v in variants:
+        assert _fast(v) == _reference(v), v
