@@ -60,7 +60,14 @@ def _preload() -> None:
     import obu.wire.secsigner  # noqa: F401
 
     with contextlib.suppress(Exception):  # a broken default config is the child's error to report
-        wire_of(load_obu_config())
+        config = load_obu_config()
+        wire_of(config)
+        # what every station of the default config builds the same: the CAN codec's compiled
+        # layouts and range checks, the road geometry (caches per process, inherited by a fork)
+        from obu.wire.canframes import ObuOutputEncoder, VehicleInputDecoder
+
+        VehicleInputDecoder.from_config(config, load_dbc(config.dbc_path))
+        ObuOutputEncoder(load_dbc(config.dbc_path))
 
 
 def _exit_code(status: int) -> int:

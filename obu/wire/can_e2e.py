@@ -92,8 +92,8 @@ def e2e_crc(data_id: int, data: bytes | bytearray) -> int:
         crc = _CRC_AFTER_ID[data_id] = crc8_sae_j1850(
             bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)), xor_out=0)
     table = _CRC8_TABLE
-    for i in range(1, len(data)):
-        crc = table[crc ^ data[i]]
+    for b in data[1:]:
+        crc = table[crc ^ b]
     return crc ^ 0xFF
 
 
@@ -200,6 +200,7 @@ class FrameSender:
         self._layouts = {n: CompiledLayout.compile(m) for n, m in self._msgs.items()}
         # (signal, lo, hi) per message: our own range check is far cheaper than cantools' strict mode
         self._ranges = {n: [(sig.name, *_limits(sig)) for sig in m.signals] for n, m in self._msgs.items()}
+        self._in_range = {n: _range_check(r) for n, r in self._ranges.items()}  # (the same, written out)
         self._frame_ids = {n: m.frame_id for n, m in self._msgs.items()}  # (a cantools property)
 
     def encode(self, name: str, values: dict[str, Any]) -> tuple[int, bytes]:
@@ -210,12 +211,12 @@ class FrameSender:
             self._counters[name] = (self._counters[name] + 1) % COUNTER_MODULUS
         if prot.has_crc:
             values[CRC_SIGNAL] = 0
-        for sig, lo, hi in self._ranges[name]:
-            v = values.get(sig)
-            if v is None:
-                raise ValueError(f"cannot encode {name}: signal {sig} missing")
-            if not lo <= v <= hi:  # also false for NaN
-                raise ValueError(f"cannot encode {name}: {sig} = {v!r} outside [{lo:g}, {hi:g}]")
+        try:
+            in_range = self._in_range[name](values)
+        except (KeyError, TypeError):  # a signal missing or not a number: the loop names it
+            in_range = False
+        if not in_range:
+            self._refuse(name, values)
         layout = self._layouts[name]
         try:
             data = bytearray(layout.encode(values) if layout is not None
@@ -226,6 +227,16 @@ class FrameSender:
         if prot.has_crc:
             data[0] = e2e_crc(frame_id, data)
         return frame_id, bytes(data)
+
+    def _refuse(self, name: str, values: dict[str, Any]) -> None:
+        """The ValueError of the first signal missing or out of its range (a value that does not
+        compare raises as the comparison does)."""
+        for sig, lo, hi in self._ranges[name]:
+            v = values.get(sig)
+            if v is None:
+                raise ValueError(f"cannot encode {name}: signal {sig} missing")
+            if not lo <= v <= hi:  # also false for NaN
+                raise ValueError(f"cannot encode {name}: {sig} = {v!r} outside [{lo:g}, {hi:g}]")
 
 
 class FrameChecker:
@@ -323,7 +334,19 @@ class FrameChecker:
 
 def _range_check(ranges: list[tuple[str, float, float]]) -> Callable[[dict[str, Any]], bool]:
     """``all(lo <= values[name] <= hi ...)`` of one message, written out once (no loop per frame);
-    false for NaN, KeyError for a missing signal, as the loop."""
+    false for NaN, KeyError for a missing signal, as the loop. Made once per process and ranges
+    (every station of a host checks the same messages; a zygote's fork finds them made)."""
+    key = tuple(ranges)
+    hit = _RANGE_CHECKS.get(key)
+    if hit is None:
+        hit = _RANGE_CHECKS[key] = _write_range_check(ranges)
+    return hit
+
+
+_RANGE_CHECKS: dict[tuple[tuple[str, float, float], ...], Callable[[dict[str, Any]], bool]] = {}
+
+
+def _write_range_check(ranges: list[tuple[str, float, float]]) -> Callable[[dict[str, Any]], bool]:
     namespace: dict[str, Any] = {}
     terms = []
     for i, (name, lo, hi) in enumerate(ranges):  # bounds by reference, never by repr
