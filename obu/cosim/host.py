@@ -78,6 +78,14 @@ class _FleetRadio(Reception):
 FLEET_CHANNEL_SAMPLES = 1 << 16
 
 
+def wait_readable(fd: int, timeout_s: float) -> bool:
+    """Whether ``fd`` has data within ``timeout_s``. poll, not select (python-can's ``recv``): a
+    fleet host's bus sockets have descriptor numbers above select's limit of 1023."""
+    p = select.poll()
+    p.register(fd, select.POLLIN)
+    return bool(p.poll(timeout_s * 1000.0))
+
+
 def set_parent_death_signal() -> None:
     """Linux: get SIGTERM when the parent dies (belt and braces with the ppid check)."""
     with contextlib.suppress(Exception):
@@ -266,11 +274,9 @@ class LockstepHost:
             # only a started step is worth waiting for (not the echo of our own output frames)
             if completed or st.node.decoder.accepted == accepted:
                 return
-            try:  # saves a trip through the event loop per frame
-                m = st.bus.recv(timeout=0.002)
-            except Exception:  # an unreadable datagram: the event loop's drain will count it
+            if not wait_readable(st.bus.fileno(), 0.002):  # saves a trip through the event loop
                 return
-            frames = [m] if m is not None else []
+            frames = canio.drain_frames(st.bus)  # (an unreadable datagram: dropped and logged there)
 
     def serve(self) -> int:
         """Run until Shutdown / parent death / idle timeout; returns the exit code."""
