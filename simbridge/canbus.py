@@ -19,25 +19,22 @@ is then one burst of ``sendto``. With ``record_dir`` every vehicle's two buses a
 candump ``.log`` (``DIR/can/obu-<vid>.log``), timestamped with simulated time. ``virtual`` buses
 (one process, no sockets) serve the unit tests.
 
-udp_multicast ports: python-can sets SO_REUSEADDR/SO_REUSEPORT, so the kernel lets two runs bind
-the same port and hear each other's frames. ``PortBlocks`` therefore reserves the ports a run uses
-in blocks, each held by an ``fcntl.flock`` on a lock file for the life of the bank.
+udp_multicast ports: two runs must not share one, so a run reserves its ports in blocks
+(``simbridge.canports.PortBlocks``, flock'ed lock files, held for the life of the bank).
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import logging
-import os
 import selectors
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import can
+import numpy as np
 
 from obu.core.config import ObuConfig
 from obu.core.geo import RoadGeometry, geometry_of
@@ -58,88 +55,24 @@ from obu.wire.canframes import (
     VehicleFrameEncoder,
     load_dbc,
 )
+from simbridge.canports import AUTO_PORTS, BLOCK_PORTS, LOCK_DIR_NAME, PortBlocks, PortsInUseError
 from simbridge.udpframes import SharedInputSocket, StepFrames, Templates, datagram_socket, send_datagrams
-from simbridge.vehframes import StepFramePlan
+from simbridge.vehbatch import FRAME_BYTES, BatchFramePlan, CounterTable
+from simbridge.vehframes import FRAMES, StepFramePlan
 
 log = logging.getLogger(__name__)
+
+__all__ = ["AUTO_PORTS", "BLOCK_PORTS", "INTERFACES", "LOCK_DIR_NAME", "ZENOH", "Endpoint", "ObuOutput",
+           "PortBlocks", "PortsInUseError", "VehicleBusBank"]
 
 _WARNING_COUNTER = ("jam_warnings_none", "jam_warnings", "jam_warnings_cleared")  # by JamWarning State
 
 INTERFACES = ("udp_multicast", "virtual")
 ZENOH = "zenoh"  # a vehicle whose host may be on another machine: CAN frames over zenoh
-BLOCK_PORTS = 256                 # ports are reserved in aligned blocks of this many
-AUTO_PORTS = (20000, 40000)       # where automatic blocks are taken from
-LOCK_DIR_NAME = "simbridge-can-ports"  # under the temporary directory, shared by all users
 
 
-class PortsInUseError(BusOpenError):
-    """Another run holds the udp_multicast ports this one was told to use."""
-
-
-class PortBlocks:
-    """The udp_multicast ports of one run: slot -> port, reserved block by block on first use.
-
-    ``base_port`` > 0: slot s uses port ``base_port + s`` (the blocks it touches are locked; one
-    held by another run is ``PortsInUseError``). ``base_port`` = 0: slots fill free blocks of
-    ``AUTO_PORTS``, in ascending order. Locks are ``flock``s on ``<lock_dir>/<first port>.lock``,
-    released by ``close`` (or by the kernel when the process dies)."""
-
-    def __init__(self, base_port: int = 0, *, lock_dir: str | Path | None = None,
-                 auto: tuple[int, int] = AUTO_PORTS, block: int = BLOCK_PORTS) -> None:
-        self.base_port = base_port
-        self._auto = auto
-        self._block = block
-        self._dir = Path(lock_dir) if lock_dir is not None else Path(tempfile.gettempdir()) / LOCK_DIR_NAME
-        self._held: dict[int, int] = {}   # block's first port -> lock fd
-        self._taken: set[int] = set()      # every block held at some time (for the run's report)
-        self._auto_blocks: list[int] = []  # automatic mode: the blocks taken, in slot order
-
-    @property
-    def blocks(self) -> list[int]:
-        """First ports of the blocks this run held, ascending (also after ``close``)."""
-        return sorted(self._taken)
-
-    def _lock(self, first: int) -> bool:
-        if first in self._held:
-            return True
-        if not self._dir.is_dir():
-            self._dir.mkdir(parents=True, exist_ok=True)
-            with contextlib.suppress(OSError):  # shared by every user of the machine
-                self._dir.chmod(0o1777)
-        fd = os.open(self._dir / f"{first}.lock", os.O_RDONLY | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            return False
-        self._held[first] = fd
-        self._taken.add(first)
-        return True
-
-    def port(self, slot: int) -> int:
-        if self.base_port:
-            port = self.base_port + slot
-            first = port - port % self._block
-            if not self._lock(first):
-                raise PortsInUseError(f"udp_multicast ports {first}..{first + self._block - 1} are in use by "
-                                 f"another run (lock {self._dir / f'{first}.lock'})")
-            return port
-        k, offset = divmod(slot, self._block)
-        while len(self._auto_blocks) <= k:
-            self._auto_blocks.append(self._free_block())
-        return self._auto_blocks[k] + offset
-
-    def _free_block(self) -> int:
-        lo, hi = self._auto
-        for first in range(lo - lo % self._block, hi, self._block):
-            if first >= lo and first not in self._held and self._lock(first):
-                return first
-        raise PortsInUseError(f"no free block of {self._block} udp_multicast ports in {lo}..{hi}")
-
-    def close(self) -> None:
-        for fd in self._held.values():
-            os.close(fd)  # closing the only descriptor releases its flock
-        self._held.clear()
+def _items(column: Any) -> list[Any]:
+    return column.tolist() if isinstance(column, np.ndarray) else list(column)
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,7 +141,9 @@ class VehicleBusBank:
         self._base_port = base_port
         self._next_slot = 0
         self.plan = StepFramePlan.of(db, self.geometry)  # None: a DBC it cannot do (VehicleFrameEncoder)
-        self._encoders: dict[int, Any] = {}
+        self._batch = BatchFramePlan.of(self.plan, self.geometry)  # every vehicle of a step at once
+        self._counters = CounterTable(len(FRAMES))  # with a batch plan: each vehicle's alive counters
+        self._encoders: dict[int, Any] = {}  # without: each vehicle's general encoder
         self._templates = Templates()
         self._inputs = SharedInputSocket()  # udp_multicast: the input buses' one socket
         self._open: dict[int, _Channel] = {}
@@ -232,11 +167,18 @@ class VehicleBusBank:
                carriageway: int) -> list[tuple[int, bytes]]:
         """The vehicle's frames of one step as (id, data), GnssTime last: its road coordinate and
         carriageway as a GNSS fix on ``geometry``; ValueError if CAN cannot carry a value."""
-        enc = self._encoders.get(vid)
-        if enc is None:
-            p = self.plan
-            enc = self._encoders[vid] = p.encoder() if p else VehicleFrameEncoder(self._db, self.geometry)
-        return enc.encode_step(t_s, v_mps, x_m, carriageway)
+        if self._batch is None:
+            enc = self._encoders.get(vid)
+            if enc is None:
+                p = self.plan
+                enc = self._encoders[vid] = p.encoder() if p else VehicleFrameEncoder(self._db, self.geometry)
+            return enc.encode_step(t_s, v_mps, x_m, carriageway)
+        row = self._counters.row(vid)
+        counters = self._counters.table[row].tolist()
+        try:
+            return self.plan.encode(counters, t_s, v_mps, x_m, carriageway)
+        finally:  # (a refused value: the counters of the frames before it advanced)
+            self._counters.table[row] = counters
 
     def encode_messages(self, vid: int, t_s: float, v_mps: float, x_m: float,
                         carriageway: int) -> list[can.Message]:
@@ -248,10 +190,48 @@ class VehicleBusBank:
         frames = self.encode(vid, t_s, v_mps, x_m, carriageway)
         return StepFrames(float(t_s), frames, self._templates.datagrams(float(t_s), frames))
 
+    def encode_steps(self, t_s: float, vids: list[int], v_mps: Any, x_m: Any,
+                     carriageway: Any) -> list[StepFrames | ValueError]:
+        """``encode_step`` of every vehicle of a step (columns in the order of ``vids``), all at
+        once where the plan can (``simbridge.vehbatch``); a vehicle whose state CAN cannot carry
+        gets the ValueError ``encode_step`` raises, in its place."""
+        batch = self._batch
+        if batch is None or not vids:
+            columns = zip(vids, _items(v_mps), _items(x_m), _items(carriageway), strict=True)
+            return [self._encode_step_or_error(vid, t_s, float(v), float(x), int(cw))
+                    for vid, v, x, cw in columns]
+        t_s = float(t_s)
+        rows = self._counters.rows(vids)
+        counters = self._counters.table[rows]
+        data, ok = batch.encode(t_s, counters, v_mps, x_m, carriageway)
+        self._counters.table[rows] = counters
+        grams = self._templates.step_datagrams(t_s, batch.frame_ids, data)
+        raw = data.tobytes()
+        ids = batch.frame_ids
+        n_frames, size = len(ids), len(ids) * FRAME_BYTES
+        out: list[StepFrames | ValueError] = []
+        for i, row_ok in enumerate(ok.tolist()):
+            if not row_ok:  # the plan's own encoding: its ValueError, its counters
+                out.append(self._encode_step_or_error(vids[i], t_s, float(v_mps[i]), float(x_m[i]),
+                                                      int(carriageway[i])))
+                continue
+            at = range(i * size, (i + 1) * size, FRAME_BYTES)
+            frames = [(fid, raw[k:k + FRAME_BYTES]) for fid, k in zip(ids, at, strict=True)]
+            out.append(StepFrames(t_s, frames, grams and grams[i * n_frames:(i + 1) * n_frames]))
+        return out
+
+    def _encode_step_or_error(self, vid: int, t_s: float, v_mps: float, x_m: float,
+                              carriageway: int) -> StepFrames | ValueError:
+        try:
+            return self.encode_step(vid, t_s, v_mps, x_m, carriageway)
+        except ValueError as exc:
+            return exc
+
     def forget(self, vid: int, t_s: float = 0.0) -> None:
         """The vehicle left: close its buses (draining them at ``t_s``) and drop its encoder."""
         self.close(vid, t_s)
         self._encoders.pop(vid, None)
+        self._counters.free(vid)
 
     # ------------------------------------------------------------------ buses
     @property

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import can
+import numpy as np
 from can.interfaces.udp_multicast.utils import pack_message
 
 from obu.io.canio import make_message, open_bus, stop_receiving
@@ -72,12 +73,44 @@ class DatagramTemplate:
         """The datagram of this frame with ``data`` (of ``length`` bytes) stamped ``t_s``."""
         return b"".join((self._head, _pack_float64(t_s), self._middle, data, self._tail))
 
+    def around(self, t_s: float) -> tuple[bytes, bytes]:
+        """What comes before and after the data bytes in a datagram stamped ``t_s``: ``pack(t_s,
+        data)`` is ``before + data + after`` (every vehicle's frame of a step shares them)."""
+        return self._head + _pack_float64(t_s) + self._middle, self._tail
+
 
 class Templates:
     """The templates met so far, by (frame id, length); a layout without one: None."""
 
     def __init__(self) -> None:
         self._by_layout: dict[tuple[int, int], DatagramTemplate | None] = {}
+
+    def template(self, arbitration_id: int, length: int) -> DatagramTemplate | None:
+        key = (arbitration_id, length)
+        by_layout = self._by_layout
+        return by_layout[key] if key in by_layout else by_layout.setdefault(key, DatagramTemplate.of(*key))
+
+    def step_datagrams(self, t_s: float, ids: tuple[int, ...], data: np.ndarray) -> list[bytes] | None:
+        """The datagrams of n vehicles' frames ``data`` ((n, len(ids), length) uint8, the frames
+        of each vehicle in the order of ``ids``) stamped ``t_s``, vehicle by vehicle; None if a
+        frame has no template. What ``datagrams`` gives for each vehicle, built as one array."""
+        n, n_frames, length = data.shape
+        tpls = [self.template(fid, length) for fid in ids]
+        if not all(tpls):
+            return None
+        parts = [tpl.around(t_s) for tpl in tpls]
+        sizes = {len(before) + length + len(after) for before, after in parts}
+        if len(sizes) != 1:  # (python-can's datagrams of these ids differ in length)
+            return [before + bytes(data[i, j]) + after for i in range(n)
+                    for j, (before, after) in enumerate(parts)]
+        size = sizes.pop()
+        grams = np.empty((n, n_frames, size), dtype=np.uint8)
+        for j, (before, after) in enumerate(parts):
+            grams[:, j, :len(before)] = np.frombuffer(before, dtype=np.uint8)
+            grams[:, j, len(before):len(before) + length] = data[:, j]
+            grams[:, j, len(before) + length:] = np.frombuffer(after, dtype=np.uint8)
+        raw = grams.tobytes()
+        return [raw[k:k + size] for k in range(0, len(raw), size)]
 
     def datagrams(self, t_s: float, frames: list[tuple[int, bytes]]) -> list[bytes] | None:
         """The datagrams of ``frames`` stamped ``t_s``; None if a frame has no template."""

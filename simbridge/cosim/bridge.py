@@ -210,15 +210,16 @@ class Bridge(StationTurnover):
         traj.maybe_record(snap)
         t_s = round(snap.t_s * 1000.0) / 1000.0
         eq = snap.equipped
+        vids, x_m = snap.vid[eq].tolist(), snap.x_m[eq]
+        steps = self.bank.encode_steps(t_s, vids, snap.v_mps[eq], x_m, snap.carriageway[eq])
         frames: dict[int, Any] = {}
-        for vid, v, x, cw in zip(snap.vid[eq].tolist(), snap.v_mps[eq].tolist(), snap.x_m[eq].tolist(),
-                                 snap.carriageway[eq].tolist(), strict=True):
-            try:
-                frames[vid] = (x, self.bank.encode_step(vid, t_s, v, x, cw))
-            except ValueError as exc:  # a value CAN cannot carry: the bus sees no frame this step
+        for vid, x, step in zip(vids, x_m.tolist(), steps, strict=True):
+            if isinstance(step, ValueError):  # a value CAN cannot carry: the bus sees no frame this step
                 frames[vid] = (x, None)
                 self.counters["encode_errors"] += 1
-                log.warning("vehicle %d at t=%.3f: %s", vid, t_s, exc)
+                log.warning("vehicle %d at t=%.3f: %s", vid, t_s, step)
+            else:
+                frames[vid] = (x, step)
         return snap, frames
 
     def _begin_step(self, frames: dict[int, Any]) -> None:
