@@ -69,6 +69,7 @@ _WARNING_COUNTER = ("jam_warnings_none", "jam_warnings", "jam_warnings_cleared")
 
 INTERFACES = ("udp_multicast", "virtual")
 ZENOH = "zenoh"  # a vehicle whose host may be on another machine: CAN frames over zenoh
+_json_line = json.JSONEncoder(sort_keys=True).encode  # json.dumps(.., sort_keys=True), one encoder
 
 
 def _items(column: Any) -> list[Any]:
@@ -378,7 +379,7 @@ class VehicleBusBank:
                 c["obu_status_speed_stale"] += frame.speed_stale
                 c["obu_status_position_stale"] += frame.position_stale
                 c["obu_status_time_stale"] += frame.time_stale
-            lines.append(json.dumps(rec, sort_keys=True) + "\n")
+            lines.append(_json_line(rec) + "\n")
         if self._frames is not None:
             self._frames.write("".join(lines))
         if self.on_outputs is not None:

@@ -115,7 +115,9 @@ def test_bank_feeds_two_obus_and_reads_their_status(tmp_path):
         bank.close_all()
         for bus in buses:
             bus.shutdown()
-    lines = [json.loads(line) for line in (tmp_path / "obu_frames.jsonl").read_text().splitlines()]
+    raw_lines = (tmp_path / "obu_frames.jsonl").read_text().splitlines()
+    lines = [json.loads(line) for line in raw_lines]
+    assert raw_lines == [json.dumps(r, sort_keys=True) for r in lines]  # the log's one byte format
     assert [(r["vid"], r["t_s"], r["frame"]) for r in lines] == [
         (o.vid, o.t_s, "ObuStatus" if isinstance(o.frame, ObuStatusFrame) else "JamWarning") for o in outputs]
     # each vehicle's recording replays into the same samples, GnssTime-stamped in simulated time
