@@ -2,9 +2,9 @@
 
 A host is an ``obu run --cosim-run`` process (process mode: one station at a time) or an
 ``obu fleet`` process (fleet mode: many stations). In process mode a warm pool of idle started
-hosts is kept so that a vehicle entering does not wait for Python's start-up, and with
-``[cosim] zygote`` hosts are forked from a pre-loaded ``obu zygote`` (``obu/cosim/zygote.py``).
-Hosts exit when simbridge dies (parent-death signal and a parent-pid check).
+hosts is kept so that a vehicle entering does not wait for Python's start-up, with ``[cosim]
+zygote`` they are forked from a pre-loaded ``obu zygote`` (``obu/cosim/zygote.py``), and they
+run under ``[cosim] host_sched`` (``sched.py``). Hosts exit when simbridge dies.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from typing import IO
 
 from simbridge.cosim.control import ControlChannel
 from simbridge.cosim.remote import RemoteProc
+from simbridge.cosim.sched import set_host_sched
 from simbridge.cosim.settings import CosimSettings
 
 log = logging.getLogger(__name__)
@@ -238,8 +239,7 @@ class HostPool:
         zygote = self._zygote_for_spawn()
         argv = self._argv(host_id, zygote.pid if zygote is not None else os.getpid())
         self.logs.mkdir(parents=True, exist_ok=True)
-        log_path = self.logs / f"host-{host_id}.log"
-        log_file = log_path.open("ab")
+        log_file = (log_path := self.logs / f"host-{host_id}.log").open("ab")
         proc: subprocess.Popen | ForkedProc | None = None
         if zygote is not None:
             try:
@@ -252,6 +252,7 @@ class HostPool:
             proc = subprocess.Popen([self.python, "-m", "obu", *argv], stdout=log_file,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                     env=_child_env(), cwd=ROOT)
+            set_host_sched(proc.pid, "normal" if self.fleet else self.settings.host_sched)
         self.control.add_host(host_id)
         host = Host(host_id, proc, 100_000 if self.fleet else 1, log_file, time.monotonic(),
                     order=len(self.hosts))
@@ -278,6 +279,7 @@ class HostPool:
         self.logs.mkdir(parents=True, exist_ok=True)
         self._zygote_log = (self.logs / "zygote.log").open("ab")
         self._zygote = Zygote(self.python, ROOT, _child_env(), self._zygote_log)
+        set_host_sched(self._zygote.pid, self.settings.host_sched)  # (its forks inherit it)
         self._zygotes_started += 1
         return self._zygote
 
@@ -444,6 +446,4 @@ class HostPool:
 
 
 def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.setdefault("PYTHONUNBUFFERED", "1")
-    return env
+    return {"PYTHONUNBUFFERED": "1", **os.environ}

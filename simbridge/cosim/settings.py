@@ -11,6 +11,7 @@ from obu.core.config import ConfigError
 from obu.cosim import protocol as cp
 from obu.io.radio import RadioError, check_endpoint
 from obu.wire import keyspace as ks
+from simbridge.cosim.sched import HOST_SCHED
 from simbridge.scenario import obu_tree_of
 
 CAN_TRANSPORTS = ("udp_multicast", "zenoh")
@@ -43,6 +44,7 @@ class CosimSettings:
     warm_pool: int = 3              # process mode: idle pre-started OBU processes kept ready
     recycle_hosts: bool = True      # process mode: a process whose vehicle left takes the next one
     zygote: bool = True             # process mode: fork OBU processes from ``obu zygote`` (pre-loaded)
+    host_sched: str = "batch"       # process mode: the OBU processes' scheduling (batch | normal, sched.py)
     restart_killed: bool = False    # an OBU process that dies is replaced (its log is appended)
     fleet_hosts: int = 1            # fleet mode: number of ``obu fleet`` processes
     step_timeout_s: float = 10.0    # wait for the step acks, then count a fault and go on
@@ -105,6 +107,8 @@ class CosimSettings:
             raise ConfigError(f"[cosim] joined_hosts = {s.joined_hosts} outside 0..256")
         if s.acks not in ACK_MODES:
             raise ConfigError(f"[cosim] acks = {s.acks!r}: use {' or '.join(ACK_MODES)}")
+        if s.host_sched not in HOST_SCHED:
+            raise ConfigError(f"[cosim] host_sched = {s.host_sched!r}: use {' or '.join(HOST_SCHED)}")
         if s.can_transport not in CAN_TRANSPORTS:
             raise ConfigError(f"[cosim] can_transport = {s.can_transport!r}: "
                               f"use {' or '.join(CAN_TRANSPORTS)}")
