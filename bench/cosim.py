@@ -128,6 +128,8 @@ def main() -> int:
                    help="comma-separated obu.ivc.security values to compare (on,off)")
     p.add_argument("--repeat", type=int, default=1,
                    help="runs per mode and variant (with --wire / --security)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --one: a scenario override (TOML value), e.g. 'cosim.host_sched=\"normal\"'")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.one:
@@ -137,7 +139,7 @@ def main() -> int:
             extra.append(f'obu.ivc.wire="{args.wire}"')
         if args.security:
             extra += [f'obu.ivc.security="{args.security}"', 'security.salt="bench-cosim-fixed-salt"']
-        r, i = _run(mode, alpha, args.duration_s, extra)
+        r, i = _run(mode, alpha, args.duration_s, extra + args.set)
         print(json.dumps({"rtf": r, "info": {**i, "cpu_s": _cpu_s()}, "peak_rss_mb": _peak_rss_mb()}))
         return 0
     if args.security and "," in args.wire:

@@ -14,9 +14,9 @@ from simbridge.cosim.sched import set_host_sched
 from simbridge.cosim.settings import CosimSettings
 
 
-def test_the_setting_defaults_to_batch_and_refuses_other_words():
-    assert CosimSettings.from_tree(None).host_sched == "batch"
-    assert CosimSettings.from_tree({"host_sched": "normal"}).host_sched == "normal"
+def test_the_setting_defaults_to_normal_and_refuses_other_words():
+    assert CosimSettings.from_tree(None).host_sched == "normal"
+    assert CosimSettings.from_tree({"host_sched": "batch"}).host_sched == "batch"
     with pytest.raises(ConfigError, match="host_sched"):
         CosimSettings.from_tree({"host_sched": "fifo"})
 
