@@ -69,6 +69,7 @@ _WARNING_COUNTER = ("jam_warnings_none", "jam_warnings", "jam_warnings_cleared")
 
 INTERFACES = ("udp_multicast", "virtual")
 ZENOH = "zenoh"  # a vehicle whose host may be on another machine: CAN frames over zenoh
+BATCH_MIN = 8  # encode_steps: fewer vehicles go one by one (cheaper than the arrays' fixed cost)
 _json_line = json.JSONEncoder(sort_keys=True).encode  # json.dumps(.., sort_keys=True), one encoder
 
 
@@ -193,16 +194,20 @@ class VehicleBusBank:
 
     def encode_steps(self, t_s: float, vids: list[int], v_mps: Any, x_m: Any,
                      carriageway: Any) -> list[StepFrames | ValueError]:
-        """``encode_step`` of every vehicle of a step (columns in the order of ``vids``), all at
-        once where the plan can (``simbridge.vehbatch``); a vehicle whose state CAN cannot carry
-        gets the ValueError ``encode_step`` raises, in its place."""
+        """``encode_step`` of every vehicle of a step (columns in the order of ``vids``): as arrays
+        (``simbridge.vehbatch``) from ``BATCH_MIN`` vehicles on; a vehicle whose state CAN cannot
+        carry gets the ValueError ``encode_step`` raises, in its place."""
         batch = self._batch
-        if batch is None or not vids:
-            columns = zip(vids, _items(v_mps), _items(x_m), _items(carriageway), strict=True)
+        if not vids:
+            return []
+        t_s = float(t_s)
+        columns = zip(vids, _items(v_mps), _items(x_m), _items(carriageway), strict=True)
+        if batch is None:
             return [self._encode_step_or_error(vid, t_s, float(v), float(x), int(cw))
                     for vid, v, x, cw in columns]
-        t_s = float(t_s)
         rows = self._counters.rows(vids)
+        if len(vids) < BATCH_MIN:
+            return self._one_by_one(t_s, rows, columns)
         counters = self._counters.table[rows]
         data, ok = batch.encode(t_s, counters, v_mps, x_m, carriageway)
         self._counters.table[rows] = counters
@@ -221,10 +226,25 @@ class VehicleBusBank:
             out.append(StepFrames(t_s, frames, grams and grams[i * n_frames:(i + 1) * n_frames]))
         return out
 
-    def _encode_step_or_error(self, vid: int, t_s: float, v_mps: float, x_m: float,
-                              carriageway: int) -> StepFrames | ValueError:
+    def _one_by_one(self, t_s: float, rows: np.ndarray, columns: Any) -> list[StepFrames | ValueError]:
+        """``encode_steps`` vehicle by vehicle with the plan (the counters taken and put back at once)."""
+        table = self._counters.table
+        counters = table[rows].tolist()
+        encode, datagrams = self.plan.encode, self._templates.datagrams
+        out: list[StepFrames | ValueError] = []
+        for c, (_vid, v, x, cw) in zip(counters, columns, strict=True):
+            try:
+                frames = encode(c, t_s, float(v), float(x), int(cw))
+            except ValueError as exc:  # (the counters of the frames before the refused one advanced)
+                out.append(exc)
+                continue
+            out.append(StepFrames(t_s, frames, datagrams(t_s, frames)))
+        table[rows] = counters
+        return out
+
+    def _encode_step_or_error(self, vid: int, *state: Any) -> StepFrames | ValueError:
         try:
-            return self.encode_step(vid, t_s, v_mps, x_m, carriageway)
+            return self.encode_step(vid, *state)
         except ValueError as exc:
             return exc
 

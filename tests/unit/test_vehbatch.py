@@ -15,7 +15,7 @@ from obu.core.config import ObuConfig
 from obu.core.geo import geometry_of
 from obu.wire.can_e2e import DEFAULT_DBC_PATH, crc8_sae_j1850
 from obu.wire.canframes import load_dbc
-from simbridge.canbus import VehicleBusBank
+from simbridge.canbus import BATCH_MIN, VehicleBusBank
 from simbridge.vehbatch import BatchFramePlan
 from simbridge.vehframes import StepFramePlan
 
@@ -44,19 +44,23 @@ def _step(bank: VehicleBusBank, vid: int, t_s: float, v: float, x: float, cw: in
         return exc
 
 
-@pytest.mark.parametrize(("seed", "wild"), [(0, False), (1, False), (2, True), (3, True)])
-def test_batch_gives_the_plans_frames_datagrams_and_refusals(seed, wild):
+@pytest.mark.parametrize(("seed", "wild", "fleet"), [(0, False, 40), (1, False, 40), (2, True, 40),
+                                                    (3, True, 40), (4, False, 12), (5, True, 12)])
+def test_batch_gives_the_plans_frames_datagrams_and_refusals(seed, wild, fleet):
+    """40 vehicles: steps of ~32 go as arrays; 12: steps below and above BATCH_MIN, both ways."""
     rng = random.Random(seed)
     batch_bank, ref_bank = VehicleBusBank("virtual", db=DB), VehicleBusBank("virtual", db=DB)
     assert batch_bank._batch is not None
     one_by_one = []  # the rows the batch leaves to the plan
     scalar = batch_bank._encode_step_or_error
     batch_bank._encode_step_or_error = lambda *a: one_by_one.append(a) or scalar(*a)
-    vids = list(range(100, 140))
+    vids = list(range(100, 100 + fleet))
+    small_steps = 0
     refused = 0
     for k in range(60):  # 60 steps: the 4-bit counters wrap, refusals desynchronise them
         t_s = round(0.25 * k + rng.choice([0.0, 1e-7, 0.0004]), 6)
         present = [vid for vid in vids if rng.random() < 0.8]
+        small_steps += len(present) < BATCH_MIN
         v, x, cw = _columns(rng, len(present), wild)
         got = batch_bank.encode_steps(t_s, present, np.array(v), np.array(x), np.array(cw))
         for vid, step, vv, xx, cc in zip(present, got, v, x, cw, strict=True):
@@ -66,7 +70,10 @@ def test_batch_gives_the_plans_frames_datagrams_and_refusals(seed, wild):
                 assert isinstance(step, ValueError) and str(step) == str(want)
             else:
                 assert step == want  # t_s, (id, data) frames and the python-can datagrams
-    assert len(one_by_one) == refused and (refused > 0) == wild
+    if fleet > BATCH_MIN * 2:
+        assert len(one_by_one) == refused and (refused > 0) == wild
+    else:
+        assert 0 < small_steps < 60 and (refused > 0) == wild
 
 
 def test_batch_of_a_list_and_an_empty_step():
