@@ -4,7 +4,7 @@ Each step simbridge writes four datagrams per vehicle, one ``sendto`` each, and 
 wakes the vehicle's OBU process; under the kernel's default policy a woken process may preempt the
 sender, so simbridge's burst of a step is cut into as many context switches as there are
 vehicles and it waits for CPU between its sends. ``SCHED_BATCH`` (``[cosim] host_sched =
-"batch"``; the default ``"normal"`` leaves the policy alone) is the same fair share without
+"batch"``, the default; ``"normal"`` leaves the policy alone) is the same fair share without
 wakeup preemption: a woken host runs on an idle core, or when the running task's slice ends.
 What the OBUs read and write is unchanged (the lockstep orders it); only when they get the CPU.
 The zygote gets the policy, so every host it forks inherits it; a started host gets it at start.

@@ -44,7 +44,7 @@ class CosimSettings:
     warm_pool: int = 3              # process mode: idle pre-started OBU processes kept ready
     recycle_hosts: bool = True      # process mode: a process whose vehicle left takes the next one
     zygote: bool = True             # process mode: fork OBU processes from ``obu zygote`` (pre-loaded)
-    host_sched: str = "normal"      # process mode: the OBU processes' scheduling (normal | batch, sched.py)
+    host_sched: str = "batch"       # process mode: the OBU processes' scheduling (normal | batch, sched.py)
     restart_killed: bool = False    # an OBU process that dies is replaced (its log is appended)
     fleet_hosts: int = 1            # fleet mode: number of ``obu fleet`` processes
     step_timeout_s: float = 10.0    # wait for the step acks, then count a fault and go on

@@ -15,8 +15,8 @@ from simbridge.cosim.settings import CosimSettings
 
 
 def test_the_setting_defaults_to_normal_and_refuses_other_words():
-    assert CosimSettings.from_tree(None).host_sched == "normal"
-    assert CosimSettings.from_tree({"host_sched": "batch"}).host_sched == "batch"
+    assert CosimSettings.from_tree(None).host_sched == "batch"
+    assert CosimSettings.from_tree({"host_sched": "normal"}).host_sched == "normal"
     with pytest.raises(ConfigError, match="host_sched"):
         CosimSettings.from_tree({"host_sched": "fifo"})
 
