@@ -246,15 +246,7 @@ class ZenohRadio(Reception):
     ``subscribe=False`` makes a publish-only radio (a fleet host has one subscription for all
     its stations); the cell planner still follows the position. ``position`` (free-running use):
     a callable giving the own position, followed on every ``poll``.
-
-    The samples of each cell subscription wait in a zenoh FIFO channel and are pulled by the
-    thread that waits or takes (``_pull``), as in a fleet host's road radio: a Python callback
-    would run in a thread of its own per subscription (zenoh's ``indirect`` callbacks), started
-    at every new subscription (in the step, before its ack) and handed the GIL for every sample.
     """
-
-    FIRST_PAUSE_S = 0.0001  # (pulled, nothing wakes the wait: it looks again soon)
-    MAX_PAUSE_S = 0.005
 
     def __init__(self, session: zenoh.Session, road: str, station: int, range_m: float,
                  margin_m: float, *, subscribe: bool = True,
@@ -276,19 +268,12 @@ class ZenohRadio(Reception):
         self.published = 0
         self.received = 0
 
-    def _pull(self) -> None:
-        for sub in self._subs.values():
-            self._pull_from(sub)
-
-    def _pull_from(self, sub: zenoh.Subscriber) -> None:
-        """Buffer what waits in one subscription's channel (with the lock held)."""
-        add = self._buffer.add
-        try_recv = sub.try_recv
-        while (sample := try_recv()) is not None:
-            att = sample.attachment
-            if add(str(sample.key_expr), sample.payload.to_bytes(),
-                   ks.parse_cycle_tag(att.to_bytes() if att is not None else None)):
-                self.received += 1
+    # zenoh thread
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        att = sample.attachment
+        if self.hear(str(sample.key_expr), sample.payload.to_bytes(),
+                     ks.parse_cycle_tag(att.to_bytes() if att is not None else None)):
+            self.received += 1
 
     @property
     def cells(self) -> frozenset[int]:
@@ -306,14 +291,12 @@ class ZenohRadio(Reception):
         for cell in sorted(self._drop_later - self.planner.cells):
             sub = self._subs.pop(cell, None)
             if sub is not None:
-                with self._cond:  # what it heard is kept, as a callback would have delivered it
-                    self._pull_from(sub)
                 sub.undeclare()
         self._drop_later = set(drop)
         for cell in sorted(add):
             if cell not in self._subs:
                 self._subs[cell] = self.session.declare_subscriber(
-                    ks.ivc_cell_selector(self.road, cell), zenoh.handlers.FifoChannel(CELL_CHANNEL_SAMPLES),
+                    ks.ivc_cell_selector(self.road, cell), self._on_sample,
                     allowed_origin=zenoh.Locality.REMOTE)
 
     def key_for(self, x_m: float, carriageway: int) -> str:
@@ -350,17 +333,13 @@ class ZenohRadio(Reception):
         return [p for _, _, p in self.take()]
 
     def close(self) -> None:
-        subs = list(self._subs.values())
-        self._subs.clear()  # (before undeclaring: a concurrent pull no longer sees them)
-        for sub in subs:
+        for sub in self._subs.values():
             sub.undeclare()
+        self._subs.clear()
         self._key_exprs.clear()
         if self._owns_session and not self.session.is_closed():
             self.session.close()
 
-
-# room for several cycles of a cell's packets at full equipment (a full channel would stall zenoh)
-CELL_CHANNEL_SAMPLES = 1 << 12
 
 # free-running: the position is followed only at each publish (once a cycle), so the margin
 # must exceed a cycle's travel (2 s at 60 m/s = 120 m)
