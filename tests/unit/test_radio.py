@@ -141,6 +141,7 @@ def test_free_running_poll_follows_position(sessions):
     assert rx.poll() == [] and 0 in rx.cells
     pos["x"] = 5000.0
     assert rx.poll() == [] and 20 in rx.cells
+    wait_subscribed(sessions[1], tx.key_for(5100.0, 1))  # (declarations reach the other session late)
     tx.publish(b"near", 0.0, 5100.0, 1)
     assert rx.wait_for({2}, timeout_s=5.0) == set()
     assert rx.poll() == [b"near"]
