@@ -55,15 +55,14 @@ from obu.wire.canframes import (
     VehicleFrameEncoder,
     load_dbc,
 )
-from simbridge.canports import AUTO_PORTS, BLOCK_PORTS, LOCK_DIR_NAME, PortBlocks, PortsInUseError
+from simbridge.canports import PortBlocks, PortsInUseError
 from simbridge.udpframes import SharedInputSocket, StepFrames, Templates, datagram_socket, send_datagrams
 from simbridge.vehbatch import FRAME_BYTES, BatchFramePlan, CounterTable
 from simbridge.vehframes import FRAMES, StepFramePlan
 
 log = logging.getLogger(__name__)
 
-__all__ = ["AUTO_PORTS", "BLOCK_PORTS", "INTERFACES", "LOCK_DIR_NAME", "ZENOH", "Endpoint", "ObuOutput",
-           "PortBlocks", "PortsInUseError", "VehicleBusBank"]
+__all__ = ["INTERFACES", "ZENOH", "Endpoint", "ObuOutput", "PortBlocks", "PortsInUseError", "VehicleBusBank"]
 
 _WARNING_COUNTER = ("jam_warnings_none", "jam_warnings", "jam_warnings_cleared")  # by JamWarning State
 
