@@ -115,10 +115,9 @@ class Templates:
     def datagrams(self, t_s: float, frames: list[tuple[int, bytes]]) -> list[bytes] | None:
         """The datagrams of ``frames`` stamped ``t_s``; None if a frame has no template."""
         out = []
-        by_layout = self._by_layout
+        template = self.template
         for fid, data in frames:
-            key = (fid, len(data))
-            tpl = by_layout[key] if key in by_layout else by_layout.setdefault(key, DatagramTemplate.of(*key))
+            tpl = template(fid, len(data))
             if tpl is None:
                 return None
             out.append(tpl.pack(t_s, data))
