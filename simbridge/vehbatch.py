@@ -4,7 +4,7 @@
 Python numbers; at a co-simulation step that is the same arithmetic for every vehicle, so
 ``BatchFramePlan`` does it over the step's columns of vehicles, in a fixed, small number of
 array operations whatever the number of vehicles: the step's signal values
-(``vehframes.step_signals`` with ``RoadGeometry.fix_deg``, on the road's pieces), each signal's
+(``vehframes.step_signals`` with ``RoadGeometry.fix_deg_many``), each signal's
 raw value by its DBC conversion (cantools' ``round((value - offset) / scale)``: the same IEEE
 operations elementwise), the bits of each little-endian 8-byte frame as one uint64 word, the
 alive counters and the E2E CRC (``can_e2e.e2e_crc``, table lookups per byte column).
@@ -28,9 +28,9 @@ from cantools.database.conversion import IdentityConversion, LinearConversion
 from obu.core.geo import RoadGeometry
 from obu.core.model import KMH_PER_MPS
 from obu.wire.can_e2e import (
-    _CRC8_TABLE,
     COUNTER_MODULUS,
     COUNTER_SIGNAL,
+    CRC8_TABLE,
     CRC_SIGNAL,
     GNSS_TIME,
     VEHICLE_SPEED,
@@ -42,12 +42,10 @@ from simbridge.vehframes import FRAMES, StepFramePlan
 __all__ = ["FRAME_BYTES", "BatchFramePlan", "CounterTable"]
 
 FRAME_BYTES = 8
-# the road's pieces as RoadGeometry keeps them (one row per piece)
-_ROAD = ("_s0", "_lat0", "_lon0", "_kn", "_ke", "_ue", "_un", "_ratio", "_azimuth")
 # the signals that differ per vehicle, in the order of the value columns; the others are one
 # value per step
 COLUMNS = (VEHICLE_SPEED, "Latitude", "Heading", "Longitude", "SpeedOverGround")
-_CRC1 = np.array(_CRC8_TABLE, dtype=np.uint8)
+_CRC1 = np.array(CRC8_TABLE, dtype=np.uint8)
 _CRC2 = _CRC1[_CRC1[:, None] ^ np.arange(256, dtype=np.uint8)[None, :]]  # [u, w]: two bytes, u = state ^ b1
 
 
@@ -61,31 +59,19 @@ class BatchFramePlan:
         self._frames = frames      # per frame: id, CRC state after the id, counter shift, step signals
         self._col = columns        # per value column: frame, shift, mask, raw and value bounds, scale
         self.frame_ids = tuple(f["id"] for f in frames)
-        road = np.stack([getattr(geometry, name) for name in _ROAD], axis=1)
-        self._s0 = road[:, 0].copy()
-        self._road = road
-        # the heading of a piece per carriageway, as step_signals has it (0.01 deg, 359.996 -> 0.00)
-        az = geometry._azimuth.tolist()
-        self._heading = np.array([[round((a + 180.0 * cw) % 360.0 * 100.0) % 36000 / 100.0 for a in az]
-                                  for cw in (0, 1)])
-        off = geometry.carriageway_offset_m
-        self._offset = np.array([off, -off])
         self._crc0 = np.array([f["crc0"] for f in frames], dtype=np.uint8)
         self._counter_shift = np.array([f["counter_shift"] for f in frames], dtype=np.uint64)
 
     @staticmethod
     def of(plan: StepFramePlan | None, geometry: RoadGeometry) -> BatchFramePlan | None:
-        if plan is None or len(plan._parts) != len(FRAMES):
-            return None
-        if not all(isinstance(getattr(geometry, name, None), np.ndarray)
-                   and getattr(geometry, name).shape == (geometry.n_segments,) for name in _ROAD):
+        if plan is None or len(plan.parts) != len(FRAMES) or not isinstance(geometry, RoadGeometry):
             return None
         frames: list[dict[str, Any]] = []
         keys = ("frame", "shift", "mask", "raw_lo", "raw_hi", "lo", "hi", "offset", "scale")
         cols: dict[str, list[Any]] = {k: [] for k in keys}
         seen = []
-        for i, (fid, layout, ranges) in enumerate(plan._parts):
-            fields = {f[0]: f for f in layout._fields}
+        for i, (fid, layout, ranges) in enumerate(plan.parts):
+            fields = {f[0]: f for f in layout.fields}
             crc, counter = fields.get(CRC_SIGNAL), fields.get(COUNTER_SIGNAL)
             if (layout.length != FRAME_BYTES or crc is None or crc[1:3] != (0, 8) or counter is None
                     or counter[3] < COUNTER_MODULUS - 1 or type(counter[5]) is not IdentityConversion):
@@ -150,17 +136,13 @@ class BatchFramePlan:
         c = self._col
         with np.errstate(invalid="ignore", over="ignore"):
             cw1 = cw & 1
-            k = np.searchsorted(self._s0, x, side="right") - 1
-            np.minimum(np.maximum(k, 0, out=k), len(self._s0) - 1, out=k)
-            s0, lat0, lon0, kn, ke, ue, un, ratio, _ = self._road[k].T
-            off = self._offset[cw1]
-            t = (x - s0) / ratio
+            lat, lon, heading = self._geometry.fix_deg_many(x, cw1)
             values = np.empty((n, len(COLUMNS)))
             v_kmh = values[:, 0]
             np.multiply(np.where(v > -1e-9, np.maximum(v, 0.0), v), KMH_PER_MPS, out=v_kmh)  # -0.0, dust -> 0
-            values[:, 1] = lat0 + (t * un - off * ue) / kn
-            values[:, 2] = self._heading[cw1, k]
-            values[:, 3] = (lon0 + (t * ue + off * un) / ke + 180.0) % 360.0 - 180.0
+            values[:, 1] = lat
+            values[:, 2] = np.rint(heading * 100.0) % 36000.0 / 100.0  # as step_signals: 359.996 is 0.00
+            values[:, 3] = lon
             np.maximum(v_kmh, 0.0, out=values[:, 4])
             raw = np.rint((values - c["offset"]) / c["scale"])
             fits = (c["lo"] <= values) & (values <= c["hi"]) & (c["raw_lo"] <= raw) & (raw <= c["raw_hi"])

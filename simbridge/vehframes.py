@@ -51,6 +51,11 @@ class StepFramePlan:
         self._geometry = geometry
         self.limits = limits  # per frame: signal -> its (lo, hi), as a checker of the frame has them
 
+    @property
+    def parts(self) -> list[tuple[int, Any, list[tuple[str, float, float]]]]:
+        """Per frame: (frame id, compiled layout, [(signal, lo, hi)] it checks)."""
+        return self._parts
+
     @staticmethod
     def of(db: Database, geometry: RoadGeometry) -> StepFramePlan | None:
         parts, limits = [], []
@@ -161,7 +166,7 @@ class StepReader:
     def __init__(self, plan: StepFramePlan, quantisers: list[tuple[Any, float, float]]) -> None:
         self._plan = plan
         self._geometry = plan._geometry
-        self._ids = tuple(fid for fid, _, _ in plan._parts)
+        self._ids = tuple(fid for fid, _, _ in plan.parts)
         # of VehicleSpeed, Latitude, Heading, Longitude, SpeedOverGround, GnssTime: the quantiser
         # and the range (the sender's check of the value, the receiver's of what it reads)
         self._q = tuple(q for q, _, _ in quantisers)
@@ -175,11 +180,11 @@ class StepReader:
         quantisers: list[tuple[Any, float, float]] = []
         for i, sig in ((0, VEHICLE_SPEED), (1, "Latitude"), (1, "Heading"), (2, "Longitude"),
                        (2, "SpeedOverGround"), (3, GNSS_TIME)):
-            _, layout, ranges = plan._parts[i]
+            _, layout, ranges = plan.parts[i]
             quantisers.append((layout.quantiser(sig), *next(r[1:] for r in ranges if r[0] == sig)))
         counters = [(i, COUNTER_SIGNAL, range(COUNTER_MODULUS)) for i in range(len(FRAMES))]
         for i, sig, values in ((1, "FixType", [FIX_3D]), (1, "HeadingValid", [1]), *counters):
-            quantise = plan._parts[i][1].quantiser(sig)
+            quantise = plan.parts[i][1].quantiser(sig)
             lo, hi = plan.limits[i][sig]
             try:  # the constants and every counter read back as themselves, in range
                 if any(quantise(v) != v or not lo <= v <= hi for v in values):

@@ -196,6 +196,28 @@ class RoadGeometry:
         n = t * un - offset_m * ue
         return lat0 + n / kn, (lon0 + e / ke + 180.0) % 360.0 - 180.0, (azimuth + 180.0 * carriageway) % 360.0
 
+    def fix_deg_many(self, s_m: np.ndarray, carriageway: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``fix_deg`` of many vehicles at once: (lat_deg, lon_deg, heading_deg) arrays, the same
+        IEEE operations elementwise, so the same numbers (the batch CAN encoder of a step). A
+        carriageway other than 0 or 1 is a GeoError; a non-finite s_m gives a row of no meaning."""
+        s = np.asarray(s_m, dtype=np.float64)
+        cw = np.asarray(carriageway)
+        if cw.size and not np.isin(cw, (0, 1)).all():
+            raise GeoError("a carriageway is not 0 or 1")
+        k = np.searchsorted(self._s0, s, side="right") - 1
+        np.minimum(np.maximum(k, 0, out=k), self.n_segments - 1, out=k)
+        offset_m = np.where(cw == 0, self.carriageway_offset_m, -self.carriageway_offset_m)
+        with np.errstate(invalid="ignore", over="ignore"):
+            t = (s - self._s0[k]) / self._ratio[k]
+            ue, un = self._ue[k], self._un[k]
+            e = t * ue + offset_m * un
+            n = t * un - offset_m * ue
+            lat = self._lat0[k] + n / self._kn[k]
+            lon = (self._lon0[k] + e / self._ke[k] + 180.0) % 360.0 - 180.0
+            heading = (self._azimuth[k] + 180.0 * cw) % 360.0
+        return lat, lon, heading
+
     def match(self, lat_deg: float, lon_deg: float, heading_deg: float | None = None, *,
               max_distance_m: float = 25.0,
               max_heading_error_deg: float = 60.0) -> MapMatch | MapRefusal:

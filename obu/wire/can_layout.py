@@ -42,6 +42,11 @@ class CompiledLayout:
         self.roundtrip: Callable[[dict[str, Any]], dict[str, Any]] = _generate(
             _roundtrip_source(fields), fields, "roundtrip")
 
+    @property
+    def fields(self) -> tuple[tuple[str, int, int, int, bool, Any], ...]:
+        """(name, start bit, length, mask, signed, cantools conversion) per signal."""
+        return self._fields
+
     def quantiser(self, name: str) -> Callable[[Any], Any]:
         """``roundtrip`` of one signal: its value in, what a decoder reads out (ValueError where
         ``encode`` raises one for it)."""

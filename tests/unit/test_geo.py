@@ -142,3 +142,19 @@ def test_bad_roads_are_refused(points: list) -> None:
 def test_position_refuses_a_third_carriageway() -> None:
     with pytest.raises(GeoError):
         _STRAIGHT.position(10.0, 2)
+
+
+def test_fix_deg_many_is_fix_deg_for_every_row() -> None:
+    """The batch form (the step's CAN encoder) gives the scalar path's numbers exactly, on a curved
+    road, before its start, past its end and at the pieces' joints."""
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    joints = [5000.0 * i / _ARC.n_segments for i in range(_ARC.n_segments + 1)]
+    s = np.concatenate((rng.uniform(-50.0, _ARC.length_m + 50.0, 500), joints))
+    cw = rng.integers(0, 2, len(s))
+    lat, lon, heading = _ARC.fix_deg_many(s, cw)
+    for i in range(len(s)):
+        assert (lat[i], lon[i], heading[i]) == _ARC.fix_deg(float(s[i]), int(cw[i]))
+    with pytest.raises(GeoError):
+        _ARC.fix_deg_many(np.array([1.0, 2.0]), np.array([0, 2]))
