@@ -7,7 +7,9 @@ it is safe) and forks one child per request, which then runs ``obu <argv>`` exac
 command line would, with its output in the given log file.
 
 Protocol (JSON lines; the client is ``simbridge.cosim``):
-- stdin, one request a line: ``{"tag": str, "argv": [str, ...], "log": path}``;
+- stdin, one request a line: ``{"tag": str, "argv": [str, ...], "log": path}``, or once before
+  the first ``{"warm": {"obu_tree": {...}, "root": hex, "aa": hex, "crl": hex}}`` (``warm``: the
+  run's config and trust anchors built before the forks, replied ``{"warm": "ok"}`` or the error);
 - stdout, one reply a line: ``{"tag": str, "pid": int}`` when forked (``"error"`` if not), and
   ``{"exit": pid, "code": int}`` when a child has ended (negative code: killed by that signal).
 
@@ -48,7 +50,6 @@ def _preload() -> None:
     import obu.run
     from obu.io.configfile import load_obu_config
     from obu.wire.canframes import load_dbc
-    from obu.wire.ivc import wire_of
 
     load_dbc()  # cantools' parser modules too
     # the denm format: pycrate's DENM module (about 1 s to import) and the default road's
@@ -60,14 +61,44 @@ def _preload() -> None:
     import obu.wire.secsigner  # noqa: F401
 
     with contextlib.suppress(Exception):  # a broken default config is the child's error to report
-        config = load_obu_config()
-        wire_of(config)
-        # what every station of the default config builds the same: the CAN codec's compiled
-        # layouts and range checks, the road geometry (caches per process, inherited by a fork)
-        from obu.wire.canframes import ObuOutputEncoder, VehicleInputDecoder
+        _warm_config(load_obu_config())
 
-        VehicleInputDecoder.from_config(config, load_dbc(config.dbc_path))
-        ObuOutputEncoder(load_dbc(config.dbc_path))
+
+def _warm_config(config: Any) -> None:
+    """Build what every station of ``config`` builds the same: its wire format (the road geometry,
+    the time base), the CAN codec's compiled layouts and range checks (caches per process,
+    inherited by a fork)."""
+    from obu.wire.canframes import ObuOutputEncoder, VehicleInputDecoder, load_dbc
+    from obu.wire.ivc import wire_of
+
+    wire_of(config)
+    VehicleInputDecoder.from_config(config, load_dbc(config.dbc_path))
+    ObuOutputEncoder(load_dbc(config.dbc_path))
+
+
+def warm(request: dict[str, Any]) -> None:
+    """``{"warm": ...}``: the run's own OBU config (``obu_tree``; the default config's road need
+    not be the scenario's) and, for a signed run, its public trust anchors (``root``, ``aa``, the
+    signed revocation list ``crl``; hex): parsed and checked once here (the parse and ECDSA
+    verdict caches of the process's crypto backend) instead of at every station's opening, which
+    simbridge waits for. ValueError (or the config's own error) for a request of any other shape."""
+    from obu.core.config import ObuConfig
+    from obu.io.configfile import DEFAULT_OBU_CONFIG_PATH
+
+    tree = request.get("obu_tree")
+    if not isinstance(tree, dict):
+        raise ValueError("warm: obu_tree is not a table")
+    _warm_config(ObuConfig.from_tree(tree, base_dir=DEFAULT_OBU_CONFIG_PATH.parent))
+    if request.get("root"):
+        from obu.core.crl_check import apply_crl
+        from obu.core.verify import TrustStore
+        from obu.wire.secbackend import shared_backend
+        from obu.wire.secured import parse_certificate
+
+        root, aa = (parse_certificate(bytes.fromhex(str(request[k]))) for k in ("root", "aa"))
+        trust = TrustStore(root, (aa,), shared_backend())
+        if request.get("crl"):
+            apply_crl(trust, bytes.fromhex(str(request["crl"])))
 
 
 def _exit_code(status: int) -> int:
@@ -186,6 +217,9 @@ def serve(parent_pid: int) -> int:
             line, buf = buf.split(b"\n", 1)
             try:
                 req = json.loads(line)
+                if isinstance(req, dict) and "warm" in req:
+                    _reply(out, {"warm": _warm_reply(req["warm"])})
+                    continue
                 tag, argv, log_path = str(req["tag"]), [str(a) for a in req["argv"]], str(req["log"])
             except (ValueError, KeyError, TypeError) as exc:
                 _reply(out, {"tag": None, "error": f"bad request: {exc}"})
@@ -199,6 +233,19 @@ def serve(parent_pid: int) -> int:
                 _child(argv, log_path, me)
             children.add(pid)
             _reply(out, {"tag": tag, "pid": pid})
+
+
+def _warm_reply(request: Any) -> str:
+    """``warm`` of a request; "ok", or why not (a child then builds it all itself, as before)."""
+    try:
+        if not isinstance(request, dict):
+            raise ValueError("warm: not an object")
+        warm(request)
+    except Exception as exc:  # whatever a bad request raises, the zygote serves on
+        return f"{type(exc).__name__}: {exc}"
+    gc.collect()
+    gc.freeze()  # as after the preload
+    return "ok"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

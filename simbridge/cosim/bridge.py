@@ -284,6 +284,7 @@ class Bridge(StationTurnover):
                   "idle_timeout_s": s.idle_timeout_s, "mode": self.mode, "start_utc": obu_config.start_utc})
         self.pool = HostPool(s, self.control, self.out, fleet=self.fleet, counters=self.counters,
                              fault=self._fault_now, wait=self._wait)
+        self.pool.zygote_warm = self._zygote_warm()
         if tls_dir:
             ensure_issued(tls_dir, "client")
             self.pool.tls_dir = str(tls_dir)
@@ -305,6 +306,15 @@ class Bridge(StationTurnover):
         """The counters so far (read by an observer's thread: plain ints, copied)."""
         return {**self.counters, **self.bank.counters, "frames_sent": self.bank.frames_sent,
                 "bad_messages": self.control.bad_messages, "faults": len(self.faults)}
+
+    def _zygote_warm(self) -> dict[str, Any]:
+        """What a process-mode zygote builds before its forks: the run's OBU config and, signed,
+        the PKI's public anchors (``obu.cosim.zygote.warm``)."""
+        warm: dict[str, Any] = {"obu_tree": self.obu_tree}
+        if self.keys is not None:
+            pki = self.keys.pki
+            warm.update(root=pki.root.encoded.hex(), aa=pki.aa.encoded.hex(), crl=pki.crl.hex())
+        return warm
 
     def _tls_dir(self) -> Path | None:
         """With ``allow_remote``: the run's certificate directory (its CA made if absent)."""

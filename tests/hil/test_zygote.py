@@ -91,3 +91,33 @@ def test_bad_requests_are_answered_and_kills_reported(tmp_path):
         assert (tmp_path / "k.log").read_text().count("OBU 1 on virtual") == 1
     finally:
         assert z.close() == 0
+
+
+def test_warm_requests_are_answered_and_the_zygote_forks_after_a_bad_one(tmp_path):
+    """The run's config and trust anchors (``{"warm": ...}``): "ok" for the paper scenario's, the
+    error for each broken one, and a fork still works afterwards."""
+    from simbridge.cosim import full_obu_tree
+    from simbridge.pki import build_pki
+    from simbridge.scenario import load_scenario
+
+    tree = full_obu_tree(load_scenario(ROOT / "config" / "scenarios" / "paper.toml"))
+    pki = build_pki(7, b"\0" * 16, (), 0)
+    anchors = {"root": pki.root.encoded.hex(), "aa": pki.aa.encoded.hex()}
+    z = _Zygote(tmp_path)
+    try:
+        z.send(json.dumps({"warm": {"obu_tree": tree, **anchors}}).encode())
+        assert z.reply() == {"warm": "ok"}
+        broken = [5, {"obu_tree": 5}, {"obu_tree": {"detector": {"no_such_key": 1}}},
+                  {"obu_tree": tree, "root": "zz", "aa": anchors["aa"]},
+                  {"obu_tree": tree, "root": anchors["aa"], "aa": anchors["aa"]}]  # not self-signed
+        for bad in broken:
+            z.send(json.dumps({"warm": bad}).encode())
+            rep = z.reply()
+            assert set(rep) == {"warm"} and rep["warm"] != "ok", bad
+        z.send(json.dumps({"tag": "after", "argv": ["--log-level", "WARNING", "replay", str(LOG), "--events",
+                                                     str(tmp_path / "after.jsonl")],
+                           "log": str(tmp_path / "after.log")}).encode())
+        assert z.reply()["tag"] == "after"
+        assert z.reply(60.0)["code"] == 0
+    finally:
+        assert z.close() == 0
