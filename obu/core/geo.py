@@ -164,6 +164,10 @@ class RoadGeometry:
             self._lat0.tolist(), self._lon0.tolist(), self._kn.tolist(), self._ke.tolist(), self._ue.tolist(),
             self._un.tolist(), self._plen.tolist(), self._ratio.tolist(), self._s0_list,
             self._azimuth.tolist(), strict=True))
+        # the same as rows of one array (fix_deg_many: one lookup per vehicle for all of them)
+        self._piece_rows = np.stack((self._lat0, self._lon0, self._kn, self._ke, self._ue, self._un,
+                                     self._ratio, self._s0, self._azimuth), axis=1)
+        self._cw_offset_m = np.array((self.carriageway_offset_m, -self.carriageway_offset_m))
 
     def _segment(self, s_m: float) -> int:
         k = bisect.bisect_right(self._s0_list, s_m) - 1
@@ -203,19 +207,19 @@ class RoadGeometry:
         carriageway other than 0 or 1 is a GeoError; a non-finite s_m gives a row of no meaning."""
         s = np.asarray(s_m, dtype=np.float64)
         cw = np.asarray(carriageway)
-        if cw.size and not np.isin(cw, (0, 1)).all():
+        if cw.dtype.kind not in "iub" or (cw.size and (cw.min() < 0 or cw.max() > 1)):
             raise GeoError("a carriageway is not 0 or 1")
         k = np.searchsorted(self._s0, s, side="right") - 1
         np.minimum(np.maximum(k, 0, out=k), self.n_segments - 1, out=k)
-        offset_m = np.where(cw == 0, self.carriageway_offset_m, -self.carriageway_offset_m)
+        lat0, lon0, kn, ke, ue, un, ratio, s0, azimuth = self._piece_rows[k].T
+        offset_m = self._cw_offset_m[cw.astype(np.intp)]
         with np.errstate(invalid="ignore", over="ignore"):
-            t = (s - self._s0[k]) / self._ratio[k]
-            ue, un = self._ue[k], self._un[k]
+            t = (s - s0) / ratio
             e = t * ue + offset_m * un
             n = t * un - offset_m * ue
-            lat = self._lat0[k] + n / self._kn[k]
-            lon = (self._lon0[k] + e / self._ke[k] + 180.0) % 360.0 - 180.0
-            heading = (self._azimuth[k] + 180.0 * cw) % 360.0
+            lat = lat0 + n / kn
+            lon = (lon0 + e / ke + 180.0) % 360.0 - 180.0
+            heading = (azimuth + 180.0 * cw) % 360.0
         return lat, lon, heading
 
     def match(self, lat_deg: float, lon_deg: float, heading_deg: float | None = None, *,
