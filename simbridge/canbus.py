@@ -356,7 +356,7 @@ class VehicleBusBank:
         out: list[ObuOutput] = []
         while True:
             try:
-                msg = recv_nowait(ch.out_bus)  # no select(): fds above 1023 at 100 % equipment
+                msg = recv_nowait(ch.out_bus, plain=True)  # no select(): fds above 1023 at 100 % equipment
             except can.CanOperationError as exc:  # a datagram that does not unpack to a frame
                 self._reject("unreadable")
                 log.warning("vehicle %d: unreadable frame on the output bus: %s", vid, exc)

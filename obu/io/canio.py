@@ -192,7 +192,7 @@ def send_frames(bus: can.BusABC, frames: Iterable[tuple[int, bytes]], *, timesta
     return n
 
 
-def recv_nowait(bus: can.BusABC) -> can.Message | None:
+def recv_nowait(bus: can.BusABC, plain: bool = False) -> can.Message | Frame | None:
     """One waiting frame or None, without blocking.
 
     python-can's udp_multicast ``recv`` waits with ``select.select``, which fails for a file
@@ -200,7 +200,8 @@ def recv_nowait(bus: can.BusABC) -> can.Message | None:
     100 % equipment) gets there. For that interface the datagram is read with a non-blocking
     ``recv`` on the bus's own socket and unpacked by python-can's own wire-format function; every
     other interface uses ``bus.recv(timeout=0)``. A datagram that is not a frame raises
-    ``can.CanOperationError``, as python-can does.
+    ``can.CanOperationError``, as python-can does. ``plain``: a plain datagram becomes a ``Frame``
+    (``plain_frame_of_datagram``; a reader of the frames' fields only).
     """
     mc = getattr(bus, "_multicast", None)
     sock = getattr(mc, "_socket", None)
@@ -212,7 +213,7 @@ def recv_nowait(bus: can.BusABC) -> can.Message | None:
         return None
     except OSError as exc:
         raise can.CanOperationError(f"failed to receive on the udp_multicast socket: {exc}") from exc
-    return frame_of_datagram(data)
+    return plain_frame_of_datagram(data) if plain else frame_of_datagram(data)
 
 
 def frame_of_datagram(data: bytes) -> can.Message:

@@ -47,6 +47,31 @@ def test_frames_none_and_garbage():
         b.shutdown()
 
 
+def test_plain_reads_the_same_fields_and_refuses_the_same_garbage():
+    a, b = _pair()
+    try:
+        assert canio.recv_nowait(b, plain=True) is None
+        a.send(canio.make_message(0x310, b"\x01\x02\x03"))
+        a.send(can.Message(arbitration_id=0x1ABCDE, data=b"\x09", is_extended_id=True))
+        got = []
+        for _ in range(400):
+            m = canio.recv_nowait(b, plain=True)
+            if m is not None:
+                got.append((m.arbitration_id, bytes(m.data), m.is_extended_id))
+            if len(got) == 2:
+                break
+            time.sleep(0.005)
+        assert got == [(0x310, b"\x01\x02\x03", False), (0x1ABCDE, b"\x09", True)]
+        mc = a._multicast
+        mc._socket.sendto(b"\xc1 not msgpack", (mc.group, mc.port))
+        with pytest.raises(can.CanOperationError):
+            for _ in range(200):
+                canio.recv_nowait(b, plain=True)
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_works_where_python_can_recv_cannot(tmp_path):
     """Push the buses' sockets above FD_SETSIZE (1024), where select.select refuses them."""
     filler = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
