@@ -28,9 +28,9 @@ from cantools.database.conversion import IdentityConversion, LinearConversion
 from obu.core.geo import RoadGeometry
 from obu.core.model import KMH_PER_MPS
 from obu.wire.can_e2e import (
+    _CRC8_TABLE,
     COUNTER_MODULUS,
     COUNTER_SIGNAL,
-    CRC8_TABLE,
     CRC_SIGNAL,
     GNSS_TIME,
     VEHICLE_SPEED,
@@ -45,7 +45,7 @@ FRAME_BYTES = 8
 # the signals that differ per vehicle, in the order of the value columns; the others are one
 # value per step
 COLUMNS = (VEHICLE_SPEED, "Latitude", "Heading", "Longitude", "SpeedOverGround")
-_CRC1 = np.array(CRC8_TABLE, dtype=np.uint8)
+_CRC1 = np.array(_CRC8_TABLE, dtype=np.uint8)
 _CRC2 = _CRC1[_CRC1[:, None] ^ np.arange(256, dtype=np.uint8)[None, :]]  # [u, w]: two bytes, u = state ^ b1
 
 

@@ -70,14 +70,14 @@ def _crc8_table() -> tuple[int, ...]:
     return tuple(table)
 
 
-CRC8_TABLE = _crc8_table()  # SAE J1850, by byte (also the batch encoder's tables)
+_CRC8_TABLE = _crc8_table()
 
 
 def crc8_sae_j1850(data: bytes | bytearray, start: int = 0xFF, xor_out: int = 0xFF) -> int:
     """CRC-8 SAE J1850: polynomial 0x1D, not reflected; check value of b"123456789" is 0x4B."""
     crc = start
     for b in data:
-        crc = CRC8_TABLE[crc ^ b]
+        crc = _CRC8_TABLE[crc ^ b]
     return crc ^ xor_out
 
 
@@ -91,7 +91,7 @@ def e2e_crc(data_id: int, data: bytes | bytearray) -> int:
     if crc is None:
         crc = _CRC_AFTER_ID[data_id] = crc8_sae_j1850(
             bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)), xor_out=0)
-    table = CRC8_TABLE
+    table = _CRC8_TABLE
     for b in data[1:]:
         crc = table[crc ^ b]
     return crc ^ 0xFF
