@@ -173,10 +173,32 @@ def send_frame(bus: can.BusABC, arbitration_id: int, data: bytes, timestamp_s: f
     if mc is None or not isinstance(bus, UdpMulticastBus):
         bus.send(make_message(arbitration_id, data, timestamp_s))
         return
+    datagram = plain_datagram(arbitration_id, data, timestamp_s)
+    if datagram is not None:
+        mc.send(datagram, None)
+        return
     mc.send(_packb({"timestamp": timestamp_s, "arbitration_id": arbitration_id, "is_extended_id": False,
                     "is_remote_frame": False, "is_error_frame": False, "channel": None, "dlc": len(data),
                     "data": data, "is_fd": False, "bitrate_switch": False, "error_state_indicator": False},
                    use_bin_type=True), None)
+
+
+def plain_datagram(arbitration_id: int, data: bytes, timestamp_s: float) -> bytes | None:
+    """The datagram ``send_frame`` sends for a standard-id data frame (id < 0x800, at most 8 bytes,
+    a float time stamp), written directly: msgpack's bytes of python-can's map (what
+    ``_PLAIN_DATAGRAM`` reads); None for anything else (msgpack then packs it)."""
+    if type(data) is not bytes or len(data) > 8 or type(timestamp_s) is not float \
+            or type(arbitration_id) is not int or not 0 <= arbitration_id < 0x800:
+        return None
+    if arbitration_id < 0x80:  # msgpack's positive fixint, uint8, uint16
+        arb = bytes((arbitration_id,))
+    elif arbitration_id < 0x100:
+        arb = bytes((0xCC, arbitration_id))
+    else:
+        arb = b"\xcd" + arbitration_id.to_bytes(2, "big")
+    n = bytes((len(data),))
+    return b"".join((_DATAGRAM_HEAD, _float64_pack(timestamp_s), _DATAGRAM_ID, arb, _DATAGRAM_FLAGS, n,
+                     _DATAGRAM_DATA, n, data, _PLAIN_TAIL))
 
 
 def send_frames(bus: can.BusABC, frames: Iterable[tuple[int, bytes]], *, timestamp_s: float = 0.0,
@@ -259,6 +281,12 @@ _PLAIN_DATAGRAM = re.compile(
     rb"\xa3dlc([\x00-\x08])\xa4data\xc4([\x00-\x08])(.*)", re.DOTALL)
 _PLAIN_TAIL = b"\xa5is_fd\xc2\xaebitrate_switch\xc2\xb5error_state_indicator\xc2"
 _float64 = struct.Struct(">d").unpack
+_float64_pack = struct.Struct(">d").pack
+_DATAGRAM_HEAD = b"\x8b\xa9timestamp\xcb"  # (plain_datagram: the fixed parts of _PLAIN_DATAGRAM)
+_DATAGRAM_ID = b"\xaearbitration_id"
+_DATAGRAM_FLAGS = (b"\xaeis_extended_id\xc2\xafis_remote_frame\xc2\xaeis_error_frame\xc2\xa7channel\xc0"
+                   b"\xa3dlc")
+_DATAGRAM_DATA = b"\xa4data\xc4"
 
 
 def plain_frame_of_datagram(data: bytes) -> Frame | can.Message:

@@ -190,6 +190,9 @@ class Protection:
         return Protection(has_crc=crc_ok, has_counter=counter_ok)
 
 
+_MEMO_LIMIT = 256  # frames ``FrameSender.encode_memo`` keeps
+
+
 class FrameSender:
     """Encodes frames of the given messages with their alive counters and CRCs (pure, stateful)."""
 
@@ -202,6 +205,7 @@ class FrameSender:
         self._ranges = {n: [(sig.name, *_limits(sig)) for sig in m.signals] for n, m in self._msgs.items()}
         self._in_range = {n: _range_check(r) for n, r in self._ranges.items()}  # (the same, written out)
         self._frame_ids = {n: m.frame_id for n, m in self._msgs.items()}  # (a cantools property)
+        self._memo: dict[tuple[str, int, tuple[Any, ...]], tuple[int, bytes]] = {}  # ``encode_memo``
 
     def encode(self, name: str, values: dict[str, Any]) -> tuple[int, bytes]:
         msg, prot = self._msgs[name], self._prot[name]
@@ -227,6 +231,22 @@ class FrameSender:
         if prot.has_crc:
             data[0] = e2e_crc(frame_id, data)
         return frame_id, bytes(data)
+
+    def encode_memo(self, name: str, values: tuple[Any, ...], signals: tuple[str, ...]) -> tuple[int, bytes]:
+        """``encode(name, dict(zip(signals, values)))``, the frame of the same values and counter
+        taken from a memo when made before (an OBU's status and its warnings without a prediction
+        repeat for many cycles); the counter advances as ``encode`` advances it. Only frames
+        made are kept (an error is raised again each time)."""
+        key = (name, self._counters[name], values)
+        hit = self._memo.get(key)
+        if hit is None:
+            hit = self.encode(name, dict(zip(signals, values, strict=True)))
+            if len(self._memo) >= _MEMO_LIMIT:  # (values that change every frame: start again)
+                self._memo.clear()
+            self._memo[key] = hit
+        elif self._prot[name].has_counter:
+            self._counters[name] = (self._counters[name] + 1) % COUNTER_MODULUS
+        return hit
 
     def _refuse(self, name: str, values: dict[str, Any]) -> None:
         """The ValueError of the first signal missing or out of its range (a value that does not

@@ -18,7 +18,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
-from cantools.database import Database, Message
+from cantools.database import Database
 
 from obu.core.config import ObuConfig
 from obu.core.geo import MapMatch, MapMatcher, RoadGeometry, geometry_of
@@ -355,13 +355,18 @@ class ObuStatusFrame:
         return self.speed_stale or self.position_stale or self.time_stale
 
 
-def _saturate(msg: Message, signal: str, value: float) -> float:
-    """Clip to the DBC range; NaN and +inf go to the maximum (the 'not reachable' value)."""
-    sig = msg.get_signal_by_name(signal)
-    lo, hi = float(sig.minimum), float(sig.maximum)
+def _clip(value: float, lo: float, hi: float) -> float:
+    """Clip to the signal's DBC range [lo, hi]; NaN and +inf go to the maximum (the 'not
+    reachable' value)."""
     if math.isnan(value):
         return hi
     return min(max(value, lo), hi)
+
+
+_WARNING_SIGNALS = ("FrontType", "State", "FrontId", "DistanceToFront", "TimeToFront", "FrontSpeed",
+                    "PositionSigma")
+_STATUS_SIGNALS = ("SpeedStale", "PositionStale", "TimeStale", "InputErrors", "StoredMessages",
+                   "RejectedFrames")
 
 
 class ObuOutputEncoder:
@@ -373,6 +378,12 @@ class ObuOutputEncoder:
         self._warning = message_of(db, JAM_WARNING)
         self._status = message_of(db, OBU_STATUS)
         self.ids = frozenset((self._warning.frame_id, self._status.frame_id))
+        # the DBC range of each saturated signal (looked up once, not per frame)
+        self._range = {(m.name, sig): (float(m.get_signal_by_name(sig).minimum),
+                                       float(m.get_signal_by_name(sig).maximum))
+                       for m, names in ((self._warning, ("DistanceToFront", "TimeToFront", "FrontSpeed")),
+                                        (self._status, ("StoredMessages", "RejectedFrames")))
+                       for sig in names}
 
     def jam_warning(self, front: int, state: int, front_id: int, distance_m: float = 0.0,
                     time_to_front_s: float = math.inf, front_speed_kmh: float = 0.0,
@@ -380,28 +391,24 @@ class ObuOutputEncoder:
         """One JamWarning; values beyond the DBC range saturate, ``time_to_front_s`` inf or NaN
         is 'not reachable', ``position_sd_m`` None or NaN 'not available'. ValueError for a
         state or front id the frame cannot carry."""
-        m = self._warning
+        r = self._range
         if position_sd_m is None or math.isnan(position_sd_m):
             sigma = SIGMA_NOT_AVAILABLE_M
         else:
             sigma = min(max(position_sd_m, 0.0), _SIGMA_MAX_M)
-        return self._sender.encode(JAM_WARNING, {
-            "FrontType": int(front) & 0x3, "State": int(state), "FrontId": int(front_id),
-            "DistanceToFront": round(_saturate(m, "DistanceToFront", distance_m)),
-            "TimeToFront": _saturate(m, "TimeToFront", time_to_front_s),
-            "FrontSpeed": _saturate(m, "FrontSpeed", front_speed_kmh),
-            "PositionSigma": sigma,
-        })
+        values = (int(front) & 0x3, int(state), int(front_id),
+                  round(_clip(distance_m, *r[JAM_WARNING, "DistanceToFront"])),
+                  _clip(time_to_front_s, *r[JAM_WARNING, "TimeToFront"]),
+                  _clip(front_speed_kmh, *r[JAM_WARNING, "FrontSpeed"]), sigma)
+        return self._sender.encode_memo(JAM_WARNING, values, _WARNING_SIGNALS)
 
     def obu_status(self, *, speed_stale: bool, position_stale: bool, time_stale: bool,
                    input_errors: bool, stored_messages: int, rejected_frames: int) -> tuple[int, bytes]:
-        m = self._status
-        return self._sender.encode(OBU_STATUS, {
-            "SpeedStale": int(speed_stale), "PositionStale": int(position_stale),
-            "TimeStale": int(time_stale), "InputErrors": int(input_errors),
-            "StoredMessages": int(_saturate(m, "StoredMessages", stored_messages)),
-            "RejectedFrames": int(_saturate(m, "RejectedFrames", rejected_frames)),
-        })
+        r = self._range
+        values = (int(speed_stale), int(position_stale), int(time_stale), int(input_errors),
+                  int(_clip(stored_messages, *r[OBU_STATUS, "StoredMessages"])),
+                  int(_clip(rejected_frames, *r[OBU_STATUS, "RejectedFrames"])))
+        return self._sender.encode_memo(OBU_STATUS, values, _STATUS_SIGNALS)
 
 
 class ObuOutputDecoder:

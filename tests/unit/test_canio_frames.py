@@ -132,6 +132,22 @@ def test_send_frame_packs_what_python_can_packs():
         assert sent == pack_message(canio.make_message(arb, data, ts)) and timeout is None
 
 
+def test_send_frame_at_the_bounds_of_msgpack_ints_and_of_the_fast_path():
+    """Ids at the edges of msgpack's int forms (fixint, uint8, uint16), empty and full data, and
+    what the direct datagram does not write (an int time stamp, a bytearray, an extended id):
+    python-can's bytes every time."""
+    bus = UdpMulticastBus.__new__(UdpMulticastBus)
+    bus._multicast = _Recorder()
+    cases = [(arb, data, ts) for arb in (0, 0x7F, 0x80, 0xFF, 0x100, 0x310, 0x7FF)
+             for data in (b"", b"\x00", bytes(range(8)), bytearray(b"\x01\x02"))
+             for ts in (0.0, 1.5, 1765940000.123456, 3)]
+    for arb, data, ts in cases:
+        canio.send_frame(bus, arb, data, ts)
+        assert bus._multicast.sent[-1][0] == pack_message(canio.make_message(arb, data, ts))
+    assert canio.plain_datagram(0x800, b"", 0.0) is None and canio.plain_datagram(0x10, b"", 1) is None
+    assert canio.plain_datagram(0x10, bytes(9), 0.0) is None
+
+
 def test_send_frame_on_another_bus_sends_the_message():
     bus = can.Bus(interface="virtual", channel="test_canio_frames", receive_own_messages=False)
     rx = can.Bus(interface="virtual", channel="test_canio_frames", receive_own_messages=False)
