@@ -33,7 +33,6 @@ docs/v2x.md). The packet format is the one of ``[ivc] wire`` (``obu/wire/ivc.py`
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 from typing import Any
 
@@ -56,12 +55,12 @@ from obu.core.events import (
 from obu.core.model import FrontType, JamFrontMessage
 from obu.core.predictor import PREDICTED_FRONTS, predict
 from obu.core.relay import strict_subset
+from obu.core.sample_check import sample_refusal
 from obu.core.store import MessageStore, Receiver
 from obu.core.tracking import FrontTracker
 from obu.core.warning import Warning, WarningLifecycle
 from obu.wire.ivc import HISTORY_POINTS, HISTORY_SPACING_M, OwnState, wire_of
 from obu.wire.packet import (
-    MAX_ABS_X_M,
     MAX_MESSAGES,
     MAX_T_S,
     MAX_U32,
@@ -178,7 +177,7 @@ class ObuCore:
     # ------------------------------------------------------------------ own vehicle
     def on_sample(self, t_s: float, v_mps: float, x_m: float, carriageway: int) -> list[Event]:
         """One own-vehicle sample (speed, position, carriageway at GNSS time t_s)."""
-        reason = self._check_sample(t_s, v_mps, x_m, carriageway)
+        reason = sample_refusal(t_s, v_mps, x_m, carriageway, self._last_t_ms)
         if reason is not None:
             self._counters["bad_samples"] += 1
             return [Rejected(_event_t(t_s), f"sample: {reason}")]
@@ -234,23 +233,6 @@ class ObuCore:
         h.append((t_ms, x_m, cw))
         if len(h) > HISTORY_POINTS:
             del h[0]
-
-    def _check_sample(self, t_s: float, v_mps: float, x_m: float, carriageway: int) -> str | None:
-        for name, value in (("t_s", t_s), ("v_mps", v_mps), ("x_m", x_m)):
-            if isinstance(value, bool) or not isinstance(value, float | int) or not math.isfinite(value):
-                return f"{name} = {value!r} is not a finite number"
-        if not 0.0 <= t_s <= MAX_T_S:
-            return f"t_s = {t_s!r} is outside [0, {MAX_T_S}]"
-        if v_mps < 0.0:
-            return f"v_mps = {v_mps!r} is negative"
-        if abs(x_m) > MAX_ABS_X_M:
-            return f"x_m = {x_m!r} is outside +-{MAX_ABS_X_M}"
-        if isinstance(carriageway, bool) or carriageway not in (0, 1):
-            return f"carriageway = {carriageway!r} is not 0 or 1"
-        t_ms = _t_ms(t_s)
-        if self._last_t_ms is not None and t_ms <= self._last_t_ms:
-            return f"t_s = {t_s!r} does not advance past {self._last_t_ms / 1000.0!r}"
-        return None
 
     def set_stale(self, t_s: float, stale: bool) -> list[Event]:
         """Input validity: while stale no detection and no prediction; the EMA restarts after."""
