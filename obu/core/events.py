@@ -196,8 +196,68 @@ def to_json(event: Event) -> str:
         o, q, r = event.origin_id, event.seq, event.reason  # type: ignore[union-attr]
         if type(t) is float and -_INF < t < _INF and type(o) is int and type(q) is int and r in _PLAIN:
             return f'{{"kind":"dropped","origin_id":{o},"reason":"{r}","seq":{q},"t_s":{t!r}}}'
+    elif kind is Prediction:
+        line = _prediction_json(event)  # type: ignore[arg-type]
+        if line is not None:
+            return line
     # (tuples encode as JSON arrays: a Prediction's keys need no conversion to lists)
     return json.dumps(_fields_dict(event), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+# the JSON of (origin_id, seq) and (t_s, x_m) pairs written before: a prediction's keys and used
+# repeat those of the stored messages, cycle after cycle and in every core of a process
+_KEY_JSON: dict[tuple[int, int], str] = {}
+_USED_JSON: dict[tuple[float, float], str] = {}
+_PAIRS_LIMIT = 65_536  # pairs kept per table (then it starts again)
+
+
+def _pairs_json(pairs: object, kind: type, memo: dict[Any, str]) -> str | None:
+    """A tuple or list of pairs of plain ``kind`` (int, or finite float) as json.dumps writes it,
+    or None for anything else. A float pair with a zero is written each time (0.0 == -0.0: a
+    table would mix them up); the types are checked before the table (1 == 1.0 == True)."""
+    if type(pairs) is not tuple and type(pairs) is not list:
+        return None
+    parts = []
+    for pair in pairs:  # type: ignore[attr-defined]
+        if (type(pair) is not tuple and type(pair) is not list) or len(pair) != 2:
+            return None
+        a, b = pair
+        if type(a) is not kind or type(b) is not kind:
+            return None
+        key = (a, b) if kind is int or (a and b) else None
+        text = None if key is None else memo.get(key)
+        if text is None:
+            if kind is float and not (-_INF < a < _INF and -_INF < b < _INF):
+                return None  # (json.dumps refuses it: the general path says so)
+            text = f"[{a!r},{b!r}]"
+            if key is not None:
+                if len(memo) >= _PAIRS_LIMIT:
+                    memo.clear()
+                memo[key] = text
+        parts.append(text)
+    return "[" + ",".join(parts) + "]"
+
+
+def _prediction_json(p: Prediction) -> str | None:
+    """A Prediction's line: json.dumps of its fields but ``keys`` and ``used``, which are written
+    by ``_pairs_json`` and put in their sorted places (``keys`` before ``kind``, ``used`` before
+    ``v_mps``); None when a pair is not plain (the general path then writes or refuses it)."""
+    keys = _pairs_json(p.keys, int, _KEY_JSON)
+    used = None if p.used is None else _pairs_json(p.used, float, _USED_JSON)
+    if keys is None or (used is None and p.used is not None):
+        return None
+    d = _fields_dict(p)
+    del d["keys"]
+    d.pop("used", None)
+    line = json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    if line.count(',"kind":') != 1 or line.count(',"v_mps":') != 1:  # (only numbers around them)
+        return None
+    i = line.index(',"kind":')
+    line = f'{line[:i]},"keys":{keys}{line[i:]}'
+    if used is not None:
+        i = line.index(',"v_mps":')
+        line = f'{line[:i]},"used":{used}{line[i:]}'
+    return line
 
 
 _INF = float("inf")

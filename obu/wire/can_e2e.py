@@ -84,13 +84,19 @@ def crc8_sae_j1850(data: bytes | bytearray, start: int = 0xFF, xor_out: int = 0x
 _CRC_AFTER_ID: dict[int, int] = {}  # data id -> CRC state after its two bytes (computed once)
 
 
-def e2e_crc(data_id: int, data: bytes | bytearray) -> int:
-    """The frame CRC: over the data id (low, high byte) and every payload byte but byte 0
-    (= ``crc8_sae_j1850(id_lo, id_hi, data[1:])``; the state after the id bytes is cached)."""
+def _crc_after_id(data_id: int) -> int:
+    """The CRC state after the data id's two bytes (low, high), computed once per id."""
     crc = _CRC_AFTER_ID.get(data_id)
     if crc is None:
         crc = _CRC_AFTER_ID[data_id] = crc8_sae_j1850(
             bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)), xor_out=0)
+    return crc
+
+
+def e2e_crc(data_id: int, data: bytes | bytearray) -> int:
+    """The frame CRC: over the data id (low, high byte) and every payload byte but byte 0
+    (= ``crc8_sae_j1850(id_lo, id_hi, data[1:])``; the state after the id bytes is cached)."""
+    crc = _crc_after_id(data_id)
     table = _CRC8_TABLE
     for b in data[1:]:
         crc = table[crc ^ b]
@@ -280,7 +286,8 @@ class FrameChecker:
             layout = CompiledLayout.compile(m)
             self._spec[m.frame_id] = (m.name, m.length, prot.has_crc, prot.has_counter,
                                       checksums.get(n) if checksums else None,
-                                      layout.decode if layout is not None else None, m, _range_check(ranges))
+                                      layout.decode if layout is not None else None, m, _range_check(ranges),
+                                      _crc_after_id(m.frame_id))
         self._last_counter: dict[int, int] = {}
         self._max_delta = max_delta_counter
         self.rejected: Counter[str] = Counter()
@@ -296,13 +303,17 @@ class FrameChecker:
         if is_extended or is_remote or is_error:
             self.rejected[R_FRAME_KIND] += 1
             return None
-        _, length, has_crc, _, car_checksum, decode, msg, _ = spec
+        _, length, has_crc, _, car_checksum, decode, msg, _, crc_after_id = spec
         if len(data) != length:
             self.rejected[R_LENGTH] += 1
             return None
-        if has_crc and data[0] != e2e_crc(arbitration_id, data):
-            self.rejected[R_CRC] += 1
-            return None
+        if has_crc:  # (e2e_crc, written out: the check of every frame)
+            crc, table = crc_after_id, _CRC8_TABLE
+            for b in data[1:]:
+                crc = table[crc ^ b]
+            if data[0] != crc ^ 0xFF:
+                self.rejected[R_CRC] += 1
+                return None
         if car_checksum is not None and not car_checksum(arbitration_id, data):
             self.rejected[R_CAR_CHECKSUM] += 1
             return None
