@@ -273,6 +273,7 @@ class ObuCore:
             self._counters["predictions_skipped_stale"] += bool(self._new_fronts)
         else:
             msgs = self._store.messages() if self._new_fronts else []
+            held: dict[tuple[int, int], JamFrontMessage] = {}  # what a prediction used, for the log
             for front in PREDICTED_FRONTS:
                 if front not in self._new_fronts:
                     continue
@@ -284,7 +285,7 @@ class ObuCore:
                                               self.config.window_s, self.station_id)
                     p = None if tp is None else tp.prediction
                 if p is not None:
-                    held = {m.key: m for m in msgs}  # what the prediction used, for the log
+                    held = held or {(m.origin_id, m.seq): m for m in msgs}
                     p = replace(p, used=tuple((held[k].t_s, held[k].x_m) for k in p.keys))
                     self._predictions[front] = p
                     self._counters["predictions"] += 1

@@ -313,27 +313,14 @@ def sign(payload: bytes, key: ec.EllipticCurvePrivateKey, certificate: Certifica
         raise SecuredError(f"psid {psid!r} is not a Psid")
     if not isinstance(generation_time_us, int) or not 0 <= generation_time_us <= _MAX_TIME64:
         raise SecuredError(f"generationTime {generation_time_us!r} is not a Time64")
-    header: dict[str, Any] = {"psid": psid, "generationTime": generation_time_us}
-    if location_e7 is not None:
-        header["generationLocation"] = {"latitude": location_e7[0], "longitude": location_e7[1],
-                                        "elevation": ELEVATION_UNKNOWN}
-    if p2pcd_requests:
-        if len(p2pcd_requests) > MAX_P2PCD_REQUESTS or any(len(r) != 3 for r in p2pcd_requests):
-            raise SecuredError(f"at most {MAX_P2PCD_REQUESTS} HashedId3 requests of 3 bytes")
-        header["inlineP2pcdRequest"] = list(p2pcd_requests)
+    if len(p2pcd_requests) > MAX_P2PCD_REQUESTS or any(len(r) != 3 for r in p2pcd_requests):
+        raise SecuredError(f"at most {MAX_P2PCD_REQUESTS} HashedId3 requests of 3 bytes")
     loc = None if location_e7 is None else (location_e7[0], location_e7[1], ELEVATION_UNKNOWN)
     fast = encode_header(psid, generation_time_us, loc, list(p2pcd_requests)) if all(
         isinstance(v, int) and not isinstance(v, bool) for v in (loc or ())) else None
-    tbs_val = {"payload": {"data": {"protocolVersion": PROTOCOL_VERSION,
-                                    "content": ("unsecuredData", payload)}},
-               "headerInfo": header}
     try:
-        if fast is not None:  # the fixed form, byte for byte what pycrate writes (a test compares)
-            tbs = tbs_data(payload, fast)
-        else:
-            with _LOCK:
-                _TBS_DATA.set_val(tbs_val)
-                tbs = _TBS_DATA.to_oer()
+        tbs = (tbs_data(payload, fast) if fast is not None  # (the bytes pycrate writes: a test compares)
+               else _tbs_by_pycrate(payload, psid, generation_time_us, location_e7, p2pcd_requests))
         signature = seccrypto.sign(key, tbs, certificate.encoded)
     except SecuredError:
         raise
@@ -345,6 +332,21 @@ def sign(payload: bytes, key: ec.EllipticCurvePrivateKey, certificate: Certifica
     if len(encoded) > MAX_SECURED_BYTES:
         raise SecuredError(f"secured packet of {len(encoded)} bytes exceeds {MAX_SECURED_BYTES}")
     return encoded
+
+
+def _tbs_by_pycrate(payload: bytes, psid: int, generation_time_us: int,
+                    location_e7: tuple[int, int] | None, p2pcd_requests: Sequence[bytes]) -> bytes:
+    """ToBeSignedData by pycrate's encoder (``sign``, for a header its fixed form does not write)."""
+    header: dict[str, Any] = {"psid": psid, "generationTime": generation_time_us}
+    if location_e7 is not None:
+        header["generationLocation"] = {"latitude": location_e7[0], "longitude": location_e7[1],
+                                        "elevation": ELEVATION_UNKNOWN}
+    if p2pcd_requests:
+        header["inlineP2pcdRequest"] = list(p2pcd_requests)
+    data = {"protocolVersion": PROTOCOL_VERSION, "content": ("unsecuredData", payload)}
+    with _LOCK:
+        _TBS_DATA.set_val({"payload": {"data": data}, "headerInfo": header})
+        return _TBS_DATA.to_oer()
 
 
 def _header_of(header: dict[str, Any]) -> tuple[int, int, tuple[int, int] | None, tuple[bytes, ...]]:
