@@ -153,8 +153,7 @@ class Station:
         """One CAN frame; at a GnssTime returns (t_ms, key published on or "")."""
         node = self.node
         node.frames_in += 1
-        sample = node.decoder.feed(msg.arbitration_id, msg.data, msg.is_extended_id,
-                                   is_remote=msg.is_remote_frame, is_error=msg.is_error_frame)
+        sample = node.decoder.feed_frame(msg)
         if sample is None:
             return None
         t_s = sample.t_s

@@ -248,6 +248,13 @@ class VehicleInputDecoder:
         checked = self._checker.check(arbitration_id, data, is_extended, is_remote, is_error)
         return None if checked is None else self._take(*checked)
 
+    def feed_frame(self, msg: Any) -> VehicleSample | None:
+        """``feed`` of a received frame object (a ``can.Message``, or anything with its
+        ``arbitration_id``, ``data``, ``is_extended_id``, ``is_remote_frame``, ``is_error_frame``)."""
+        checked = self._checker.check(msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame,
+                                      msg.is_error_frame)
+        return None if checked is None else self._take(*checked)
+
     def feed_values(self, arbitration_id: int, values: dict[str, Any]) -> VehicleSample | None:
         """``feed`` of a frame made in this process, given as its values (what decoding its bytes
         gives; ``simbridge.vehframes.StepFramePlan.values``): the same checks but CRC and decoding."""
