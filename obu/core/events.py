@@ -208,7 +208,7 @@ def to_json(event: Event) -> str:
 # repeat those of the stored messages, cycle after cycle and in every core of a process
 _KEY_JSON: dict[tuple[int, int], str] = {}
 _USED_JSON: dict[tuple[float, float], str] = {}
-_PAIRS_LIMIT = 65_536  # pairs kept per table (then it starts again)
+_PAIRS_LIMIT = 16_384  # pairs kept per table (then it starts again; about 2 MB)
 
 
 def _pairs_json(pairs: object, kind: type, memo: dict[Any, str]) -> str | None:
