@@ -385,12 +385,10 @@ class ObuOutputEncoder:
         self._warning = message_of(db, JAM_WARNING)
         self._status = message_of(db, OBU_STATUS)
         self.ids = frozenset((self._warning.frame_id, self._status.frame_id))
-        # the DBC range of each saturated signal (looked up once, not per frame)
-        self._range = {(m.name, sig): (float(m.get_signal_by_name(sig).minimum),
-                                       float(m.get_signal_by_name(sig).maximum))
-                       for m, names in ((self._warning, ("DistanceToFront", "TimeToFront", "FrontSpeed")),
-                                        (self._status, ("StoredMessages", "RejectedFrames")))
-                       for sig in names}
+        # the DBC range of each signal the frames saturate to (looked up once, not per frame)
+        self._range = {(m.name, sig.name): (float(sig.minimum), float(sig.maximum))
+                       for m in (self._warning, self._status) for sig in m.signals
+                       if sig.minimum is not None and sig.maximum is not None}
 
     def jam_warning(self, front: int, state: int, front_id: int, distance_m: float = 0.0,
                     time_to_front_s: float = math.inf, front_speed_kmh: float = 0.0,

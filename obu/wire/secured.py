@@ -279,8 +279,7 @@ def _decode(asn_type: Any, data: bytes, what: str) -> Any:
 
 
 def parse_certificate(data: bytes) -> Certificate:
-    """A certificate from its COER bytes (strict); raises only SecuredError. Parsed once per
-    distinct bytes (a certificate's bytes are its identity)."""
+    """A certificate from its COER bytes (strict; only SecuredError), parsed once per distinct bytes."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise SecuredError(f"certificate is {type(data).__name__}, not bytes")
     return _parse_certificate(bytes(data))
@@ -343,9 +342,9 @@ def _tbs_by_pycrate(payload: bytes, psid: int, generation_time_us: int,
                                         "elevation": ELEVATION_UNKNOWN}
     if p2pcd_requests:
         header["inlineP2pcdRequest"] = list(p2pcd_requests)
-    data = {"protocolVersion": PROTOCOL_VERSION, "content": ("unsecuredData", payload)}
+    data = {"data": {"protocolVersion": PROTOCOL_VERSION, "content": ("unsecuredData", payload)}}
     with _LOCK:
-        _TBS_DATA.set_val({"payload": {"data": data}, "headerInfo": header})
+        _TBS_DATA.set_val({"payload": data, "headerInfo": header})
         return _TBS_DATA.to_oer()
 
 
