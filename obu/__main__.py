@@ -18,7 +18,17 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_subcommands("obu", __doc__, SUBCOMMANDS, argv)
+    from obu.io import parttimes  # a measuring aid, off unless OBU_PART_TIMES is set
+
+    parts = parttimes.from_env()
+    if parts is None:
+        return run_subcommands("obu", __doc__, SUBCOMMANDS, argv)
+    args = sys.argv[1:] if argv is None else argv
+    command = next((a for a in args if a in SUBCOMMANDS), "")
+    try:
+        return run_subcommands("obu", __doc__, SUBCOMMANDS, argv)
+    finally:
+        parttimes.write_report(parts, command)
 
 
 if __name__ == "__main__":
