@@ -91,7 +91,7 @@ class SecurityGate:
             self._counters["unsigned"] += 1
             return "unsigned"
         now_us = self.timebase.time64_us(t_ms / 1000.0)
-        v = self.verify.verify_sender(view.sender_frame, now_us)
+        v = self.verify.verify_sender(view.sender_frame, now_us, inner=getattr(view, "sender_inner", None))
         if not v.ok:
             return str(v.reason)
         p = v.packet

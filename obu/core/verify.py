@@ -51,9 +51,11 @@ if TYPE_CHECKING:
 class Backend(Protocol):
     """The ASN.1 parser and the ECDSA check (``obu.wire.secured.CryptoBackend``)."""
 
-    def parse(self, data: bytes) -> SignedPacket: ...
+    # keep=False: bytes that will not come again (a sender frame), so nothing of them is cached
+    def parse(self, data: bytes, keep: bool = True) -> SignedPacket: ...
 
-    def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes) -> bool: ...
+    def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes,
+               keep: bool = True) -> bool: ...
 
     def advance(self, now_us: int) -> None: ...  # the receiver's clock, for the ages of its caches
 
@@ -169,14 +171,16 @@ class TrustStore:
 class VerdictCache:
     """Message-layer verdicts by frame bytes; may be shared. An entry goes once unused for
     ``retain_us`` of the receivers' clock (``obu.core.agecache``: a frame nobody sent for as long as
-    a DENM is valid is not coming back), and the one used longest ago beyond ``max_entries``."""
+    a DENM is valid is not coming back), and the one used longest ago beyond ``max_entries``.
+    ``sender_memo`` False: no ``SenderMemo`` (a host of one core: no other core hears its frames)."""
 
-    def __init__(self, max_entries: int = DEFAULT_CACHE_ENTRIES, retain_us: int = DEFAULT_RETAIN_US) -> None:
+    def __init__(self, max_entries: int = DEFAULT_CACHE_ENTRIES, retain_us: int = DEFAULT_RETAIN_US,
+                 sender_memo: bool = True) -> None:
         self.max_entries = max_entries
         self._d: AgeCache[bytes, Verdict] = AgeCache(retain_us, max_entries)
         self.hits = 0
         # what the cores sharing this cache also share of the other checks (obu/core/shared_checks.py)
-        self.senders = SenderMemo()
+        self.senders: SenderMemo | None = SenderMemo() if sender_memo else None
         self.packets = PacketMemo()
         self.blocks = BlockMemo()
 
@@ -205,7 +209,7 @@ class VerifyService:
         self.max_frame_bytes = max_frame_bytes
         self.freshness_us = freshness_us
         self.max_skew_us = max_skew_us
-        self.cache = cache if cache is not None else VerdictCache()
+        self.cache = cache if cache is not None else VerdictCache(sender_memo=False)  # its own: unshared
         self.counters: dict[str, int] = {r.value: 0 for r in Reason} | {"sender_ok": 0, "message_ok": 0}
         self._seen: dict[tuple[bytes, int], bytes] = {}  # (signer, generationTime) -> tbs digest
         self._seen_order: deque[tuple[int, tuple[bytes, int]]] = deque()
@@ -216,14 +220,14 @@ class VerifyService:
         self.counters[reason.value] += 1
         return Verdict(reason, packet)
 
-    def _decode(self, frame: bytes) -> SignedPacket | Reason:
+    def _decode(self, frame: bytes, keep: bool = True) -> SignedPacket | Reason:
         if not isinstance(frame, bytes) or len(frame) > self.max_frame_bytes:
             return Reason.TOO_LARGE
         try:
             gn = geonet.decode_frame(frame)
             if not isinstance(gn, SecuredFrame):
                 return Reason.UNDECODABLE  # an unsigned frame where a signed one is required
-            return self._backend.parse(gn.secured)
+            return self._backend.parse(gn.secured, keep)
         except (GeoNetError, SecuredError):
             return Reason.UNDECODABLE
 
@@ -259,18 +263,22 @@ class VerifyService:
             _, key = self._seen_order.popleft()
             self._seen.pop(key, None)
 
-    def verify_sender(self, frame: bytes, now_us: int, station_id: int | None = None) -> Verdict:
+    def verify_sender(self, frame: bytes, now_us: int, station_id: int | None = None,
+                      inner: GnFrame | None = None) -> Verdict:
         """Check a sender frame received at Time64 ``now_us`` (``station_id``: who the radio says
-        sent it, if it says)."""
+        sent it, if it says; ``inner``: the GN frame the wire already read from this frame's
+        payload, ``DenmBroadcastView.sender_inner``, so that it is not decoded twice)."""
         self._backend.advance(now_us)
-        facts = self._sender_facts(frame, now_us)
+        memo = getattr(self.cache, "senders", None)
+        facts = self._sender_facts(memo, frame, now_us)
         p = facts.packet
         if isinstance(p, Reason):
             return self._refuse(p)
         cert = self._signer(p, now_us)
         if isinstance(cert, Reason):
             return self._refuse(cert, p)
-        ssp = self._sender_certificate_checks(facts, p, cert)
+        ssp = (self._certificate_checks(p, cert, PSID_SENDER_SUMMARY) if memo is None
+               else self._sender_certificate_checks(facts, p, cert))
         if isinstance(ssp, Reason):
             return self._refuse(ssp, p)
         age_us = now_us - p.generation_time_us
@@ -282,28 +290,31 @@ class VerifyService:
         key = (cert.digest, p.generation_time_us)
         if key in self._seen:
             return self._refuse(Reason.REPLAY, p)
-        if not self._signature_ok(facts, p, cert):
+        if not (self._backend.verify(cert.verification_key, p.signature, p.tbs, cert.encoded, False)
+                if memo is None else self._signature_ok(facts, p, cert)):
             return self._refuse(Reason.BAD_SIGNATURE, p)
-        inner = self._consistent(facts, cert, station_id)
-        if inner is None:
+        if facts.inner is None:
+            facts.inner = _inner_consistent(p, inner)
+        found = self._consistent(facts.inner, cert, station_id)
+        if found is None:
             return self._refuse(Reason.INCONSISTENT, p)
         if facts.tbs_digest is None:
             facts.tbs_digest = sha256(p.tbs)
         self._seen[key] = facts.tbs_digest
         self._seen_order.append((p.generation_time_us, key))
-        self._stations.setdefault(cert.digest, inner.source.station_id)
+        self._stations.setdefault(cert.digest, found.source.station_id)
         self.counters["sender_ok"] += 1
-        return Verdict(None, p, inner, ssp)
+        return Verdict(None, p, found, ssp)
 
-    def _sender_facts(self, frame: bytes, now_us: int) -> SenderFacts:
+    def _sender_facts(self, memo: SenderMemo | None, frame: bytes, now_us: int) -> SenderFacts:
         """The frame's receiver-independent facts, from the memo the cores of a host share
-        (``shared_checks.SenderMemo``; a frame that does not parse is refused again each time)."""
-        memo = getattr(self.cache, "senders", None)
+        (``shared_checks.SenderMemo``; a frame that does not parse is refused again each time).
+        A sender frame is new each time: the backend keeps neither its parse nor its ECDSA verdict."""
         if memo is None or not isinstance(frame, bytes) or len(frame) > self.max_frame_bytes:
-            return SenderFacts(self._decode(frame))
+            return SenderFacts(self._decode(frame, False))
         facts = memo.get(frame, now_us)
         if facts is None:
-            facts = SenderFacts(self._decode(frame))
+            facts = SenderFacts(self._decode(frame, False))
             if not isinstance(facts.packet, Reason):
                 memo.put(frame, facts, now_us)
         return facts
@@ -317,13 +328,10 @@ class VerifyService:
 
     def _signature_ok(self, facts: SenderFacts, p: SignedPacket, cert: Certificate) -> bool:
         return facts.for_certificate("signature", cert, lambda: self._backend.verify(
-            cert.verification_key, p.signature, p.tbs, cert.encoded))
+            cert.verification_key, p.signature, p.tbs, cert.encoded, False))
 
-    def _consistent(self, facts: SenderFacts, cert: Certificate, station_id: int | None) -> GnFrame | None:
-        if facts.inner is None:
-            facts.inner = _inner_consistent(facts.packet)
-        inner = facts.inner
-        if inner is False:
+    def _consistent(self, inner: GnFrame | bool, cert: Certificate, station_id: int | None) -> GnFrame | None:
+        if not isinstance(inner, GnFrame):
             return None
         src = inner.source
         if station_id is not None and station_id != src.station_id:
@@ -387,13 +395,17 @@ class VerifyService:
         return verdict
 
 
-def _inner_consistent(p: SignedPacket) -> GnFrame | bool:
+def _inner_consistent(p: SignedPacket, decoded: GnFrame | None = None) -> GnFrame | bool:
     """The inner GN frame of a sender frame if its header agrees with the signed header (an SHB
-    to the sender-summary port, the same timestamp and position), else False."""
-    try:
-        inner = geonet.decode_inner(p.payload)
-    except GeoNetError:
-        return False
+    to the sender-summary port, the same timestamp and position), else False. ``decoded``: that
+    frame as the caller already decoded it from ``p.payload`` (else it is decoded here)."""
+    if decoded is not None:
+        inner = decoded
+    else:
+        try:
+            inner = geonet.decode_inner(p.payload)
+        except GeoNetError:
+            return False
     src = inner.source
     if inner.header_type is not geonet.HeaderType.SHB or inner.btp_port != geonet.BTP_PORT_SENDER_SUMMARY:
         return False

@@ -72,7 +72,9 @@ def _gate(assign: cp.Assign, config: ObuConfig, opts: HostOptions) -> Any:
     from obu.core.verify import VerdictCache
     from obu.wire.secsigner import Credentials
     if _HOST_VERDICTS is None:
-        _HOST_VERDICTS = VerdictCache(retain_us=round(config.max_age_s * 1e6))  # while a DENM may be sent
+        # kept while a DENM may be sent; a host of one station shares no sender frame with another
+        _HOST_VERDICTS = VerdictCache(retain_us=round(config.max_age_s * 1e6),
+                                      sender_memo=opts.fleet or opts.capacity > 1)
     return Credentials.from_bytes(data).gate(config, _HOST_VERDICTS)
 
 

@@ -81,6 +81,9 @@ class DenmBroadcastView:
     _idset: list[frozenset[int]] = field(default_factory=list, compare=False, repr=False)
     _index: list[dict[int, int]] = field(default_factory=list, compare=False, repr=False)
     _recset: list[frozenset[bytes]] = field(default_factory=list, compare=False, repr=False)
+    # the GN frame inside the secured sender frame, as decoded here (the verify service checks it
+    # against the signed header instead of decoding the same bytes again; None: unsigned)
+    sender_inner: gn.GnFrame | None = field(default=None, compare=False, repr=False)
 
     den_semantics = True
 
@@ -100,7 +103,7 @@ class DenmBroadcastView:
                                  tuple(self.ids[i] for i in keep), tuple(self._records[i] for i in keep),
                                  tuple(self._decoded[i] for i in keep), self._wire, self.unsupported,
                                  self.sender_frame, self.summary_digest,
-                                 self.terminations if terminations else ())
+                                 self.terminations if terminations else (), sender_inner=self.sender_inner)
 
     def block_key(self) -> tuple[tuple[bytes, ...], int]:
         """What the gate's judgement of the message frames depends on besides the time and the
@@ -342,7 +345,8 @@ class DenmWire:
                 self._blocks.put(key, block, t_ms)
         return DenmBroadcastView(src.station_id, m.carriageway, m.s_m, t_ms / 1000.0,
                                  tuple(d.ident for d in block.decoded), block.records, block.decoded, self,
-                                 block.unsupported, sender_frame, summary.digest, block.terminations)
+                                 block.unsupported, sender_frame, summary.digest, block.terminations,
+                                 sender_inner=sender if sender_frame else None)
 
     def _messages(self, messages: Sequence[bytes], digest: bytes | None) -> Block:
         """The message frames decoded (``frame_info``), their frames interned."""

@@ -35,7 +35,12 @@ class CryptoBackend:
         """The receivers' clock (Time64 us) for the caches' ages."""
         self._now_us = now_us
 
-    def parse(self, data: bytes) -> SignedPacket:
+    def parse(self, data: bytes, keep: bool = True) -> SignedPacket:
+        """``parse_signed`` of ``data``, kept by its bytes unless ``keep`` is false (bytes that will
+        not come again: a sender frame; its certificate object is the one parsed first from the
+        same bytes all the same, ``obu.wire.secured.parse_certificate``)."""
+        if not keep:
+            return parse_signed(data)
         p = self._parsed.get(data, self._now_us)
         if p is None:
             p = parse_signed(data)  # SecuredError for junk: not kept
@@ -56,8 +61,12 @@ class CryptoBackend:
             return p
         return dataclasses.replace(p, certificate=known) if known is not cert and known == cert else p
 
-    def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes) -> bool:
-        """Whether ``signature`` over ``tbs`` is valid for the key ``point`` (a bad point: False)."""
+    def verify(self, point: bytes, signature: bytes, tbs: bytes, signer_encoded: bytes,
+               keep: bool = True) -> bool:
+        """Whether ``signature`` over ``tbs`` is valid for the key ``point`` (a bad point: False);
+        the verdict is kept by its inputs unless ``keep`` is false."""
+        if not keep:
+            return self._verify(point, signature, tbs, signer_encoded)
         k = (point, signature, tbs, signer_encoded)
         ok = self._verdicts.get(k, self._now_us)
         if ok is None:
