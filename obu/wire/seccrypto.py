@@ -82,7 +82,13 @@ def public_key(point: bytes) -> ec.EllipticCurvePublicKey:
 
 def sign(key: ec.EllipticCurvePrivateKey, tbs: bytes, signer_encoded: bytes) -> bytes:
     """r || s (64 bytes) over ``tbs`` by the holder of ``signer_encoded`` (b"" when self-signed)."""
-    r, s = decode_dss_signature(key.sign(_ecdsa_input(tbs, signer_encoded), _ECDSA))
+    return sign_prehashed(key, tbs, sha256(signer_encoded))
+
+
+def sign_prehashed(key: ec.EllipticCurvePrivateKey, tbs: bytes, signer_hash: bytes) -> bytes:
+    """``sign`` with the signer's hash given (``sha256(signer_encoded)``: a signer signs with one
+    certificate)."""
+    r, s = decode_dss_signature(key.sign(sha256(tbs) + signer_hash, _ECDSA))
     return r.to_bytes(32, "big") + s.to_bytes(32, "big")
 
 
