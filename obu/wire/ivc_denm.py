@@ -24,6 +24,8 @@ from obu.wire import geonet as gn
 from obu.wire.denm_blocks import Block, BlockCache
 from obu.wire.ivc_base import DENM_SEQ_MODULUS, HISTORY_MAX_AGE_S, BroadcastDecodeError, OwnState
 from obu.wire.packet import PacketError, first_index, key_id
+from obu.wire.secheader import payload_of  # (pure: no pycrate, no cryptography)
+from obu.wire.secprofile import SecuredError
 from obu.wire.timebase import GN_TST_MODULUS, TimeBase
 
 _FRAME_CACHE_LIMIT = 16_384
@@ -373,9 +375,6 @@ def _unwrap(f: gn.SecuredFrame) -> gn.GnFrame:
     """The GN frame inside a secured one, read without verifying anything and without the ASN.1
     decoder (the receiver's verify service parses and checks it strictly, if the frame gets that
     far); GeoNetError when the secured packet is none of this profile."""
-    from obu.wire.secprofile import SecuredError
-    from obu.wire.secured import payload_of
-
     try:
         payload = payload_of(f.secured)
     except SecuredError as exc:
