@@ -11,8 +11,9 @@ subscribed to the cells in range; in a fleet, ONE subscription to the whole road
 hears for every station, which publish on publish-only radios. Either way the packets heard go
 to the cores by ``obu.io.reception.route`` (decoded once, own station skipped, range prefilter).
 
-The host exits when told (``Shutdown``), when its parent (simbridge) dies, or when it has heard
-nothing from simbridge for ``idle_timeout_s``.
+The host exits when told (``Shutdown``), when its parent (simbridge) dies or simbridge's liveliness
+token goes, or when it runs stations and has heard nothing from simbridge for ``idle_timeout_s``
+(a host without stations waits for an assignment as long as simbridge lives).
 """
 
 from __future__ import annotations
@@ -295,7 +296,9 @@ class LockstepHost:
                     reason = "simbridge gone" if self._bridge_gone else "parent gone"
                     break
             if not ready:
-                if now - self._last_heard > self.opts.idle_timeout_s:
+                # an idle host (a warm one waiting for a vehicle) waits as long as simbridge lives:
+                # its parent pid and its liveliness token tell when it is gone
+                if self.stations and now - self._last_heard > self.opts.idle_timeout_s:
                     reason = "idle timeout"
                     break
                 continue

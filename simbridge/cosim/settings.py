@@ -51,7 +51,7 @@ class CosimSettings:
     acks: str = "barrier"           # barrier: only the cycle steps and the step before are acked | every_step
     close_timeout_s: float = 10.0   # host side: wait for a cycle's packets
     ready_timeout_s: float = 30.0   # wait for a host to start / open a station
-    idle_timeout_s: float = 60.0    # a host exits after this long without hearing simbridge
+    idle_timeout_s: float = 60.0    # a host running OBUs exits after this long without hearing simbridge
     margin_m: float = 100.0         # ivc subscription margin (> one step's travel)
     road: str = "road"              # road name in the ivc key space
     record_can: bool = False        # candump log of every vehicle bus into DIR/can/
