@@ -45,7 +45,7 @@ PARTS: tuple[str, ...] = (
     "obu.wire.ivc_denm:DenmWire.broadcast", "obu.core.store:MessageStore.receive",
     "obu.wire.secsigner:FrameSigner.sender", "obu.core.security_gate:SecurityGate.check_sender",
     "obu.core.security_gate:SecurityGate.check_messages", "obu.core.verify:VerifyService.verify_sender",
-    "obu.wire.seccrypto:sign", "obu.wire.seccrypto:verify",
+    "obu.wire.seccrypto:sign", "obu.wire.seccrypto:sign_prehashed", "obu.wire.seccrypto:verify",
 )
 
 
