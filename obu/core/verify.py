@@ -269,16 +269,14 @@ class VerifyService:
         sent it, if it says; ``inner``: the GN frame the wire already read from this frame's
         payload, ``DenmBroadcastView.sender_inner``, so that it is not decoded twice)."""
         self._backend.advance(now_us)
-        memo = getattr(self.cache, "senders", None)
-        facts = self._sender_facts(memo, frame, now_us)
+        facts = self._sender_facts(frame, now_us)
         p = facts.packet
         if isinstance(p, Reason):
             return self._refuse(p)
         cert = self._signer(p, now_us)
         if isinstance(cert, Reason):
             return self._refuse(cert, p)
-        ssp = (self._certificate_checks(p, cert, PSID_SENDER_SUMMARY) if memo is None
-               else self._sender_certificate_checks(facts, p, cert))
+        ssp = self._sender_certificate_checks(facts, p, cert)
         if isinstance(ssp, Reason):
             return self._refuse(ssp, p)
         age_us = now_us - p.generation_time_us
@@ -290,8 +288,7 @@ class VerifyService:
         key = (cert.digest, p.generation_time_us)
         if key in self._seen:
             return self._refuse(Reason.REPLAY, p)
-        if not (self._backend.verify(cert.verification_key, p.signature, p.tbs, cert.encoded, False)
-                if memo is None else self._signature_ok(facts, p, cert)):
+        if not self._signature_ok(facts, p, cert):
             return self._refuse(Reason.BAD_SIGNATURE, p)
         if facts.inner is None:
             facts.inner = _inner_consistent(p, inner)
@@ -306,10 +303,11 @@ class VerifyService:
         self.counters["sender_ok"] += 1
         return Verdict(None, p, found, ssp)
 
-    def _sender_facts(self, memo: SenderMemo | None, frame: bytes, now_us: int) -> SenderFacts:
+    def _sender_facts(self, frame: bytes, now_us: int) -> SenderFacts:
         """The frame's receiver-independent facts, from the memo the cores of a host share
         (``shared_checks.SenderMemo``; a frame that does not parse is refused again each time).
         A sender frame is new each time: the backend keeps neither its parse nor its ECDSA verdict."""
+        memo = getattr(self.cache, "senders", None)
         if memo is None or not isinstance(frame, bytes) or len(frame) > self.max_frame_bytes:
             return SenderFacts(self._decode(frame, False))
         facts = memo.get(frame, now_us)

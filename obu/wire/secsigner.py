@@ -18,7 +18,6 @@ sender asks for (inlineP2pcdRequest). The result is a GN frame with a secured pa
 from __future__ import annotations
 
 import json
-import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -29,13 +28,8 @@ from obu.core.security_gate import SecurityGate
 from obu.core.verify import TrustStore, VerdictCache, VerifyService
 from obu.wire import geonet, seccrypto
 from obu.wire.secbackend import CryptoBackend, shared_backend
-from obu.wire.secheader import PAYLOAD_PREFIX, PREFIX, oer_length
 from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError, sha256
-from obu.wire.secured import ELEVATION_UNKNOWN, MAX_SECURED_BYTES, Certificate, parse_certificate, sign
-
-_SECURED_BASIC = bytes([geonet.GN_VERSION << 4 | geonet.BasicNextHeader.SECURED, 0])
-_LOCATION = struct.Struct(">iiH")  # generationLocation: latitude, longitude, elevation
-_MIN_LON_E7 = -1_799_999_999  # OneEightyDegreeInt; the GN position vector also allows -180 degrees
+from obu.wire.secured import Certificate, parse_certificate, sign
 
 
 class FrameSigner:
@@ -46,13 +40,7 @@ class FrameSigner:
             raise SecuredError("the private key does not belong to the certificate")
         self.certificate = certificate
         self._key = key
-        # the fixed parts of what it signs (obu.wire.secured.sign writes the same bytes): the
-        # HeaderInfo preamble (generationTime and generationLocation present) and psid of the
-        # frames it signs, the two signer forms, the hash of its certificate (clause 5.3.1)
-        self._psid_head = {psid: bytes([0x50, 1, psid]) for psid in (PSID_DEN, PSID_SENDER_SUMMARY)}
-        self._signer_certificate = b"\x81\x01\x01" + certificate.encoded
-        self._signer_digest = b"\x80" + certificate.digest
-        self._signer_hash = sha256(certificate.encoded)
+        self._signer_hash = sha256(certificate.encoded)  # (clause 5.3.1: what each signature hashes)
 
     @property
     def digest(self) -> bytes:
@@ -61,35 +49,12 @@ class FrameSigner:
     def _secure(self, frame: geonet.GnFrame, psid: int, generation_time_us: int, with_certificate: bool,
                 requests: Sequence[bytes] = ()) -> bytes:
         src = frame.source
-        inner = geonet.encode_inner(frame)  # checks every field of the frame (GeoNetError)
-        fast = self._fast(inner, psid, generation_time_us, src.lat_e7deg, src.lon_e7deg, with_certificate,
-                          frame.lifetime_code, frame.remaining_hop_limit) if not requests else None
-        if fast is not None:
-            return fast
-        packet = sign(inner, self._key, self.certificate, psid=psid, generation_time_us=generation_time_us,
-                      location_e7=(src.lat_e7deg, src.lon_e7deg), with_certificate=with_certificate,
-                      p2pcd_requests=requests)
+        packet = sign(geonet.encode_inner(frame), self._key, self.certificate, psid=psid,
+                      generation_time_us=generation_time_us, location_e7=(src.lat_e7deg, src.lon_e7deg),
+                      with_certificate=with_certificate, p2pcd_requests=requests,
+                      signer_hash=self._signer_hash)
         secured = geonet.SecuredFrame(packet, frame.lifetime_code, frame.remaining_hop_limit)
         return geonet.encode_frame(secured)
-
-    def _fast(self, inner: bytes, psid: int, generation_time_us: int, lat_e7: int, lon_e7: int,
-              with_certificate: bool, lifetime_code: int, hop_limit: int) -> bytes | None:
-        """The bytes ``sign`` and ``encode_frame`` give for a frame ``encode_inner`` has checked
-        (``inner``) and a header of psid, generationTime and generationLocation only, from this
-        signer's fixed parts; None outside that (the caller then takes the general path)."""
-        head = self._psid_head.get(psid)
-        if head is None or type(generation_time_us) is not int or not 0 <= generation_time_us < 2**64 \
-                or lon_e7 < _MIN_LON_E7:
-            return None
-        location = _LOCATION.pack(lat_e7, lon_e7, ELEVATION_UNKNOWN)
-        tbs = b"".join((PAYLOAD_PREFIX, oer_length(len(inner)), inner, head,
-                        generation_time_us.to_bytes(8, "big"), location))
-        signer = self._signer_certificate if with_certificate else self._signer_digest
-        if len(PREFIX) + len(tbs) + len(signer) + 2 + seccrypto.SIGNATURE_BYTES > MAX_SECURED_BYTES:
-            return None  # (sign raises it)
-        signature = seccrypto.sign_prehashed(self._key, tbs, self._signer_hash)
-        return b"".join((_SECURED_BASIC, bytes((lifetime_code, hop_limit)), PREFIX, tbs, signer, b"\x80\x80",
-                         signature))
 
     def message(self, frame: geonet.GnFrame, generation_time_us: int) -> bytes:
         """A DENM frame signed by its originator (full certificate as signer)."""

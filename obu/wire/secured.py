@@ -39,7 +39,7 @@ from obu.wire import seccrypto
 from obu.wire.seccertform import decode_ticket
 from obu.wire.seccrypto import POINT_BYTES
 from obu.wire.secheader import decode_header, encode_header, payload_of, read_length, tbs_data
-from obu.wire.secprofile import SecuredError, hashed_id8
+from obu.wire.secprofile import SecuredError, hashed_id8, sha256
 
 PROTOCOL_VERSION = 3
 CERTIFICATE_VERSION = 3
@@ -302,10 +302,11 @@ def _parse_certificate(data: bytes) -> Certificate:
 
 # ---------------------------------------------------------------------- signed packets
 def sign(payload: bytes, key: ec.EllipticCurvePrivateKey, certificate: Certificate, *, psid: int,
-         generation_time_us: int, location_e7: tuple[int, int] | None = None,
-         with_certificate: bool = True, p2pcd_requests: Sequence[bytes] = ()) -> bytes:
+         generation_time_us: int, location_e7: tuple[int, int] | None = None, with_certificate: bool = True,
+         p2pcd_requests: Sequence[bytes] = (), signer_hash: bytes | None = None) -> bytes:
     """The COER bytes of ``payload`` signed with ``key``, the private key of ``certificate``;
-    the signer is the certificate itself (``with_certificate``) or its HashedId8."""
+    the signer is the certificate itself (``with_certificate``) or its HashedId8 (``signer_hash``:
+    the SHA-256 of ``certificate.encoded``, if the caller keeps it)."""
     if not isinstance(payload, bytes):
         raise SecuredError(f"payload is {type(payload).__name__}, not bytes")
     if isinstance(psid, bool) or not isinstance(psid, int) or not 0 <= psid <= _MAX_PSID:
@@ -320,7 +321,7 @@ def sign(payload: bytes, key: ec.EllipticCurvePrivateKey, certificate: Certifica
     try:
         tbs = (tbs_data(payload, fast) if fast is not None  # (the bytes pycrate writes: a test compares)
                else _tbs_by_pycrate(payload, psid, generation_time_us, location_e7, p2pcd_requests))
-        signature = seccrypto.sign(key, tbs, certificate.encoded)
+        signature = seccrypto.sign_prehashed(key, tbs, signer_hash or sha256(certificate.encoded))
     except SecuredError:
         raise
     except Exception as exc:  # out-of-range values (e.g. a latitude) raise pycrate's errors

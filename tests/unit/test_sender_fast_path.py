@@ -1,7 +1,7 @@
 """The fast paths of a signed broadcast's sender frame give what the general paths give.
 
-- ``FrameSigner`` writes a header of psid, generationTime and generationLocation from its fixed
-  parts (``FrameSigner._fast``): the same bytes as ``obu.wire.secured.sign`` and
+- ``FrameSigner`` signs with its certificate's hash computed once (``secured.sign``'s
+  ``signer_hash``): the same bytes as ``obu.wire.secured.sign`` computing it and
   ``geonet.encode_frame``, which pycrate's IEEE 1609.2 decoder reads back to the values signed.
 - ``VerifyService.verify_sender`` without a sender memo (a host of one core) and with the GN frame
   the wire already read from the payload (``DenmBroadcastView.sender_inner``) finds what it finds
@@ -29,7 +29,7 @@ SIGNER = FrameSigner(TICKET.certificate, TICKET.key)
 
 
 def _general(frame: geonet.GnFrame, psid: int, gen_us: int, with_certificate: bool) -> bytes:
-    """What FrameSigner wrote before its fast path: ``sign`` then ``encode_frame``."""
+    """``sign`` (hashing the certificate itself) then ``encode_frame``."""
     src = frame.source
     packet = sign(geonet.encode_inner(frame), TICKET.key, TICKET.certificate, psid=psid,
                   generation_time_us=gen_us, location_e7=(src.lat_e7deg, src.lon_e7deg),
