@@ -73,6 +73,26 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
             yellow=True)
 
 
+# the short propagation run (6 km, alpha 0.1, a dummy message source at 3 km) several test modules read
+PROPAGATION_SHORT_SETS = ["road.length_m=6000", "obu.detector.dummy_at_x_m=3000", "experiment.alphas=[0.1]",
+                          "experiment.min_messages=25", "experiment.warmup_s=250"]
+
+
+@pytest.fixture(scope="session")
+def propagation_short_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The run folder of config/scenarios/propagation.toml with ``PROPAGATION_SHORT_SETS``, in-process,
+    with its figures: one run (about 40 s) for every test that reads it; none of them writes to it."""
+    from simbridge.__main__ import main as simbridge_main
+
+    out = tmp_path_factory.mktemp("propagation-short")
+    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
+            "--no-progress"]
+    for s in PROPAGATION_SHORT_SETS:
+        args += ["--set", s]
+    assert simbridge_main(args) == 0
+    return out
+
+
 @pytest.fixture(autouse=True)
 def _no_virtual_can_channel_left_open():
     """Like python-can's own suite: a test that leaves a virtual bus open fails."""

@@ -102,15 +102,8 @@ def test_fig3_receptions_are_within_range_and_first_warning_distances(paper_run)
         assert w["t_first_s"] <= w["t_meet_s"]
 
 
-def test_propagation_short_run(tmp_path):
-    out = tmp_path / "prop"
-    sets = ["road.length_m=6000", "obu.detector.dummy_at_x_m=3000", "experiment.alphas=[0.1]",
-            "experiment.min_messages=25", "experiment.warmup_s=250"]
-    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
-            "--no-progress"]
-    for x in sets:
-        args += ["--set", x]
-    assert simbridge_main(args) == 0
+def test_propagation_short_run(propagation_short_run):
+    out = propagation_short_run
     s = json.loads((out / "summary.json").read_text())
     a = s["alphas"]["0.1"]
     assert a["n"] >= 25 and a["holdings_reconstruction_mismatches"] == 0

@@ -7,26 +7,17 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from simbridge.__main__ import main as simbridge_main
 from simbridge.analysis import extended_law as ex
 from simbridge.analysis import propagation as pr
 from simbridge.analysis.runfolder import load_run
 
-SETS = ["road.length_m=6000", "obu.detector.dummy_at_x_m=3000", "experiment.alphas=[0.1]",
-        "experiment.min_messages=25", "experiment.warmup_s=250"]
 KW = {"r_u_m": 1000.0, "range_m": 250.0, "alpha": 0.1, "road_length_m": 6000.0, "warmup_s": 250.0,
       "max_age_s": 600.0}
 
 
 @pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("prop")
-    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
-            "--no-progress", "--no-figures"]
-    for s in SETS:
-        args += ["--set", s]
-    assert simbridge_main(args) == 0
-    return load_run(out / "alpha-0.1")
+def short_run(propagation_short_run):
+    return load_run(propagation_short_run / "alpha-0.1")
 
 
 def test_compare_laws_keys_rederived(short_run):

@@ -10,27 +10,11 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
-from simbridge.__main__ import main as simbridge_main
 from simbridge.analysis.holdings import reconstruct
 from simbridge.analysis.propagation import position_clamped, tracks_from_columns
 from simbridge.analysis.runfolder import load_run
 
-SETS = ["road.length_m=6000", "obu.detector.dummy_at_x_m=3000", "experiment.alphas=[0.1]",
-        "experiment.min_messages=25", "experiment.warmup_s=250"]
 MAX_AGE_S = 600.0
-
-
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    out = tmp_path_factory.mktemp("relay")
-    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
-            "--no-progress", "--no-figures"]
-    for s in SETS:
-        args += ["--set", s]
-    assert simbridge_main(args) == 0
-    return out
 
 
 def _holdings(run, relay: bool):
@@ -63,8 +47,8 @@ def _opposite_holders_vs_direct_receivers(run, hold, cw_of):
     return out
 
 
-def test_strict_rule_opposite_holders_are_the_origins_direct_receivers(runs):
-    run = load_run(runs / "alpha-0.1-strict")
+def test_strict_rule_opposite_holders_are_the_origins_direct_receivers(propagation_short_run):
+    run = load_run(propagation_short_run / "alpha-0.1-strict")
     hold, cw_of = _holdings(run, relay=False)
     assert hold.mismatches == 0 and hold.receptions > 100
     pairs = _opposite_holders_vs_direct_receivers(run, hold, cw_of)
@@ -73,18 +57,18 @@ def test_strict_rule_opposite_holders_are_the_origins_direct_receivers(runs):
         assert h == direct, key
     # replayed under the other rule, the strict run's logged counts do not fit
     assert _holdings(run, relay=True)[0].mismatches > 0
-    s = json.loads((runs / "summary.json").read_text())["alphas"]["0.1"]
+    s = json.loads((propagation_short_run / "summary.json").read_text())["alphas"]["0.1"]
     assert s["strict"]["holdings_reconstruction_mismatches"] == 0
     assert s["strict"]["fraction_faster_than_direct"] == 0.0  # no relay can be faster
 
 
-def test_relay_rule_has_relayed_opposite_holders(runs):
-    run = load_run(runs / "alpha-0.1")
+def test_relay_rule_has_relayed_opposite_holders(propagation_short_run):
+    run = load_run(propagation_short_run / "alpha-0.1")
     hold, cw_of = _holdings(run, relay=True)
     assert hold.mismatches == 0
     pairs = _opposite_holders_vs_direct_receivers(run, hold, cw_of)
     assert any(not h <= direct for h, direct in pairs.values())
-    s = json.loads((runs / "summary.json").read_text())["alphas"]["0.1"]
+    s = json.loads((propagation_short_run / "summary.json").read_text())["alphas"]["0.1"]
     assert s["relay"]["holdings_reconstruction_mismatches"] == 0
     assert s["relay"]["fraction_faster_than_direct"] > 0.0
     for rule in ("strict", "relay"):
