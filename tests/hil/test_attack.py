@@ -33,10 +33,7 @@ START_S = 40.0
 # the paper scenario on a 2 km road with the jam early; the attack from 40 s to the end, its
 # invented fronts 800 m ahead (2 km would leave the road), late replays after 30 s
 SHORT = ["road.length_m=2000", "blockage.x_m=1500", "blockage.start_s=20", "traffic.duration_s=150",
-         "equipment.alpha=0.1", "security.salt=jamfront-test-salt-not-secret",
-         # a warm OBU process waiting longer than idle_timeout_s for a vehicle exits; on a loaded
-         # machine one that does so just as it is assigned leaves that vehicle without OBU
-         "cosim.idle_timeout_s=600"]
+         "equipment.alpha=0.1", "security.salt=jamfront-test-salt-not-secret"]
 OFF, ON = ['obu.ivc.security="off"'], ['obu.ivc.security="on"']
 ATTACK = [f"attack.start_s={START_S}", "attack.stop_s=150", "attack.replay_delay_s=30",
           "attack.forged_ahead_m=800"]
