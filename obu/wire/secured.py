@@ -304,9 +304,8 @@ def _parse_certificate(data: bytes) -> Certificate:
 def sign(payload: bytes, key: ec.EllipticCurvePrivateKey, certificate: Certificate, *, psid: int,
          generation_time_us: int, location_e7: tuple[int, int] | None = None, with_certificate: bool = True,
          p2pcd_requests: Sequence[bytes] = (), signer_hash: bytes | None = None) -> bytes:
-    """The COER bytes of ``payload`` signed with ``key``, the private key of ``certificate``;
-    the signer is the certificate itself (``with_certificate``) or its HashedId8 (``signer_hash``:
-    the SHA-256 of ``certificate.encoded``, if the caller keeps it)."""
+    """The COER bytes of ``payload`` signed with ``key``, the private key of ``certificate``; the signer is
+    the certificate (``with_certificate``) or its HashedId8 (``signer_hash``: its SHA-256, if kept)."""
     if not isinstance(payload, bytes):
         raise SecuredError(f"payload is {type(payload).__name__}, not bytes")
     if isinstance(psid, bool) or not isinstance(psid, int) or not 0 <= psid <= _MAX_PSID:
