@@ -28,7 +28,7 @@ from obu.core.security_gate import SecurityGate
 from obu.core.verify import TrustStore, VerdictCache, VerifyService
 from obu.wire import geonet, seccrypto
 from obu.wire.secbackend import CryptoBackend, shared_backend
-from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError, sha256
+from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError
 from obu.wire.secured import Certificate, parse_certificate, sign
 
 
@@ -40,7 +40,6 @@ class FrameSigner:
             raise SecuredError("the private key does not belong to the certificate")
         self.certificate = certificate
         self._key = key
-        self._signer_hash = sha256(certificate.encoded)  # (clause 5.3.1: what each signature hashes)
 
     @property
     def digest(self) -> bytes:
@@ -51,8 +50,7 @@ class FrameSigner:
         src = frame.source
         packet = sign(geonet.encode_inner(frame), self._key, self.certificate, psid=psid,
                       generation_time_us=generation_time_us, location_e7=(src.lat_e7deg, src.lon_e7deg),
-                      with_certificate=with_certificate, p2pcd_requests=requests,
-                      signer_hash=self._signer_hash)
+                      with_certificate=with_certificate, p2pcd_requests=requests)
         secured = geonet.SecuredFrame(packet, frame.lifetime_code, frame.remaining_hop_limit)
         return geonet.encode_frame(secured)
 

@@ -39,7 +39,7 @@ from obu.wire import seccrypto
 from obu.wire.seccertform import decode_ticket
 from obu.wire.seccrypto import POINT_BYTES
 from obu.wire.secheader import decode_header, encode_header, payload_of, read_length, tbs_data
-from obu.wire.secprofile import SecuredError, hashed_id8, sha256
+from obu.wire.secprofile import SecuredError, sha256
 
 PROTOCOL_VERSION = 3
 CERTIFICATE_VERSION = 3
@@ -85,6 +85,7 @@ class Certificate:
 
     encoded: bytes
     tbs: bytes
+    encoded_sha256: bytes  # what a signature by this certificate hashes (1609.2 clause 5.3.1)
     digest: bytes  # its HashedId8
     issuer: bytes | None  # the issuer's HashedId8; None for a self-signed (root) certificate
     name: str | None  # a CA's name; None for an authorization ticket (id none)
@@ -249,11 +250,11 @@ def _certificate_of(val: dict[str, Any], encoded: bytes) -> Certificate:
                                                                                     "compressed-y-1"):
         raise SecuredError("verification key is not a compressed ecdsaNistP256 point")
     point = (b"\x02" if key[1][0] == "compressed-y-0" else b"\x03") + key[1][1]
-    # canonical bytes (checked by the caller): preamble, version, type, issuer, then toBeSigned,
-    # then the signature (66 bytes, last)
+    # canonical bytes (checked by the caller): preamble, version, type, issuer, toBeSigned, signature (66)
     tbs_start = 3 + (2 if issuer_kind == "self" else 9)
     tbs_bytes = encoded[tbs_start:len(encoded) - 66]
-    return Certificate(encoded, tbs_bytes, hashed_id8(encoded),
+    encoded_sha256 = sha256(encoded)
+    return Certificate(encoded, tbs_bytes, encoded_sha256, encoded_sha256[-8:],
                        None if issuer_kind == "self" else issuer_val,
                        id_val if id_kind == "name" else None, tbs["validityPeriod"]["start"],
                        _duration_s(tbs["validityPeriod"]["duration"]), _permissions_of(tbs),
@@ -303,9 +304,9 @@ def _parse_certificate(data: bytes) -> Certificate:
 # ---------------------------------------------------------------------- signed packets
 def sign(payload: bytes, key: ec.EllipticCurvePrivateKey, certificate: Certificate, *, psid: int,
          generation_time_us: int, location_e7: tuple[int, int] | None = None, with_certificate: bool = True,
-         p2pcd_requests: Sequence[bytes] = (), signer_hash: bytes | None = None) -> bytes:
+         p2pcd_requests: Sequence[bytes] = ()) -> bytes:
     """The COER bytes of ``payload`` signed with ``key``, the private key of ``certificate``; the signer is
-    the certificate (``with_certificate``) or its HashedId8 (``signer_hash``: its SHA-256, if kept)."""
+    the certificate (``with_certificate``) or its HashedId8."""
     if not isinstance(payload, bytes):
         raise SecuredError(f"payload is {type(payload).__name__}, not bytes")
     if isinstance(psid, bool) or not isinstance(psid, int) or not 0 <= psid <= _MAX_PSID:
@@ -320,7 +321,7 @@ def sign(payload: bytes, key: ec.EllipticCurvePrivateKey, certificate: Certifica
     try:
         tbs = (tbs_data(payload, fast) if fast is not None  # (the bytes pycrate writes: a test compares)
                else _tbs_by_pycrate(payload, psid, generation_time_us, location_e7, p2pcd_requests))
-        signature = seccrypto.sign_prehashed(key, tbs, signer_hash or sha256(certificate.encoded))
+        signature = seccrypto.sign_prehashed(key, tbs, certificate.encoded_sha256)
     except SecuredError:
         raise
     except Exception as exc:  # out-of-range values (e.g. a latitude) raise pycrate's errors

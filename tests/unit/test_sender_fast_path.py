@@ -1,8 +1,9 @@
 """The fast paths of a signed broadcast's sender frame give what the general paths give.
 
-- ``FrameSigner`` signs with its certificate's hash computed once (``secured.sign``'s
-  ``signer_hash``): the same bytes as ``obu.wire.secured.sign`` computing it and
-  ``geonet.encode_frame``, which pycrate's IEEE 1609.2 decoder reads back to the values signed.
+- ``FrameSigner`` signs with the certificate's SHA-256 that ``parse_certificate`` keeps
+  (``Certificate.encoded_sha256``): the same bytes as ``obu.wire.secured.sign`` given a certificate
+  whose hash hashlib computed, then ``geonet.encode_frame``, which pycrate's IEEE 1609.2 decoder
+  reads back to the values signed.
 - ``VerifyService.verify_sender`` without a sender memo (a host of one core) and with the GN frame
   the wire already read from the payload (``DenmBroadcastView.sender_inner``) finds what it finds
   with the memo and decoding the payload itself, on honest, forged, replayed, altered and
@@ -11,6 +12,8 @@
 
 from __future__ import annotations
 
+import hashlib
+from dataclasses import replace
 from types import SimpleNamespace
 
 from hypothesis import given, settings
@@ -29,9 +32,11 @@ SIGNER = FrameSigner(TICKET.certificate, TICKET.key)
 
 
 def _general(frame: geonet.GnFrame, psid: int, gen_us: int, with_certificate: bool) -> bytes:
-    """``sign`` (hashing the certificate itself) then ``encode_frame``."""
+    """``sign`` with the certificate's hash from hashlib, then ``encode_frame``."""
     src = frame.source
-    packet = sign(geonet.encode_inner(frame), TICKET.key, TICKET.certificate, psid=psid,
+    cert_hash = hashlib.sha256(TICKET.certificate.encoded).digest()
+    certificate = replace(TICKET.certificate, encoded_sha256=cert_hash)
+    packet = sign(geonet.encode_inner(frame), TICKET.key, certificate, psid=psid,
                   generation_time_us=gen_us, location_e7=(src.lat_e7deg, src.lon_e7deg),
                   with_certificate=with_certificate)
     return geonet.encode_frame(geonet.SecuredFrame(packet, frame.lifetime_code, frame.remaining_hop_limit))
