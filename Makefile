@@ -28,10 +28,10 @@ test: $(STAMP)
 		&& DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver >/dev/null; } \
 		|| echo "chromium not installed: the live view's browser test skips (and fails under CI=true)"
 	# any non-zero exit fails, also 5 (no test collected: a suite that ran nothing is no pass);
-	# the unit and replay rings on both cores (a test file per worker), then the HIL ring alone:
-	# its co-simulations and paced runs need the machine's cores to themselves
-	$(PY) -m pytest -q -n 2 --dist loadfile tests/unit tests/replay
-	$(PY) -m pytest -q tests/hil
+	# every ring on both cores (a test file per worker), then the HIL tests marked paced alone:
+	# they pace against the wall clock or time it, so they must not share the cores
+	$(PY) -m pytest -q -n 2 --dist loadfile -m 'not paced' tests
+	$(PY) -m pytest -q -m paced tests/hil
 
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,sumo,bench]'

@@ -12,8 +12,10 @@ namespace on purpose (then the HIL tests say why they run on the host).
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
+import shutil
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -81,15 +83,25 @@ PROPAGATION_SHORT_SETS = ["road.length_m=6000", "obu.detector.dummy_at_x_m=3000"
 @pytest.fixture(scope="session")
 def propagation_short_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The run folder of config/scenarios/propagation.toml with ``PROPAGATION_SHORT_SETS``, in-process,
-    with its figures: one run (about 40 s) for every test that reads it; none of them writes to it."""
+    with its figures: one run (about 40 s) for every test that reads it; none of them writes to it.
+    Under pytest-xdist the workers share it: the first to ask makes it under a file lock in the
+    session's common temporary folder, the others wait for it and read it."""
     from simbridge.__main__ import main as simbridge_main
 
-    out = tmp_path_factory.mktemp("propagation-short")
-    args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
-            "--no-progress"]
-    for s in PROPAGATION_SHORT_SETS:
-        args += ["--set", s]
-    assert simbridge_main(args) == 0
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # (each worker's basetemp is a folder of the session's)
+    out, done = base / "propagation-short-shared", base / "propagation-short-shared.done"
+    with open(base / "propagation-short-shared.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not done.exists():
+            shutil.rmtree(out, ignore_errors=True)  # what a worker that failed left
+            args = ["run", "config/scenarios/propagation.toml", "--out", str(out), "--mode", "inprocess",
+                    "--no-progress"]
+            for s in PROPAGATION_SHORT_SETS:
+                args += ["--set", s]
+            assert simbridge_main(args) == 0
+            done.touch()
     return out
 
 

@@ -34,7 +34,8 @@ STEP_PAUSE_S = 0.002
 RELAY_AFTER_S = 8.0  # GNSS time from the OBU's first answer to the first relayed packet
 JAM_WARNING_ID = 0x310
 
-pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
+# paced: on the wall clock, so `make test` runs it alone; private_netns: tests/conftest.py
+pytestmark = [pytest.mark.hil, pytest.mark.paced, pytest.mark.usefixtures("private_netns")]
 
 
 def run_harness(scenario: str, tmp_path: Path) -> dict[str, Any]:

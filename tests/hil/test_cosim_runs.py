@@ -226,6 +226,7 @@ def test_garbage_on_an_ivc_key_is_rejected_and_the_obus_keep_running(tmp_path, f
     assert box["result"].counters["bad_messages"] == 1
 
 
+@pytest.mark.paced
 def test_realtime_mode_paces_the_same_loop_and_reports_lag(tmp_path):
     dur = ["traffic.duration_s=30"]
     ref = tmp_path / "ref"

@@ -13,7 +13,8 @@ import pytest
 from simbridge import cosim
 from simbridge.scenario import SCENARIO_DIR, load_scenario
 
-pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
+# paced: on the wall clock, so `make test` runs it alone; private_netns: tests/conftest.py
+pytestmark = [pytest.mark.hil, pytest.mark.paced, pytest.mark.usefixtures("private_netns")]
 
 
 def test_idle_warm_hosts_outlive_the_idle_timeout(tmp_path):

@@ -32,7 +32,8 @@ from simbridge.inprocess import run_inprocess
 from simbridge.recorder import read_trajectories, trajectory_arrays
 from simbridge.scenario import SCENARIO_DIR, load_scenario
 
-pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
+# paced: on the wall clock, so `make test` runs it alone; private_netns: tests/conftest.py
+pytestmark = [pytest.mark.hil, pytest.mark.paced, pytest.mark.usefixtures("private_netns")]
 
 SHORT = ["road.length_m=2000", "blockage.x_m=1500", "blockage.start_s=20", "traffic.duration_s=100",
          "equipment.alpha=0.1", "cosim.mode=realtime", "cosim.realtime_factor=4"]
