@@ -126,9 +126,9 @@ def _run_jobs(scenario_path: str, out_dir: Path, mode: str, exp: dict[str, Any],
         results = (_slim(*args, **kw) for args, kw in (call(j, progress) for j in todo))
         yield from _merge(len(jobs), done, results)
         return
-    from concurrent.futures import ProcessPoolExecutor
+    from simbridge.sweep import local_pool
 
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with local_pool(workers) as pool:
         futures = [pool.submit(_slim, *args, **kw) for args, kw in (call(j, False) for j in todo)]
         yield from _merge(len(jobs), done, (f.result() for f in futures))
 

@@ -28,6 +28,7 @@ import csv
 import itertools
 import logging
 import math
+import multiprocessing
 from concurrent.futures import Executor, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -232,7 +233,7 @@ def sweep(scenario_path: str, grid: dict[str, list[Any]], out: Path, *, mode: st
     elif jobs <= 1:
         rows = [run_combination(j) for j in _track(job_list, progress)]
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        with local_pool(jobs) as pool:
             rows = list(_track(pool.map(run_combination, job_list), progress, total=len(job_list)))
     rows.sort(key=lambda r: r["combination"])
     write_csv(out / "sweep.csv", rows)
@@ -241,6 +242,13 @@ def sweep(scenario_path: str, grid: dict[str, list[Any]], out: Path, *, mode: st
 
         sweep_figure(rows, list(grid), out / "sweep.png")
     return rows
+
+
+def local_pool(workers: int) -> ProcessPoolExecutor:
+    """The local process pool of sweeps and grids. Its workers are forked from a fresh forkserver,
+    never from the caller: a caller with threads (zenoh's runtime after a co-simulation, a test
+    runner's) would hand a forked child locks held by threads it does not have, and it hangs."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver"))
 
 
 def _track(it, progress: bool, total: int | None = None):
