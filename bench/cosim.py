@@ -167,7 +167,9 @@ def main() -> int:
     if len(wires) == 1:
         result["rtf"] = med[wires[0]]
         if wires[0]:
-            result["wire"] = wires[0]
+            result[flag.lstrip("-")] = wires[0]
+        if flag == "--security" and args.wire:
+            result["wire"] = args.wire
     else:
         result["rtf"] = med
         result["samples"] = {w: {k: [round(x, 2) for x in v] for k, v in by.items()} for w, by in rtf.items()}
