@@ -73,9 +73,12 @@ def _cert_decode(data: bytes) -> Any:
 
 
 def _cert_check(data: bytes, c: Any) -> None:
+    import hashlib
+
     from obu.wire.seccrypto import hashed_id8
 
     assert c.encoded == data and c.digest == hashed_id8(data) and c.tbs in data
+    assert c.encoded_sha256 == hashlib.sha256(data).digest()
 
 
 # ---------------------------------------------------------------------- the revocation list

@@ -28,7 +28,8 @@ assert UDP_HOP_LIMIT == 0
 VIDS = (4, 9)
 STEPS = 40  # 20 s of GNSS time
 
-pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
+# paced: on the wall clock, so `make test` runs it alone; private_netns: tests/conftest.py
+pytestmark = [pytest.mark.hil, pytest.mark.paced, pytest.mark.usefixtures("private_netns")]
 
 
 def _x_m(vid: int, k: int) -> float:

@@ -17,7 +17,8 @@ from tests.replay.test_replay_live import reproduced
 # the harness's udp_multicast bus and the OBU's are opened by obu.canio with hop_limit=0
 assert UDP_HOP_LIMIT == 0
 
-pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
+# paced: on the wall clock, so `make test` runs it alone; private_netns: tests/conftest.py
+pytestmark = [pytest.mark.hil, pytest.mark.paced, pytest.mark.usefixtures("private_netns")]
 
 
 def test_a_fresh_live_recording_replays_to_its_own_can_lines(tmp_path):

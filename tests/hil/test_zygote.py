@@ -84,11 +84,15 @@ def test_bad_requests_are_answered_and_kills_reported(tmp_path):
                                                  "--events", str(tmp_path / "k.jsonl")],
                            "log": str(tmp_path / "k.log")}).encode())
         pid = z.reply()["pid"]
-        time.sleep(0.5)
+        log_path = tmp_path / "k.log"
+        deadline = time.monotonic() + 30.0  # until the child has started its OBU (however loaded the machine)
+        while "OBU 1 on virtual" not in (log_path.read_text() if log_path.exists() else ""):
+            assert time.monotonic() < deadline, "the forked OBU did not start within 30 s"
+            time.sleep(0.05)
         assert Path(f"/proc/{pid}/comm").read_text().strip() == "obu"  # what ps and top show
         os.kill(pid, signal.SIGKILL)
         assert z.reply() == {"exit": pid, "code": -signal.SIGKILL}
-        assert (tmp_path / "k.log").read_text().count("OBU 1 on virtual") == 1
+        assert log_path.read_text().count("OBU 1 on virtual") == 1
     finally:
         assert z.close() == 0
 

@@ -28,6 +28,7 @@ class _Cycle:
 
 def test_the_pool_runs_tasks_from_a_caller_with_zenoh_sessions():
     router = Router()
+    gc.disable()  # until the children exist: the garbage must reach them (the parent keeps it)
     held = _Cycle()
     held.me, held.session = held, open_client(router.endpoint)
     held.publisher = held.session.declare_publisher("test/pool")
@@ -35,6 +36,7 @@ def test_the_pool_runs_tasks_from_a_caller_with_zenoh_sessions():
     pool = local_pool(2)
     try:
         futures = [pool.submit(_collect, i) for i in range(4)]
+        gc.enable()
         try:
             assert [f.result(timeout=30) for f in futures] == [0, 1, 4, 9]
         except FutureTimeout:
@@ -42,6 +44,7 @@ def test_the_pool_runs_tasks_from_a_caller_with_zenoh_sessions():
                 p.kill()
             pytest.fail("the pool's workers hang in a child forked from a caller with zenoh sessions")
     finally:
+        gc.enable()
         pool.shutdown(wait=True, cancel_futures=True)
         gc.collect()  # (closes the client session)
         router.close()
