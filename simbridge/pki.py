@@ -13,7 +13,7 @@ label per key (``jamfront-pki/v1/root``, ``.../aa``, ``.../at/<station>/<index>`
 bytes become a P-256 scalar (``seccrypto.private_key``). With deterministic signatures the same
 seed and salt give the same certificates, byte for byte, in every run mode. Tests use a fixed salt.
 
-Certificates (TS 103 097 profile, ``obu.wire.secured.issue_certificate``): the root is
+Certificates (TS 103 097 profile, ``obu.wire.seccert.issue_certificate``): the root is
 self-signed, may issue for all psids, chain length 2; the AA is signed by the root and may issue
 psid 37 (DEN) and the sender-summary psid; each ticket carries psid 37 with the DEN SSP of the
 causes the vehicle may send, and the sender-summary psid, valid for ``ticket_hours`` from its own
@@ -34,9 +34,10 @@ from obu.core.verify import RevocationList, TrustStore
 from obu.wire import seccrypto
 from obu.wire.crl import PSID_CRL, CrlContents, encode_crl_contents, hashed_id10
 from obu.wire.secbackend import CryptoBackend
+from obu.wire.seccert import Certificate, Permission, issue_certificate
 from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY, den_ssp
 from obu.wire.secsigner import Credentials
-from obu.wire.secured import Certificate, Permission, issue_certificate, sign
+from obu.wire.secured import sign
 
 TEST_SALT = b"jamfront-test-salt-not-secret"
 # the causes this project's DENMs use (obu.wire.denm.CAUSE_BY_FRONT): 27 and 1

@@ -45,7 +45,8 @@ from obu.wire.geonet import GeoNetError, GnFrame, SecuredFrame
 from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError, sha256
 
 if TYPE_CHECKING:
-    from obu.wire.secured import Certificate, SignedPacket
+    from obu.wire.seccert import Certificate
+    from obu.wire.secured import SignedPacket
 
 
 class Backend(Protocol):

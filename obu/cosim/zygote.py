@@ -93,7 +93,7 @@ def warm(request: dict[str, Any]) -> None:
         from obu.core.crl_check import apply_crl
         from obu.core.verify import TrustStore
         from obu.wire.secbackend import shared_backend
-        from obu.wire.secured import parse_certificate
+        from obu.wire.seccert import parse_certificate
 
         root, aa = (parse_certificate(bytes.fromhex(str(request[k]))) for k in ("root", "aa"))
         trust = TrustStore(root, (aa,), shared_backend())

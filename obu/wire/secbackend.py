@@ -9,8 +9,9 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from obu.core.agecache import AgeCache
 from obu.core.verify import DEFAULT_RETAIN_US
 from obu.wire import seccrypto
+from obu.wire.seccert import Certificate
 from obu.wire.secprofile import SecuredError
-from obu.wire.secured import Certificate, SignedPacket, parse_signed
+from obu.wire.secured import SignedPacket, parse_signed
 
 
 class CryptoBackend:
@@ -38,7 +39,7 @@ class CryptoBackend:
     def parse(self, data: bytes, keep: bool = True) -> SignedPacket:
         """``parse_signed`` of ``data``, kept by its bytes unless ``keep`` is false (bytes that will
         not come again: a sender frame; its certificate object is the one parsed first from the
-        same bytes all the same, ``obu.wire.secured.parse_certificate``)."""
+        same bytes all the same, ``obu.wire.seccert.parse_certificate``)."""
         if not keep:
             return parse_signed(data)
         p = self._parsed.get(data, self._now_us)

@@ -28,8 +28,9 @@ from obu.core.security_gate import SecurityGate
 from obu.core.verify import TrustStore, VerdictCache, VerifyService
 from obu.wire import geonet, seccrypto
 from obu.wire.secbackend import CryptoBackend, shared_backend
+from obu.wire.seccert import Certificate, parse_certificate
 from obu.wire.secprofile import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError
-from obu.wire.secured import Certificate, parse_certificate, sign
+from obu.wire.secured import sign
 
 
 class FrameSigner:

@@ -18,8 +18,8 @@ T32_S = 724_464_005  # 2026-12-16 ~ 08:00 UTC in Time32 (seconds since 2004-01-0
 @functools.cache
 def _pki() -> tuple[Any, Any, Any]:
     from obu.wire import seccrypto
+    from obu.wire.seccert import Permission, issue_certificate
     from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY, den_ssp
-    from obu.wire.secured import Permission, issue_certificate
 
     root_key, at_key = seccrypto.private_key(b"\x01" * 32), seccrypto.private_key(b"\x03" * 32)
     root = issue_certificate(seccrypto.compressed_point(root_key), root_key, None, start_s=T32_S,
@@ -67,7 +67,7 @@ def _cert_seeds() -> list[bytes]:
 
 
 def _cert_decode(data: bytes) -> Any:
-    from obu.wire.secured import parse_certificate
+    from obu.wire.seccert import parse_certificate
 
     return parse_certificate(data)
 

@@ -8,9 +8,9 @@ from __future__ import annotations
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from obu.wire.seccert import _CERT, PYCRATE_LOCK, _decode, parse_certificate
 from obu.wire.seccertform import decode_ticket
 from obu.wire.secprofile import SecuredError
-from obu.wire.secured import _CERT, _LOCK, _decode, parse_certificate
 from simbridge.pki import TEST_SALT, build_pki
 
 UNITS = ("microseconds", "milliseconds", "seconds", "minutes", "hours", "sixtyHours", "years")
@@ -34,7 +34,7 @@ tickets = st.builds(
 
 
 def _encode(val: dict) -> bytes:
-    with _LOCK:
+    with PYCRATE_LOCK:
         _CERT.set_val(val)
         return _CERT.to_oer()
 

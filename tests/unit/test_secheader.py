@@ -7,8 +7,9 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from obu.wire.seccert import PYCRATE_LOCK
 from obu.wire.secheader import decode_header, encode_header, tbs_data
-from obu.wire.secured import _HEADER, _LOCK, _TBS_DATA
+from obu.wire.secured import _HEADER, _TBS_DATA
 
 headers = st.tuples(
     st.integers(0, 2**32 - 1), st.integers(0, 2**64 - 1),
@@ -30,7 +31,7 @@ def _pycrate(psid, gen_us, loc, requests) -> dict:
 @given(headers, st.binary(max_size=300))
 def test_header_and_tbs_bytes_equal_pycrates(h, payload):
     val = _pycrate(*h)
-    with _LOCK:
+    with PYCRATE_LOCK:
         _HEADER.set_val(val)
         ref = _HEADER.to_oer()
         _TBS_DATA.set_val({"payload": {"data": {"protocolVersion": 3, "content": ("unsecuredData", payload)}},

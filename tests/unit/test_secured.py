@@ -23,15 +23,9 @@ from pycrate_asn1dir import ITS_IEEE1609_2
 
 import obu.wire.secured as secured_mod
 from obu.wire import seccrypto
+from obu.wire.seccert import MAX_CERTIFICATE_BYTES, Permission, issue_certificate, parse_certificate
 from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY, SecuredError, den_ssp, den_ssp_permits
-from obu.wire.secured import (
-    MAX_SECURED_BYTES,
-    Permission,
-    issue_certificate,
-    parse_certificate,
-    parse_signed,
-    sign,
-)
+from obu.wire.secured import MAX_SECURED_BYTES, parse_signed, sign
 
 T32 = 724_464_005  # 2026-12-16T00:00:00Z as Time32 (TAI s since 2004; tests/unit/test_timebase.py)
 T64 = T32 * 1_000_000
@@ -227,7 +221,7 @@ def test_size_is_checked_before_any_asn1_decoding(monkeypatch):
     with pytest.raises(SecuredError, match="over"):
         parse_signed(b"\x03\x81\x00" + bytes(MAX_SECURED_BYTES))
     with pytest.raises(SecuredError):
-        parse_certificate(bytes(secured_mod.MAX_CERTIFICATE_BYTES + 1))
+        parse_certificate(bytes(MAX_CERTIFICATE_BYTES + 1))
 
 
 _GOOD = sign(b"\x20\x50" + bytes(40), AT_KEY, AT, psid=PSID_DEN, generation_time_us=T64, location_e7=LOC)

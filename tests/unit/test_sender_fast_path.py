@@ -22,9 +22,10 @@ from hypothesis import strategies as st
 from obu.core.verify import Reason, VerdictCache, VerifyService
 from obu.wire import geonet
 from obu.wire.ivc_denm import _unwrap
+from obu.wire.seccert import PYCRATE_LOCK
 from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY
 from obu.wire.secsigner import FrameSigner
-from obu.wire.secured import _LOCK, SecuredError, sign
+from obu.wire.secured import SecuredError, sign
 from tests.unit.test_verify import PKI, T64, T_MS, _denm_frame, _sender_frame
 
 TICKET = PKI.tickets[1][0]
@@ -47,7 +48,7 @@ def _pycrate_values(frame: bytes) -> dict:
     from pycrate_asn1dir import ITS_IEEE1609_2
 
     data = ITS_IEEE1609_2.Ieee1609Dot2.Ieee1609Dot2Data
-    with _LOCK:
+    with PYCRATE_LOCK:
         data.from_oer(frame[4:])
         val = data.get_val()
         assert data.to_oer() == frame[4:]

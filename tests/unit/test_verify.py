@@ -14,8 +14,9 @@ from obu.wire import geonet, seccrypto
 from obu.wire.broadcast import encode_summary, summary_of
 from obu.wire.denm import JamFrontDenm, encode_denm
 from obu.wire.secbackend import CryptoBackend
+from obu.wire.seccert import Permission, issue_certificate
 from obu.wire.seccrypto import PSID_DEN, PSID_SENDER_SUMMARY
-from obu.wire.secured import Permission, issue_certificate, sign
+from obu.wire.secured import sign
 from simbridge.pki import TEST_SALT, build_pki, derive_key
 
 T32 = 724_464_005

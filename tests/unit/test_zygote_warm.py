@@ -14,7 +14,7 @@ from obu.cosim.zygote import warm
 from obu.io.configfile import DEFAULT_OBU_CONFIG_PATH
 from obu.wire.ivc_denm import _denm_wire, denm_wire_of
 from obu.wire.secbackend import shared_backend
-from obu.wire.secured import parse_certificate
+from obu.wire.seccert import parse_certificate
 from simbridge.cosim import full_obu_tree
 from simbridge.pki import build_pki
 from simbridge.scenario import load_scenario
