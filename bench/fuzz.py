@@ -53,7 +53,7 @@ sys.path.insert(0, str(ROOT))
 from tests.fuzz.mutate import inputs  # noqa: E402  (the harness: not instrumented)
 
 if TYPE_CHECKING:
-    from tests.fuzz.targets import Target
+    from tests.fuzz.target import Target
 
 # what atheris instruments: the project and the libraries its decoders go through (pycrate's ASN.1
 # runtime, not the compiled specification modules, which are data built once at import)

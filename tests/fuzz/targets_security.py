@@ -10,7 +10,7 @@ from typing import Any
 
 from obu.cosim.credbox import CredentialBoxError
 from obu.wire.secprofile import SecuredError
-from tests.fuzz.targets import Target, _denm_frames
+from tests.fuzz.target import Target, _denm_frames
 
 T32_S = 724_464_005  # 2026-12-16 ~ 08:00 UTC in Time32 (seconds since 2004-01-01)
 

@@ -15,7 +15,8 @@ import pytest
 
 from obu.core.geo import GeoError, RoadGeometry, polyline_length_m
 from tests.fuzz.mutate import inputs
-from tests.fuzz.targets import Target, targets
+from tests.fuzz.target import Target
+from tests.fuzz.targets import targets
 from tests.fuzz.targets_security import _credentials_seeds as credentials_seeds
 
 INPUTS_PER_DECODER = 10_000

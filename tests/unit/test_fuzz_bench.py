@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from tests.benchmod import BENCH_DIR, load_bench
-from tests.fuzz.targets import Target
+from tests.fuzz.target import Target
 
 BENCH = BENCH_DIR / "fuzz.py"
 
