@@ -19,10 +19,16 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
+
+if TYPE_CHECKING:
+    import can
+
+    from obu.wire.canframes import ObuOutputDecoder, VehicleFrameEncoder
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 STATION = 7
@@ -84,19 +90,152 @@ def _send_garbage(group: str, port: int) -> None:
         sock.sendto(b"\x93not a python-can frame", (group, port))
 
 
-def harness(scenario: str, base_port: int, out_dir: Path) -> dict[str, Any]:
-    import can
+@dataclass
+class _Vehicle:
+    """The harness on the bus: sends the vehicle's frames of a step (with the scenario's faults) and
+    keeps what it hears of the OBU, with the GNSS time of the step at which it came back."""
 
+    scenario: str
+    group: str
+    port: int
+    bus: can.BusABC
+    enc: VehicleFrameEncoder
+    dec: ObuOutputDecoder
+    received: list[tuple[float, Any]] = field(default_factory=list)
+    raw_warnings: list[str] = field(default_factory=list)  # the JamWarning frames heard, in hex, in order
+
+    def heard(self, msgs: list[Any]) -> list[Any]:
+        self.raw_warnings.extend(bytes(m.data).hex() for m in msgs if m.arbitration_id == JAM_WARNING_ID)
+        return [f for f in (self.dec.feed(m.arbitration_id, bytes(m.data)) for m in msgs) if f is not None]
+
+    def listen(self, t: float) -> list[Any]:
+        from obu.io.canio import drain
+
+        # our own frames come back too (multicast loop); the decoder ignores them
+        got = self.heard(drain(self.bus))
+        self.received += [(t, f) for f in got]
+        return got
+
+    def send_step(self, t: float, v: float, x: float, c: int) -> None:
+        import can
+
+        frames = self.enc.encode_step(t, v, x, c)
+        if self.scenario == "stale" and 0.5 * PRE_STEPS + 80.0 < t <= 0.5 * PRE_STEPS + 100.0:
+            frames = frames[1:]  # the speed frame is missing for 20 s of GNSS time
+        if self.scenario == "stale" and t == 0.5 * PRE_STEPS + 10.0:
+            # bad input of two kinds: a datagram that is no CAN frame at all, a frame with a bad CRC
+            _send_garbage(self.group, self.port)
+            bad = bytearray(frames[0][1])
+            bad[0] ^= 0x5A
+            self.bus.send(can.Message(arbitration_id=frames[0][0], data=bytes(bad), is_extended_id=False))
+        for arbitration_id, data in frames:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+
+    def stale_pause(self, t: float, result: dict[str, Any]) -> None:
+        """The vehicle stops sending anything for three stale timeouts (wall clock)."""
+        from obu.io.canio import drain
+        from obu.wire.canframes import ObuStatusFrame
+
+        stale_seen_after_s = None
+        t_pause = time.monotonic()
+        while time.monotonic() - t_pause < 3.0:
+            for f in self.heard(drain(self.bus)):
+                self.received.append((t, f))
+                if isinstance(f, ObuStatusFrame) and f.time_stale and stale_seen_after_s is None:
+                    stale_seen_after_s = time.monotonic() - t_pause
+            time.sleep(0.01)
+        result["pause_time_stale_statuses"] = sum(
+            1 for tt, f in self.received if tt == t and isinstance(f, ObuStatusFrame) and f.time_stale)
+        result["time_stale_seen_after_s"] = stale_seen_after_s  # information only
+
+
+def _relayed_block(x_jam_m: float) -> tuple[Any, Any]:
+    """The OBU's wire (config/obu.toml) and a block with origin 42's front record, which OTHER relays."""
     from obu.core.model import FrontType, JamFrontMessage
-    from obu.io.canio import drain, open_bus, udp_endpoint
     from obu.io.configfile import load_obu_config
-    from obu.wire.canframes import JamWarningFrame, ObuOutputDecoder, ObuStatusFrame, VehicleFrameEncoder
     from obu.wire.ivc import OwnState, wire_of
+
+    msg = JamFrontMessage(origin_id=42, seq=0, front=FrontType.UPSTREAM, carriageway=0, x_m=x_jam_m,
+                          t_s=5.0)
+    wire = wire_of(load_obu_config())
+    record = wire.own_record(42, msg, OwnState(5.0, x_jam_m, 0.0, 0), [])[0]
+    return wire, wire.block([record])
+
+
+def _drive(vehicle: _Vehicle, timeline: list[tuple[float, float, float, int]], obu: subprocess.Popen[str],
+           other: Any, relay: tuple[Any, Any], result: dict[str, Any]) -> None:
+    """Every step of the timeline; slowly until the OBU answers, then at STEP_PAUSE_S."""
+    from obu.wire.ivc import OwnState
+
+    wire, block = relay
+    t_started = None  # the step at which the OBU was first heard
+    pause_done = False
+    for k, (t, v, x, c) in enumerate(timeline):
+        vehicle.send_step(t, v, x, c)
+        if (other is not None and t_started is not None and t_started + RELAY_AFTER_S <= t
+                <= t_started + RELAY_AFTER_S + 40.0 and round(t * 2) % 4 == 0):
+            # the opposite vehicle passes by and relays the front message every cycle, from a
+            # few cycles after the OBU was first heard (so that it reports none first)
+            other.publish(wire.broadcast(OTHER, OwnState(t, x + 60.0, 30.0, 1), block, 1), t, x + 60.0, 1)
+        got = vehicle.listen(t)
+        if got and t_started is None:
+            t_started = t
+        if t_started is None:
+            if k >= PRE_STEPS - 1:
+                raise RuntimeError("the OBU never answered during the pre-roll")
+            if obu.poll() is not None:
+                raise RuntimeError(f"obu run exited early: {obu.stderr.read()[-3000:]}")
+            time.sleep(0.05)  # until the OBU answers, pre-roll steps go slowly
+        if vehicle.scenario == "stale" and not pause_done and t >= 0.5 * PRE_STEPS + 30.0:
+            pause_done = True
+            vehicle.stale_pause(t, result)
+        time.sleep(STEP_PAUSE_S)
+
+
+def _stop(obu: subprocess.Popen[str]) -> str:
+    """SIGTERM, a kill after 30 s; the process's stderr."""
+    obu.send_signal(signal.SIGTERM)
+    try:
+        _, err = obu.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        obu.kill()
+        _, err = obu.communicate()
+    return err
+
+
+def _bus_result(vehicle: _Vehicle) -> dict[str, Any]:
+    from obu.wire.canframes import JamWarningFrame, ObuStatusFrame
+
+    received = vehicle.received
+    return {"bus_rejected": dict(vehicle.dec.rejected),
+            "bus_warnings": [[f.front, f.state, f.front_id, f.distance_m, f.time_to_front_s,
+                              f.front_speed_kmh, f.position_sd_m]
+                             for _, f in received if isinstance(f, JamWarningFrame)],
+            "bus_raw_warnings": vehicle.raw_warnings,
+            "bus_statuses": [[f.speed_stale, f.position_stale, f.time_stale, f.input_errors,
+                              f.stored_messages, f.rejected_frames]
+                             for _, f in received if isinstance(f, ObuStatusFrame)]}
+
+
+def _log_result(events_path: Path, obu_log: Path) -> dict[str, Any]:
+    events = [json.loads(line) for line in events_path.read_text().splitlines()] \
+        if events_path.exists() else []
+    rows = _frames_by_gnss_time(obu_log) if obu_log.exists() else []
+    return {"events": events,
+            "log_warnings": [[t, f.front, f.state, f.front_id, f.distance_m, f.time_to_front_s, raw]
+                             for t, name, f, raw in rows if name == "JamWarningFrame"],
+            "log_statuses": [[t, f.speed_stale, f.position_stale, f.time_stale]
+                             for t, name, f, _ in rows if name == "ObuStatusFrame"]}
+
+
+def harness(scenario: str, base_port: int, out_dir: Path) -> dict[str, Any]:
+    from obu.io.canio import drain, open_bus, udp_endpoint
+    from obu.wire.canframes import ObuOutputDecoder, VehicleFrameEncoder
 
     group, port = udp_endpoint(0, base_port)
     events_path, obu_log = out_dir / "events.jsonl", out_dir / "obu.log"
     bus = open_bus("udp_multicast", group, port=port)
-    enc, dec = VehicleFrameEncoder(), ObuOutputDecoder()
+    vehicle = _Vehicle(scenario, group, port, bus, VehicleFrameEncoder(), ObuOutputDecoder())
     router = other = None
     cmd = [sys.executable, "-m", "obu", "run", "--station-id", str(STATION),
            "--can-interface", "udp_multicast", "--can-channel", group, "--can-port", str(port),
@@ -109,104 +248,24 @@ def harness(scenario: str, base_port: int, out_dir: Path) -> dict[str, Any]:
 
         router = Router()
         cmd += ["--radio", "zenoh", "--zenoh-endpoint", router.endpoint]
-    received: list[tuple[float, Any]] = []
-    raw_warnings: list[str] = []  # the JamWarning frames heard on the bus, data in hex, in order
-
-    def heard(msgs: list[Any]) -> list[Any]:
-        raw_warnings.extend(bytes(m.data).hex() for m in msgs if m.arbitration_id == JAM_WARNING_ID)
-        return [f for f in (dec.feed(m.arbitration_id, bytes(m.data)) for m in msgs) if f is not None]
-
     obu = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     result: dict[str, Any] = {"scenario": scenario}
     try:
         if router is not None:
             other = open_free_running_radio(router.endpoint, "road", OTHER, 250.0)
-        msg = JamFrontMessage(origin_id=42, seq=0, front=FrontType.UPSTREAM, carriageway=0, x_m=x_jam_m,
-                              t_s=5.0)
-        # in the OBU's wire format (config/obu.toml): origin 42's record, relayed by OTHER
-        wire = wire_of(load_obu_config())
-        record = wire.own_record(42, msg, OwnState(5.0, x_jam_m, 0.0, 0), [])[0]
-        block = wire.block([record])
-        t_started = None  # the step at which the OBU was first heard
-        pause_done = False
-        stale_seen_after_s = None
-        for k, (t, v, x, c) in enumerate(timeline):
-            frames = enc.encode_step(t, v, x, c)
-            if scenario == "stale" and 0.5 * PRE_STEPS + 80.0 < t <= 0.5 * PRE_STEPS + 100.0:
-                frames = frames[1:]  # the speed frame is missing for 20 s of GNSS time
-            if scenario == "stale" and t == 0.5 * PRE_STEPS + 10.0:
-                # bad input of two kinds: a datagram that is no CAN frame at all, a frame with a bad CRC
-                _send_garbage(group, port)
-                bad = bytearray(frames[0][1])
-                bad[0] ^= 0x5A
-                bus.send(can.Message(arbitration_id=frames[0][0], data=bytes(bad), is_extended_id=False))
-            for arbitration_id, data in frames:
-                bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
-            if (other is not None and t_started is not None and t_started + RELAY_AFTER_S <= t
-                    <= t_started + RELAY_AFTER_S + 40.0 and round(t * 2) % 4 == 0):
-                # the opposite vehicle passes by and relays the front message every cycle, from a
-                # few cycles after the OBU was first heard (so that it reports none first)
-                other.publish(wire.broadcast(OTHER, OwnState(t, x + 60.0, 30.0, 1), block, 1), t, x + 60.0, 1)
-            # our own frames come back too (multicast loop); the decoder ignores them
-            got = heard(drain(bus))
-            received += [(t, f) for f in got]
-            if got and t_started is None:
-                t_started = t
-            if t_started is None:
-                if k >= PRE_STEPS - 1:
-                    raise RuntimeError("the OBU never answered during the pre-roll")
-                if obu.poll() is not None:
-                    raise RuntimeError(f"obu run exited early: {obu.stderr.read()[-3000:]}")
-                time.sleep(0.05)  # until the OBU answers, pre-roll steps go slowly
-            if scenario == "stale" and not pause_done and t >= 0.5 * PRE_STEPS + 30.0:
-                # the vehicle stops sending anything for three stale timeouts (wall clock)
-                pause_done = True
-                t_pause = time.monotonic()
-                while time.monotonic() - t_pause < 3.0:
-                    for f in heard(drain(bus)):
-                        received.append((t, f))
-                        if isinstance(f, ObuStatusFrame) and f.time_stale and stale_seen_after_s is None:
-                            stale_seen_after_s = time.monotonic() - t_pause
-                    time.sleep(0.01)
-                result["pause_time_stale_statuses"] = sum(
-                    1 for tt, f in received if tt == t and isinstance(f, ObuStatusFrame) and f.time_stale)
-                result["time_stale_seen_after_s"] = stale_seen_after_s  # information only
-            time.sleep(STEP_PAUSE_S)
+        _drive(vehicle, timeline, obu, other, _relayed_block(x_jam_m), result)
         time.sleep(0.3)
-        received += [(timeline[-1][0], f) for f in heard(drain(bus))]
+        vehicle.received += [(timeline[-1][0], f) for f in vehicle.heard(drain(bus))]
     finally:
-        obu.send_signal(signal.SIGTERM)
-        try:
-            _, err = obu.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            obu.kill()
-            _, err = obu.communicate()
+        err = _stop(obu)
         if other is not None:
             other.close()
         if router is not None:
             router.close()
         bus.shutdown()
-    result["returncode"] = obu.returncode
-    result["stderr_tail"] = err[-2000:]
-    result["t0_s"] = 0.5 * PRE_STEPS
-    result["x_jam_m"] = x_jam_m
-    result["t_jam_s"] = t_jam_s
-    result["bus_rejected"] = dict(dec.rejected)
-    result["bus_warnings"] = [[f.front, f.state, f.front_id, f.distance_m, f.time_to_front_s,
-                               f.front_speed_kmh, f.position_sd_m]
-                              for _, f in received if isinstance(f, JamWarningFrame)]
-    result["bus_raw_warnings"] = raw_warnings
-    result["bus_statuses"] = [[f.speed_stale, f.position_stale, f.time_stale, f.input_errors,
-                               f.stored_messages, f.rejected_frames]
-                              for _, f in received if isinstance(f, ObuStatusFrame)]
-    result["events"] = [json.loads(line) for line in events_path.read_text().splitlines()] \
-        if events_path.exists() else []
-    rows = _frames_by_gnss_time(obu_log) if obu_log.exists() else []
-    result["log_warnings"] = [[t, f.front, f.state, f.front_id, f.distance_m, f.time_to_front_s, raw]
-                              for t, name, f, raw in rows if name == "JamWarningFrame"]
-    result["log_statuses"] = [[t, f.speed_stale, f.position_stale, f.time_stale]
-                              for t, name, f, _ in rows if name == "ObuStatusFrame"]
-    return result
+    result.update(returncode=obu.returncode, stderr_tail=err[-2000:], t0_s=0.5 * PRE_STEPS, x_jam_m=x_jam_m,
+                  t_jam_s=t_jam_s)
+    return result | _bus_result(vehicle) | _log_result(events_path, obu_log)
 
 
 # ---------------------------------------------------------------------- tests
