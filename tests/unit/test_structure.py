@@ -1,6 +1,6 @@
-"""The layout the README describes, checked: no import cycle in obu/ and simbridge/, a pure core
-(obu/core/) and a pure traffic engine (simbridge/traffic/, numpy only), and the size limits of
-the house rules (files under 450 lines, functions under 80).
+"""The layout the README describes, checked: no import cycle in obu/, simbridge/, tests/ and bench/,
+a pure core (obu/core/) and a pure traffic engine (simbridge/traffic/, numpy only), and the size
+limits of the house rules (files under 450 lines, functions under 80) in all four.
 
 The import graph is read with ``ast`` from the source (every ``import`` statement, at module
 level and inside functions), not by importing anything. Purity is proven twice: by importing
@@ -23,7 +23,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("obu", "simbridge")
-MAX_FILE_LINES = 450
+CHECKED = (*PACKAGES, "tests", "bench")  # sizes and cycles: the tests and benchmarks are code too
+MAX_FILE_LINES = 449
 MAX_FUNCTION_LINES = 80
 
 # refused when a pure module (or anything it pulls in) imports them; a name blocks its submodules
@@ -43,10 +44,10 @@ FORBIDDEN_ATTR_CALLS = frozenset({("tomllib", "load"), ("json", "load"), ("json"
 
 
 # ---------------------------------------------------------------------- the source as data
-def _module_files() -> dict[str, Path]:
-    """Dotted module name -> file, for every .py file under obu/ and simbridge/."""
+def _module_files(folders: tuple[str, ...] = PACKAGES) -> dict[str, Path]:
+    """Dotted module name -> file, for every .py file under ``folders``."""
     out: dict[str, Path] = {}
-    for pkg in PACKAGES:
+    for pkg in folders:
         for path in sorted((ROOT / pkg).rglob("*.py")):
             parts = list(path.relative_to(ROOT).with_suffix("").parts)
             if parts[-1] == "__init__":
@@ -56,10 +57,11 @@ def _module_files() -> dict[str, Path]:
 
 
 MODULES = _module_files()
+ALL_MODULES = _module_files(CHECKED)
 
 
 def _is_package(name: str) -> bool:
-    return MODULES[name].name == "__init__.py"
+    return ALL_MODULES[name].name == "__init__.py"
 
 
 def _resolve(importer: str, node: ast.ImportFrom) -> str:
@@ -77,7 +79,7 @@ def _internal(name: str) -> str | None:
     parts = name.split(".")
     while parts:
         candidate = ".".join(parts)
-        if candidate in MODULES:
+        if candidate in ALL_MODULES:
             return candidate
         parts.pop()
     return None
@@ -92,7 +94,7 @@ def _function_bodies(tree: ast.AST) -> Iterator[ast.AST]:
 def imports_of(name: str, *, only_in_functions: bool = False) -> dict[str, int]:
     """Our modules imported by module ``name`` anywhere in its source -> first line that does it
     (with ``only_in_functions``: the imports inside function bodies only)."""
-    tree = ast.parse(MODULES[name].read_text(encoding="utf-8"))
+    tree = ast.parse(ALL_MODULES[name].read_text(encoding="utf-8"))
     roots = list(_function_bodies(tree)) if only_in_functions else [tree]
     nodes = [n for r in roots for n in ast.walk(r)]
     out: dict[str, int] = {}
@@ -103,7 +105,7 @@ def imports_of(name: str, *, only_in_functions: bool = False) -> dict[str, int]:
         elif isinstance(node, ast.ImportFrom):
             base = _resolve(name, node)
             # `from pkg import mod` imports the submodule pkg.mod when there is one
-            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base for a in node.names]
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in ALL_MODULES else base for a in node.names]
         for t in targets:
             dep = _internal(t)
             if dep is not None and dep != name:
@@ -183,11 +185,12 @@ def test_relative_and_function_level_imports_are_edges():
     assert _resolve("obu.core.store", tree.body[0]) == "obu.core"
 
 
-def test_no_import_cycle_in_obu_and_simbridge():
-    graph = {name: imports_of(name) for name in MODULES}
+def test_no_import_cycle_in_obu_simbridge_tests_and_bench():
+    graph = {name: imports_of(name) for name in ALL_MODULES}
+    assert any(dep.startswith("tests.") for name in graph if name.startswith("tests.") for dep in graph[name])
     assert sum(len(v) for v in graph.values()) > 50  # the graph was read
     # function-level imports are edges too (the shells import lazily)
-    in_functions = {name: imports_of(name, only_in_functions=True) for name in MODULES}
+    in_functions = {name: imports_of(name, only_in_functions=True) for name in ALL_MODULES}
     assert sum(len(v) for v in in_functions.values()) >= 5
     cycles = find_cycles(graph)
     assert cycles == [], "import cycles:\n" + "\n".join(_describe(graph, c) for c in cycles)
@@ -300,7 +303,7 @@ def test_the_traffic_engine_uses_numpy_and_nothing_else_outside_the_standard_lib
 # ---------------------------------------------------------------------- (c) sizes
 def _long_functions() -> dict[str, int]:
     out = {}
-    for name, path in MODULES.items():
+    for name, path in ALL_MODULES.items():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 n = node.end_lineno - node.lineno + 1
@@ -309,8 +312,9 @@ def _long_functions() -> dict[str, int]:
     return out
 
 
-def test_no_file_over_450_lines_and_no_function_over_80():
-    long_files = {str(p.relative_to(ROOT)): n for p in MODULES.values()
+def test_no_file_of_450_lines_and_no_function_over_80():
+    assert any(n.startswith("bench.") for n in ALL_MODULES) and "tests.unit.test_structure" in ALL_MODULES
+    long_files = {str(p.relative_to(ROOT)): n for p in ALL_MODULES.values()
                   if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_FILE_LINES}
     long_functions = _long_functions()
     assert not long_files and not long_functions, f"files: {long_files}\nfunctions: {long_functions}"
