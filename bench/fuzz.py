@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import json
 import os
 import random
@@ -260,6 +261,8 @@ def main() -> int:
     p.add_argument("--one", help=argparse.SUPPRESS)
     args = p.parse_args()
     mode = args.mode if args.mode != "auto" else ("atheris" if _has_atheris() else "mutate")
+    if mode == "replay" and importlib.util.find_spec("coverage") is None:
+        p.error("--mode replay needs coverage.py: pip install -e '.[fuzz]'")
     if args.one and mode == "atheris":  # before any import of the project: see _one_atheris
         _one_atheris(args.one, args.inputs, args.seed, args.crash_dir, args.work_dir)
         return 0
