@@ -309,11 +309,13 @@ def write_event_log(events_dir: Path, vid: int, lines: list[str]) -> Path:
 
 
 def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
-                  observer: Any = None) -> RunResult:
-    """Run the scenario with all OBU cores in this process; write the run folder (DESIGN.md)."""
+                  observer: Any = None, traffic_ahead: bool | None = None) -> RunResult:
+    """Run the scenario with all OBU cores in this process; write the run folder (DESIGN.md).
+    ``traffic_ahead``: the traffic in a child process on the other core (None: where it helps,
+    ``simbridge.inprocess_traffic.ahead_wanted``); the same run folder either way."""
     from simbridge import recorder as rec
     from simbridge.attack_plan import refuse_inprocess
-    from simbridge.trafficsource import open_traffic
+    from simbridge.inprocess_traffic import ahead_wanted, open_traffic_steps
 
     refuse_inprocess(scenario)  # an [attack] needs zenoh
     out = Path(out_dir)
@@ -323,62 +325,60 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
         old.unlink()  # a fresh run: never append to a previous run's logs
     wall0 = time.perf_counter()
     config = scenario.obu_config()
-    seed = int(scenario.seed)
-    engine = open_traffic(scenario)
-    duration_s = float(scenario.traffic.duration_s)
-    n_steps = round(duration_s / engine.dt_s)
-    capture = None
-    if scenario.record_can or scenario.record_pcap:
-        rec.write_obu_config(out, scenario)  # what `obu replay --config` needs
-    if scenario.record_pcap:
-        from simbridge.ivcpcap import IVC_PCAP, BroadcastCapture
+    ahead = ahead_wanted(scenario, observer) if traffic_ahead is None else traffic_ahead
+    with open_traffic_steps(scenario, out, ahead and observer is None) as traffic:
+        capture = None
+        if scenario.record_can or scenario.record_pcap:
+            rec.write_obu_config(out, scenario)  # what `obu replay --config` needs
+        if scenario.record_pcap:
+            from simbridge.ivcpcap import IVC_PCAP, BroadcastCapture
 
-        capture = BroadcastCapture(out / IVC_PCAP, config.start_utc)
-    security, revocations = _security(scenario, config, out if scenario.record_can else None)
-    fleet = InProcessFleet(config, seed, on_close=lambda vid, lines: write_event_log(events_dir, vid, lines),
-                           security=security, capture=capture,
-                           can_dir=out / "can" if scenario.record_can else None)
-    bar = _progress(progress, n_steps)
-    if observer is not None:  # e.g. simbridge.view's LiveObserver
-        fleet.live = observer.lines
-        observer.open("inprocess", lambda: dict(fleet.counters), tail_logs=False)
-    with rec.TrajectoryRecorder(out, scenario.record_interval_s) as recorder:
-        try:
-            for k in range(n_steps):
-                engine.step()
-                snap = engine.snapshot()
-                recorder.maybe_record(snap)
-                eq = snap.equipped
-                t_s = round(snap.t_s * 1000.0) / 1000.0
-                if revocations is not None:
-                    crl = revocations.due(t_s)
-                    if crl is not None:
-                        fleet.revoke(crl)
-                fleet.step(t_s, snap.vid[eq], snap.v_mps[eq], snap.x_m[eq], snap.carriageway[eq])
-                if observer is not None:
-                    observer.step(t_s, snap)
-                if bar is not None and (k % 200 == 0 or k == n_steps - 1):
-                    bar.update(k + 1)
-        finally:
-            engine.close()
-            fleet.close_all()  # flush every OBU's log, also after an error
-            if capture is not None:
-                capture.close()
-                fleet.counters.update(capture.counters())
-            if bar is not None:
-                bar.close()
+            capture = BroadcastCapture(out / IVC_PCAP, config.start_utc)
+        security, revocations = _security(scenario, config, out if scenario.record_can else None)
+        fleet = InProcessFleet(config, int(scenario.seed), security=security, capture=capture,
+                               on_close=lambda vid, lines: write_event_log(events_dir, vid, lines),
+                               can_dir=out / "can" if scenario.record_can else None)
+        if observer is not None:  # e.g. simbridge.view's LiveObserver
+            fleet.live = observer.lines
+            observer.open("inprocess", lambda: dict(fleet.counters), tail_logs=False)
+        _drive(fleet, traffic, revocations, observer, _progress(progress, traffic.n_steps), capture)
     counters = dict(fleet.counters)
     wall = time.perf_counter() - wall0
     run_json = rec.write_run_json(out, scenario, {"mode": "inprocess", "counters": counters})
     if observer is not None:
-        observer.close({"counters": counters, "rtf": engine.t_s / wall if wall > 0 else None})
+        observer.close({"counters": counters, "rtf": traffic.t_s / wall if wall > 0 else None})
     paths = {"trajectories": out / rec.TRAJECTORIES, "run_json": run_json}
     result = RunResult(out_dir=out, paths=paths, counters=counters, wall_s=wall,
-                       sim_s=engine.t_s, mode="inprocess")
+                       sim_s=traffic.t_s, mode="inprocess")
     result.paths.setdefault("events", events_dir)
     if capture is not None:
         result.paths["pcap"] = capture.path
     return result
+
+
+def _drive(fleet: InProcessFleet, traffic: Any, revocations: Any, observer: Any, bar: StepBar | None,
+           capture: Any) -> None:
+    """Every traffic step through the fleet; every OBU's log flushed, also after an error."""
+    n_steps = traffic.n_steps
+    try:
+        for k, (t_raw, vid, v_mps, x_m, carriageway, snap) in enumerate(traffic.steps()):
+            t_s = round(t_raw * 1000.0) / 1000.0
+            if revocations is not None:
+                crl = revocations.due(t_s)
+                if crl is not None:
+                    fleet.revoke(crl)
+            fleet.step(t_s, vid, v_mps, x_m, carriageway)
+            if observer is not None:
+                observer.step(t_s, snap)
+            if bar is not None and (k % 200 == 0 or k == n_steps - 1):
+                bar.update(k + 1)
+    finally:
+        fleet.close_all()
+        if capture is not None:
+            capture.close()
+            fleet.counters.update(capture.counters())
+        if bar is not None:
+            bar.close()
 
 
 def _security(scenario: Any, config: ObuConfig, record_dir: Path | None = None) -> tuple[Any, Any]:

@@ -1,0 +1,192 @@
+"""The traffic of an in-process run, here or on the other core (shell: a process and a pipe).
+
+The traffic does not depend on the OBUs (an OBU's warnings reach no driver), so it can run
+ahead of them: ``TrafficAhead`` is a child process that steps the traffic source, writes the
+trajectories and sends each step's equipped vehicles, a batch of steps at a time, while the
+run's process drives the OBU cores with them. The pipe's buffer bounds how far ahead the child
+gets (it blocks on a full pipe). The child is started with ``spawn``: a forked child would
+inherit whatever zenoh objects the caller holds (see ``simbridge.sweep.local_pool``).
+``LocalTraffic`` steps the traffic in the run's own process (a live view reads every whole
+snapshot; a worker of a sweep's pool has no core to spare).
+
+Either way the run folder is the same (tests/unit/test_inprocess_traffic.py): the same steps in
+the same order, the same trajectories. If the run's process fails, closing the pipe ends the
+child at its next send, after its recorder has written what it holds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing
+import os
+import traceback
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, a few kB at the paper's 3 %
+JOIN_TIMEOUT_S = 30.0
+
+# one step: (t_s, vid, v_mps, x_m, carriageway) of the equipped vehicles (numpy columns), and
+# the whole snapshot where it is read (LocalTraffic; None from TrafficAhead)
+Step = tuple[float, Any, Any, Any, Any, Any]
+
+
+AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.5 s) and its pipe
+
+
+def ahead_wanted(scenario: Any, observer: Any) -> bool:
+    """Whether an in-process run gets its traffic from a child process: a run of at least
+    ``AHEAD_FROM_S`` of traffic on a machine with two cores or more, for a program's own run
+    (not in a worker of a sweep's pool, whose runs already fill the cores), without a live view."""
+    if observer is not None or multiprocessing.parent_process() is not None:
+        return False
+    return float(scenario.traffic.duration_s) >= AHEAD_FROM_S and len(os.sched_getaffinity(0)) >= 2
+
+
+def open_traffic_steps(scenario: Any, out_dir: Path, ahead: bool) -> TrafficAhead | LocalTraffic:
+    return TrafficAhead(scenario, out_dir) if ahead else LocalTraffic(scenario, out_dir)
+
+
+def _equipped(snap: Any) -> tuple[float, Any, Any, Any, Any]:
+    eq = snap.equipped
+    return snap.t_s, snap.vid[eq], snap.v_mps[eq], snap.x_m[eq], snap.carriageway[eq]
+
+
+class LocalTraffic:
+    """The traffic source stepped in this process, its trajectories recorded."""
+
+    def __init__(self, scenario: Any, out_dir: Path) -> None:
+        from simbridge import recorder as rec
+        from simbridge.trafficsource import open_traffic
+
+        self._engine = open_traffic(scenario)
+        self.n_steps = round(float(scenario.traffic.duration_s) / self._engine.dt_s)
+        try:
+            self._recorder = rec.TrajectoryRecorder(out_dir, scenario.record_interval_s).__enter__()
+        except BaseException:
+            self._engine.close()
+            raise
+
+    @property
+    def t_s(self) -> float:
+        return float(self._engine.t_s)
+
+    def steps(self) -> Iterator[Step]:
+        engine, recorder = self._engine, self._recorder
+        for _ in range(self.n_steps):
+            engine.step()
+            snap = engine.snapshot()
+            recorder.maybe_record(snap)
+            yield (*_equipped(snap), snap)
+
+    def close(self) -> None:
+        """The traffic source closed, the trajectories written (also after an error)."""
+        try:
+            self._engine.close()
+        finally:
+            self._recorder.__exit__(None, None, None)
+
+    def __enter__(self) -> LocalTraffic:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _produce(conn: Any, scenario: Any, out_dir: str) -> None:
+    """The child: the traffic source stepped to the end, the trajectories written, the steps sent."""
+    try:
+        traffic = LocalTraffic(scenario, Path(out_dir))
+        try:
+            conn.send(("start", traffic.n_steps))
+            batch: list[Step] = []
+            for step in traffic.steps():
+                batch.append((*step[:5], None))
+                if len(batch) >= STEPS_PER_BATCH:
+                    conn.send(("steps", batch))
+                    batch = []
+            if batch:
+                conn.send(("steps", batch))
+            t_end = traffic.t_s
+        finally:
+            traffic.close()
+        conn.send(("done", t_end))
+    except (BrokenPipeError, EOFError):  # the run's process stopped reading: nobody to tell
+        pass
+    except BaseException as exc:  # handed to the run's process, raised there
+        _send_error(conn, exc)
+    finally:
+        conn.close()
+
+
+def _send_error(conn: Any, exc: BaseException) -> None:
+    text = traceback.format_exc()
+    with contextlib.suppress(BrokenPipeError, EOFError):
+        try:
+            exc.add_note("in the traffic process:\n" + text)
+            conn.send(("error", exc))
+        except (BrokenPipeError, EOFError):
+            raise
+        except Exception:  # an exception that does not pickle: its text
+            conn.send(("error", RuntimeError(text)))
+
+
+class TrafficAhead:
+    """The child of the module docstring; ``n_steps`` waits for its start, ``steps()`` gives every
+    step in order, then ``t_s`` is the traffic's end time."""
+
+    def __init__(self, scenario: Any, out_dir: Path) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child_conn = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_produce, args=(child_conn, scenario, str(out_dir)),
+                                 name="traffic-ahead", daemon=True)
+        self._proc.start()
+        child_conn.close()
+        self.t_s = 0.0
+        self._n_steps: int | None = None
+
+    @property
+    def n_steps(self) -> int:
+        if self._n_steps is None:
+            self._n_steps = int(self._expect("start")[1])
+        return self._n_steps
+
+    def _expect(self, kind: str) -> tuple[Any, ...]:
+        try:
+            msg = self._conn.recv()
+        except EOFError:
+            self._proc.join(JOIN_TIMEOUT_S)
+            raise RuntimeError(f"the traffic process ended without a word (exit code {self._proc.exitcode})"
+                               ) from None
+        if msg[0] == "error":
+            raise msg[1]
+        if msg[0] != kind:
+            raise RuntimeError(f"the traffic process sent {msg[0]!r} where {kind!r} was due")
+        return msg
+
+    def steps(self) -> Iterator[Step]:
+        done, n_steps = 0, self.n_steps
+        while done < n_steps:
+            _, batch = self._expect("steps")
+            done += len(batch)
+            yield from batch
+        self.t_s = float(self._expect("done")[1])
+
+    def close(self) -> None:
+        """End the child: once the pipe is closed it stops at its next send (its recorder closes)."""
+        self._conn.close()
+        self._proc.join(JOIN_TIMEOUT_S)
+        if self._proc.is_alive():
+            log.warning("the traffic process did not end in %.0f s: killed", JOIN_TIMEOUT_S)
+            self._proc.kill()
+            self._proc.join()
+
+    def __enter__(self) -> TrafficAhead:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
