@@ -15,7 +15,6 @@ import itertools
 import json
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -24,6 +23,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pytest
+
+from tests.procs import terminate
 
 if TYPE_CHECKING:
     import can
@@ -192,16 +193,6 @@ def _drive(vehicle: _Vehicle, timeline: list[tuple[float, float, float, int]], o
         time.sleep(STEP_PAUSE_S)
 
 
-def _stop(obu: subprocess.Popen[str]) -> str:
-    """SIGTERM, a kill after 30 s; the process's stderr."""
-    obu.send_signal(signal.SIGTERM)
-    try:
-        _, err = obu.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        obu.kill()
-        _, err = obu.communicate()
-    return err
-
 
 def _bus_result(vehicle: _Vehicle) -> dict[str, Any]:
     from obu.wire.canframes import JamWarningFrame, ObuStatusFrame
@@ -257,7 +248,7 @@ def harness(scenario: str, base_port: int, out_dir: Path) -> dict[str, Any]:
         time.sleep(0.3)
         vehicle.received += [(timeline[-1][0], f) for f in vehicle.heard(drain(bus))]
     finally:
-        err = _stop(obu)
+        err = terminate(obu)
         if other is not None:
             other.close()
         if router is not None:

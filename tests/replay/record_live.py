@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -36,6 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tests import netns
+from tests.procs import terminate
 
 if TYPE_CHECKING:
     import can
@@ -133,16 +133,6 @@ def _drive_profile(bus: can.BusABC, other: ZenohRadio, enc: VehicleFrameEncoder,
         time.sleep(0.004)
 
 
-def _stop_obu(obu: subprocess.Popen[str]) -> str:
-    """SIGTERM, then a kill after 30 s; returns its stderr."""
-    obu.send_signal(signal.SIGTERM)
-    try:
-        _, err = obu.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        obu.kill()
-        _, err = obu.communicate()
-    return err
-
 
 def _write_meta(out_dir: Path, t0: float, counts: dict[str, int]) -> None:
     meta = {"station_id": STATION, "t0_s": t0, "speed_gap_s": SPEED_GAP_S, "relay_s": RELAY_S,
@@ -175,7 +165,7 @@ def record(out_dir: Path = OUT_DIR) -> dict[str, int]:
         _drive_profile(bus, other, enc, t0, _free_flow(k)[2], counts)
         time.sleep(0.5)
     finally:
-        err = _stop_obu(obu)
+        err = terminate(obu)
         other.close()
         router.close()
         bus.shutdown()
