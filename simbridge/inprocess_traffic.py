@@ -140,6 +140,9 @@ class TrafficAhead:
     step in order, then ``t_s`` is the traffic's end time."""
 
     def __init__(self, scenario: Any, out_dir: Path) -> None:
+        from simbridge.trafficsource import check_traffic
+
+        check_traffic(scenario)  # a backend that is unknown or not installed: said here, no child
         ctx = multiprocessing.get_context("spawn")
         self._conn, child_conn = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_produce, args=(child_conn, scenario, str(out_dir)),

@@ -12,6 +12,18 @@ from obu.core.config import ConfigError
 from simbridge.traffic.backend import BACKENDS, TrafficBackend
 
 
+def check_traffic(scenario: Any) -> None:
+    """Raise what ``open_traffic`` would for a backend that is unknown or not installed, without
+    building the world (a caller that opens it in another process checks here first)."""
+    backend = getattr(scenario.traffic, "backend", "builtin")
+    if backend == "sumo":
+        from simbridge.sumo.backend import import_libsumo
+
+        import_libsumo()
+    elif backend != "builtin":
+        raise ConfigError(f"[traffic] backend = {backend!r}: use one of {', '.join(BACKENDS)}")
+
+
 def open_traffic(scenario: Any) -> TrafficBackend:
     """A fresh traffic world for ``scenario`` (call ``close()`` on it when done)."""
     backend = getattr(scenario.traffic, "backend", "builtin")

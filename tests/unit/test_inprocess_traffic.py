@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
+import sys
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -18,6 +19,7 @@ from simbridge.inprocess_traffic import ahead_wanted
 from simbridge.scenario import load_scenario
 
 SHORT = ["traffic.duration_s=200", "equipment.alpha=0.1"]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _folder(d: Path) -> dict[str, bytes]:
@@ -49,7 +51,22 @@ def test_where_the_traffic_goes_ahead():
         assert pool.apply(ahead_wanted, (long_run, None)) is False
 
 
-def test_an_error_of_the_traffic_process_is_raised_in_the_run(tmp_path):
+def test_a_backend_that_cannot_open_is_said_before_the_child_starts(tmp_path, monkeypatch):
+    sc = load_scenario("paper", SHORT)
+    broken = dataclasses.replace(sc, traffic=dataclasses.replace(sc.traffic, backend="no such backend"))
+    with pytest.raises(ConfigError, match="no such backend") as info:
+        run_inprocess(broken, tmp_path / "run", progress=False, traffic_ahead=True)
+    assert not getattr(info.value, "__notes__", [])  # from this process, not the child's
+    monkeypatch.setitem(sys.modules, "libsumo", None)  # import libsumo now raises ImportError here
+    sumo = load_scenario(REPO / "config" / "scenarios" / "sumo-paper.toml", ["traffic.duration_s=900"])
+    with pytest.raises(ConfigError, match="'sumo' extra"):
+        run_inprocess(sumo, tmp_path / "sumo", progress=False, traffic_ahead=True)
+    assert multiprocessing.active_children() == []
+
+
+def test_an_error_of_the_traffic_process_is_raised_in_the_run(tmp_path, monkeypatch):
+    # the check before the start skipped: the child's open_traffic refuses the backend
+    monkeypatch.setattr("simbridge.trafficsource.check_traffic", lambda scenario: None)
     sc = load_scenario("paper", SHORT)
     broken = dataclasses.replace(sc, traffic=dataclasses.replace(sc.traffic, backend="no such backend"))
     with pytest.raises(ConfigError, match="no such backend") as info:
