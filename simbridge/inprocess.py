@@ -312,7 +312,8 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
                   observer: Any = None, traffic_ahead: bool | None = None) -> RunResult:
     """Run the scenario with all OBU cores in this process; write the run folder (DESIGN.md).
     ``traffic_ahead``: the traffic in a child process on the other core (None: where it helps,
-    ``simbridge.inprocess_traffic.ahead_wanted``); the same run folder either way."""
+    ``simbridge.inprocess_traffic.ahead_wanted``; never with an ``observer``, which reads whole
+    snapshots); the same run folder either way."""
     from simbridge import recorder as rec
     from simbridge.attack_plan import refuse_inprocess
     from simbridge.inprocess_traffic import ahead_wanted, open_traffic_steps
@@ -341,7 +342,7 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
         if observer is not None:  # e.g. simbridge.view's LiveObserver
             fleet.live = observer.lines
             observer.open("inprocess", lambda: dict(fleet.counters), tail_logs=False)
-        _drive(fleet, traffic, revocations, observer, _progress(progress, traffic.n_steps), capture)
+        _drive(fleet, traffic, revocations, observer, progress, capture)
     counters = dict(fleet.counters)
     wall = time.perf_counter() - wall0
     run_json = rec.write_run_json(out, scenario, {"mode": "inprocess", "counters": counters})
@@ -356,11 +357,14 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
     return result
 
 
-def _drive(fleet: InProcessFleet, traffic: Any, revocations: Any, observer: Any, bar: StepBar | None,
+def _drive(fleet: InProcessFleet, traffic: Any, revocations: Any, observer: Any, progress: bool,
            capture: Any) -> None:
-    """Every traffic step through the fleet; every OBU's log flushed, also after an error."""
-    n_steps = traffic.n_steps
+    """Every traffic step through the fleet; every OBU's log flushed and the capture closed, also
+    after an error (also one of the traffic's start, which a child process says only now)."""
+    bar: StepBar | None = None
     try:
+        n_steps = traffic.n_steps
+        bar = _progress(progress, n_steps)
         for k, (t_raw, vid, v_mps, x_m, carriageway, snap) in enumerate(traffic.steps()):
             t_s = round(t_raw * 1000.0) / 1000.0
             if revocations is not None:

@@ -10,8 +10,10 @@ inherit whatever zenoh objects the caller holds (see ``simbridge.sweep.local_poo
 snapshot; a worker of a sweep's pool has no core to spare).
 
 Either way the run folder is the same (tests/unit/test_inprocess_traffic.py): the same steps in
-the same order, the same trajectories. If the run's process fails, closing the pipe ends the
-child at its next send, after its recorder has written what it holds.
+the same order, the same trajectories; a traffic error comes after the steps before it. If the
+run's process fails, closing the pipe ends the child at its next send, after its recorder has
+written what it holds. Like every spawned child, this one imports the caller's main script: a
+script that runs a long in-process run needs the ``if __name__ == "__main__":`` guard.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import pickle
 import traceback
 from collections.abc import Iterator
 from pathlib import Path
@@ -27,8 +30,10 @@ from typing import Any
 
 log = logging.getLogger(__name__)
 
-STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, a few kB at the paper's 3 %
-JOIN_TIMEOUT_S = 30.0
+STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, ~20 kB at the paper's 3 %
+JOIN_TIMEOUT_S = 30.0  # the child's last act after the pipe closes: the recorder writes what it holds
+LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"  # (obu/cli.py's)
+AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a live view still reads here)
 
 # one step: (t_s, vid, v_mps, x_m, carriageway) of the equipped vehicles (numpy columns), and
 # the whole snapshot where it is read (LocalTraffic; None from TrafficAhead)
@@ -41,10 +46,21 @@ AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.5 s) 
 def ahead_wanted(scenario: Any, observer: Any) -> bool:
     """Whether an in-process run gets its traffic from a child process: a run of at least
     ``AHEAD_FROM_S`` of traffic on a machine with two cores or more, for a program's own run
-    (not in a worker of a sweep's pool, whose runs already fill the cores), without a live view."""
-    if observer is not None or multiprocessing.parent_process() is not None:
+    (not in a worker of a sweep's pool, whose runs already fill the cores), without a live view.
+    The environment's ``SIMBRIDGE_TRAFFIC_AHEAD`` = 0 or 1 says so instead (but for a live view)."""
+    env = os.environ.get(AHEAD_ENV, "")
+    if observer is not None or env == "0":
         return False
-    return float(scenario.traffic.duration_s) >= AHEAD_FROM_S and len(os.sched_getaffinity(0)) >= 2
+    if env == "1":
+        return True
+    if multiprocessing.parent_process() is not None:
+        return False
+    return float(scenario.traffic.duration_s) >= AHEAD_FROM_S and _cores() >= 2
+
+
+def _cores() -> int:
+    getaffinity = getattr(os, "sched_getaffinity", None)  # (Linux; elsewhere the machine's count)
+    return len(getaffinity(0)) if getaffinity is not None else os.cpu_count() or 1
 
 
 def open_traffic_steps(scenario: Any, out_dir: Path, ahead: bool) -> TrafficAhead | LocalTraffic:
@@ -97,42 +113,67 @@ class LocalTraffic:
         self.close()
 
 
-def _produce(conn: Any, scenario: Any, out_dir: str) -> None:
-    """The child: the traffic source stepped to the end, the trajectories written, the steps sent."""
+class _ParentGoneError(Exception):
+    """The run's process closed its end of the pipe (it failed or was stopped)."""
+
+
+def _send(conn: Any, msg: tuple[Any, ...]) -> None:
     try:
-        traffic = LocalTraffic(scenario, Path(out_dir))
+        conn.send(msg)
+    except (BrokenPipeError, EOFError, ConnectionResetError) as exc:
+        raise _ParentGoneError from exc
+
+
+def _produce(conn: Any, scenario: Any, out_dir: str, log_level: int = logging.WARNING,
+             open_steps: Any = LocalTraffic) -> None:
+    """The child: the traffic source stepped to the end, the trajectories written, the steps sent.
+    An error is sent after the steps before it (the OBUs get as far as with ``LocalTraffic``)."""
+    logging.basicConfig(level=log_level, format=LOG_FORMAT)
+    batch: list[Step] = []
+    try:
+        traffic = open_steps(scenario, Path(out_dir))
         try:
-            conn.send(("start", traffic.n_steps))
-            batch: list[Step] = []
+            _send(conn, ("start", traffic.n_steps))
             for step in traffic.steps():
                 batch.append((*step[:5], None))
                 if len(batch) >= STEPS_PER_BATCH:
-                    conn.send(("steps", batch))
+                    _send(conn, ("steps", batch))
                     batch = []
-            if batch:
-                conn.send(("steps", batch))
             t_end = traffic.t_s
         finally:
             traffic.close()
-        conn.send(("done", t_end))
-    except (BrokenPipeError, EOFError):  # the run's process stopped reading: nobody to tell
+        if batch:
+            _send(conn, ("steps", batch))
+        _send(conn, ("done", t_end))
+    except _ParentGoneError:  # nobody to tell
         pass
     except BaseException as exc:  # handed to the run's process, raised there
-        _send_error(conn, exc)
+        with contextlib.suppress(_ParentGoneError):
+            if batch:
+                _send(conn, ("steps", batch))
+            _send(conn, ("error", *_portable(exc)))
     finally:
         conn.close()
 
 
-def _send_error(conn: Any, exc: BaseException) -> None:
+def _portable(exc: BaseException) -> tuple[bytes | None, str]:
+    """The exception pickled (None if it does not pickle) and its traceback's text."""
     text = traceback.format_exc()
-    with contextlib.suppress(BrokenPipeError, EOFError):
-        try:
-            exc.add_note("in the traffic process:\n" + text)
-            conn.send(("error", exc))
-        except (BrokenPipeError, EOFError):
-            raise
-        except Exception:  # an exception that does not pickle: its text
-            conn.send(("error", RuntimeError(text)))
+    try:
+        return pickle.dumps(exc), text
+    except Exception:  # e.g. libsumo's errors, which hold a SWIG object
+        return None, text
+
+
+def _raise_from_child(pickled: bytes | None, text: str) -> None:
+    exc: BaseException | None = None
+    if pickled is not None:
+        with contextlib.suppress(Exception):  # one that pickles but does not load: its text
+            exc = pickle.loads(pickled)
+    if not isinstance(exc, BaseException):
+        raise RuntimeError(f"the traffic process failed:\n{text}")
+    exc.add_note("in the traffic process:\n" + text)
+    raise exc
 
 
 class TrafficAhead:
@@ -145,7 +186,8 @@ class TrafficAhead:
         check_traffic(scenario)  # a backend that is unknown or not installed: said here, no child
         ctx = multiprocessing.get_context("spawn")
         self._conn, child_conn = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_produce, args=(child_conn, scenario, str(out_dir)),
+        level = logging.getLogger().getEffectiveLevel()  # a spawned child has no logging set up
+        self._proc = ctx.Process(target=_produce, args=(child_conn, scenario, str(out_dir), level),
                                  name="traffic-ahead", daemon=True)
         self._proc.start()
         child_conn.close()
@@ -161,12 +203,12 @@ class TrafficAhead:
     def _expect(self, kind: str) -> tuple[Any, ...]:
         try:
             msg = self._conn.recv()
-        except EOFError:
+        except (EOFError, OSError):  # (OSError: it died in the middle of a message)
             self._proc.join(JOIN_TIMEOUT_S)
             raise RuntimeError(f"the traffic process ended without a word (exit code {self._proc.exitcode})"
                                ) from None
         if msg[0] == "error":
-            raise msg[1]
+            _raise_from_child(*msg[1:])
         if msg[0] != kind:
             raise RuntimeError(f"the traffic process sent {msg[0]!r} where {kind!r} was due")
         return msg

@@ -13,8 +13,8 @@ from simbridge.traffic.backend import BACKENDS, TrafficBackend
 
 
 def check_traffic(scenario: Any) -> None:
-    """Raise what ``open_traffic`` would for a backend that is unknown or not installed, without
-    building the world (a caller that opens it in another process checks here first)."""
+    """A ConfigError for a backend that is unknown or not installed, without building the world
+    (``open_traffic`` asks here first; so does a caller that opens it in another process)."""
     backend = getattr(scenario.traffic, "backend", "builtin")
     if backend == "sumo":
         from simbridge.sumo.backend import import_libsumo
@@ -26,13 +26,11 @@ def check_traffic(scenario: Any) -> None:
 
 def open_traffic(scenario: Any) -> TrafficBackend:
     """A fresh traffic world for ``scenario`` (call ``close()`` on it when done)."""
-    backend = getattr(scenario.traffic, "backend", "builtin")
-    if backend == "builtin":
-        from simbridge.traffic.engine import TrafficEngine
-
-        return TrafficEngine.from_scenario(scenario)
-    if backend == "sumo":
+    check_traffic(scenario)
+    if getattr(scenario.traffic, "backend", "builtin") == "sumo":
         from simbridge.sumo.backend import SumoTraffic
 
         return SumoTraffic.from_scenario(scenario)
-    raise ConfigError(f"[traffic] backend = {backend!r}: use one of {', '.join(BACKENDS)}")
+    from simbridge.traffic.engine import TrafficEngine
+
+    return TrafficEngine.from_scenario(scenario)

@@ -1,71 +1,81 @@
 """The traffic of an in-process run in a child process (simbridge/inprocess_traffic.py): the same
-run folder as with the traffic in the run's own process, its errors raised in the run's process,
-the child ended when the run fails, the trajectories written up to there."""
+run folder as with the traffic in the run's own process, its errors raised in the run's process
+after the steps before them, the child ended when the run fails, the trajectories written up to
+there."""
 
 from __future__ import annotations
 
 import dataclasses
 import multiprocessing
+import pickle
 import sys
+import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
 from obu.core.config import ConfigError
-from simbridge import inprocess
+from simbridge import inprocess, inprocess_traffic
 from simbridge.inprocess import run_inprocess
-from simbridge.inprocess_traffic import ahead_wanted
+from simbridge.inprocess_traffic import AHEAD_ENV, JOIN_TIMEOUT_S, STEPS_PER_BATCH, ahead_wanted
 from simbridge.scenario import load_scenario
+from simbridge.sweep import local_pool
 
-SHORT = ["traffic.duration_s=200", "equipment.alpha=0.1"]
+# 201 s of 0.25 s steps: 804, so the last batch is a short one
+SHORT = ["traffic.duration_s=201", "equipment.alpha=0.1"]
 REPO = Path(__file__).resolve().parents[2]
 
 
 def _folder(d: Path) -> dict[str, bytes]:
-    """Every file of a run folder but run.json (which holds the wall time)."""
-    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*"))
-            if p.is_file() and p.name != "run.json"}
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
 def test_the_traffic_ahead_gives_the_same_run_folder(tmp_path):
+    assert 804 % STEPS_PER_BATCH != 0
     sc = load_scenario("paper", [*SHORT, "record.can=true", "record.pcap=true",
                                  'security.salt="fixed: the same keys in both runs"'])
     here = run_inprocess(sc, tmp_path / "here", progress=False, traffic_ahead=False)
     ahead = run_inprocess(sc, tmp_path / "ahead", progress=False, traffic_ahead=True)
     a, b = _folder(tmp_path / "here"), _folder(tmp_path / "ahead")
-    assert sorted(a) == sorted(b) and "trajectories.parquet" in a and len(a) > 10
+    assert sorted(a) == sorted(b) and {"trajectories.parquet", "run.json"} <= set(a) and len(a) > 10
     assert [k for k in a if a[k] != b[k]] == []
-    assert ahead.counters == here.counters and ahead.sim_s == here.sim_s == pytest.approx(200.0)
+    assert ahead.counters == here.counters and ahead.sim_s == here.sim_s == pytest.approx(201.0)
     assert here.counters["obus_started"] > 5 and here.counters["events"] > 100
 
 
-def test_where_the_traffic_goes_ahead():
-    long_run = load_scenario("paper", [])
+def test_where_the_traffic_goes_ahead(monkeypatch):
+    long_run, short_run = load_scenario("paper", []), load_scenario("paper", SHORT)
     assert float(long_run.traffic.duration_s) == 1200.0
+    monkeypatch.delenv(AHEAD_ENV, raising=False)
     assert ahead_wanted(long_run, None) is (len(__import__("os").sched_getaffinity(0)) >= 2)
     assert ahead_wanted(long_run, object()) is False  # a live view reads whole snapshots
-    assert ahead_wanted(load_scenario("paper", SHORT), None) is False  # too short to win the start back
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(1) as pool:  # a worker of a pool (a sweep's) leaves the other cores to its siblings
-        assert pool.apply(ahead_wanted, (long_run, None)) is False
+    assert ahead_wanted(short_run, None) is False  # too short to win the child's start back
+    with local_pool(1) as pool:  # a worker of a sweep's pool leaves the other cores to its siblings
+        assert pool.submit(ahead_wanted, long_run, None).result(timeout=120) is False
+    monkeypatch.setenv(AHEAD_ENV, "0")
+    assert ahead_wanted(long_run, None) is False
+    monkeypatch.setenv(AHEAD_ENV, "1")
+    assert ahead_wanted(short_run, None) is True and ahead_wanted(short_run, object()) is False
 
 
-def test_a_backend_that_cannot_open_is_said_before_the_child_starts(tmp_path, monkeypatch):
+def test_a_backend_that_cannot_open_is_said_before_any_child_starts(tmp_path, monkeypatch):
+    def no_child(*_args):
+        raise AssertionError("a child was started")
+
+    monkeypatch.setattr(inprocess_traffic.multiprocessing, "get_context", no_child)
     sc = load_scenario("paper", SHORT)
     broken = dataclasses.replace(sc, traffic=dataclasses.replace(sc.traffic, backend="no such backend"))
-    with pytest.raises(ConfigError, match="no such backend") as info:
+    with pytest.raises(ConfigError, match="no such backend"):
         run_inprocess(broken, tmp_path / "run", progress=False, traffic_ahead=True)
-    assert not getattr(info.value, "__notes__", [])  # from this process, not the child's
     monkeypatch.setitem(sys.modules, "libsumo", None)  # import libsumo now raises ImportError here
     sumo = load_scenario(REPO / "config" / "scenarios" / "sumo-paper.toml", ["traffic.duration_s=900"])
     with pytest.raises(ConfigError, match="'sumo' extra"):
         run_inprocess(sumo, tmp_path / "sumo", progress=False, traffic_ahead=True)
-    assert multiprocessing.active_children() == []
 
 
 def test_an_error_of_the_traffic_process_is_raised_in_the_run(tmp_path, monkeypatch):
-    # the check before the start skipped: the child's open_traffic refuses the backend
+    # the check before the start skipped: the child's own open_traffic refuses the backend
     monkeypatch.setattr("simbridge.trafficsource.check_traffic", lambda scenario: None)
     sc = load_scenario("paper", SHORT)
     broken = dataclasses.replace(sc, traffic=dataclasses.replace(sc.traffic, backend="no such backend"))
@@ -73,6 +83,66 @@ def test_an_error_of_the_traffic_process_is_raised_in_the_run(tmp_path, monkeypa
         run_inprocess(broken, tmp_path / "run", progress=False, traffic_ahead=True)
     assert any("in the traffic process" in n for n in getattr(info.value, "__notes__", []))
     assert multiprocessing.active_children() == []
+
+
+class _Pipe:
+    def __init__(self) -> None:
+        self.sent: list[tuple] = []
+        self.closed = False
+
+    def send(self, msg: tuple) -> None:
+        self.sent.append(pickle.loads(pickle.dumps(msg)))  # what the other end would read
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class _FailingTraffic:
+    """A traffic source that fails at its 31st step, with ``error``."""
+
+    def __init__(self, error: BaseException) -> None:
+        self.error, self.n_steps, self.t_s, self.closed = error, 100, 0.0, False
+
+    def steps(self):
+        for k in range(30):
+            yield (0.25 * (k + 1), [k], [1.0], [2.0], [0], "a whole snapshot")
+        raise self.error
+
+    def close(self) -> None:
+        self.closed = True
+
+
+@pytest.mark.parametrize("picklable", [True, False])
+def test_the_child_sends_the_steps_before_an_error_then_the_error(picklable):
+    error = ValueError("the world broke") if picklable else ValueError("the world broke", lambda: 0)
+    pipe, traffic = _Pipe(), _FailingTraffic(error)
+    inprocess_traffic._produce(pipe, None, "/nonexistent", open_steps=lambda *_: traffic)
+    assert traffic.closed and pipe.closed
+    assert [m[0] for m in pipe.sent] == ["start", "steps", "steps", "error"]
+    steps = [s for m in pipe.sent if m[0] == "steps" for s in m[1]]
+    assert [s[0] for s in steps] == [0.25 * (k + 1) for k in range(30)]  # every step before the error
+    assert all(s[5] is None for s in steps)  # the whole snapshot stays in the child
+    # the run's process raises it as itself, or (one that does not pickle) as its text
+    with pytest.raises(ValueError if picklable else RuntimeError, match="the world broke") as info:
+        inprocess_traffic._raise_from_child(*pipe.sent[-1][1:])
+    where = "".join(getattr(info.value, "__notes__", [])) + str(info.value)
+    assert "in the traffic process" in where or "the traffic process failed" in where
+    assert "raise self.error" in where  # the child's traceback comes along
+
+
+class OddError(Exception):
+    def __init__(self, a: int, b: int) -> None:  # pickles, but does not load (its args: one string)
+        super().__init__(f"{a}/{b}")
+
+
+def test_an_exception_that_does_not_load_comes_as_its_text():
+    with pytest.raises(TypeError):
+        pickle.loads(pickle.dumps(OddError(1, 2)))
+    pickled = pickle.dumps(OddError(1, 2))
+    with pytest.raises(RuntimeError, match="the traffic process failed:\nTraceback text"):
+        inprocess_traffic._raise_from_child(pickled, "Traceback text")
+    with pytest.raises(RuntimeError, match="failed:\nno pickle"):
+        inprocess_traffic._raise_from_child(None, "no pickle")
 
 
 def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_path, monkeypatch):
@@ -86,10 +156,12 @@ def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_p
 
     real_step = inprocess.InProcessFleet.step
     monkeypatch.setattr(inprocess.InProcessFleet, "step", step)
+    t0 = time.monotonic()
     with pytest.raises(RuntimeError, match="the OBUs failed"):
         run_inprocess(load_scenario("paper", SHORT), tmp_path, progress=False, traffic_ahead=True)
+    assert time.monotonic() - t0 < JOIN_TIMEOUT_S  # the child ended at its send, it was not killed
     assert multiprocessing.active_children() == []
     times = pq.read_table(tmp_path / "trajectories.parquet").column("t_s").to_pylist()
     # recorded every 1 s of traffic: at least up to the failed step (50 s), at most the whole run
-    assert 50.0 <= max(times) <= 200.0
+    assert 50.0 <= max(times) <= 201.0
     assert len(list((tmp_path / "events").glob("obu-*.jsonl"))) > 0  # the OBUs' logs flushed
