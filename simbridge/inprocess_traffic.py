@@ -4,16 +4,17 @@ The traffic does not depend on the OBUs (an OBU's warnings reach no driver), so 
 ahead of them: ``TrafficAhead`` is a child process that steps the traffic source, writes the
 trajectories and sends each step's equipped vehicles, a batch of steps at a time, while the
 run's process drives the OBU cores with them. The pipe's buffer bounds how far ahead the child
-gets (it blocks on a full pipe). The child is started with ``spawn``: a forked child would
-inherit whatever zenoh objects the caller holds (see ``simbridge.sweep.local_pool``).
+gets (it blocks on a full pipe). The child is a fresh interpreter (``python -m
+simbridge.inprocess_traffic``): a forked one would inherit whatever zenoh objects the caller
+holds (see ``simbridge.sweep.local_pool``), and multiprocessing's spawn would import the
+caller's main script again (a benchmark's warm-up imports, a script without a main guard).
 ``LocalTraffic`` steps the traffic in the run's own process (a live view reads every whole
 snapshot; a worker of a sweep's pool has no core to spare).
 
 Either way the run folder is the same (tests/unit/test_inprocess_traffic.py): the same steps in
 the same order, the same trajectories; a traffic error comes after the steps before it. If the
 run's process fails, closing the pipe ends the child at its next send, after its recorder has
-written what it holds. Like every spawned child, this one imports the caller's main script: a
-script that runs a long in-process run needs the ``if __name__ == "__main__":`` guard.
+written what it holds.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import logging
 import multiprocessing
 import os
 import pickle
+import subprocess
+import sys
 import traceback
 from collections.abc import Iterator
 from pathlib import Path
@@ -184,13 +187,18 @@ class TrafficAhead:
         from simbridge.trafficsource import check_traffic
 
         check_traffic(scenario)  # a backend that is unknown or not installed: said here, no child
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child_conn = ctx.Pipe(duplex=False)
-        level = logging.getLogger().getEffectiveLevel()  # a spawned child has no logging set up
-        self._proc = ctx.Process(target=_produce, args=(child_conn, scenario, str(out_dir), level),
-                                 name="traffic-ahead", daemon=True)
-        self._proc.start()
-        child_conn.close()
+        self._conn, child_conn = multiprocessing.Pipe(duplex=True)
+        fd = child_conn.fileno()
+        # this module as the child's main (not the caller's script, which spawn would import
+        # again) and the caller's import path (a checkout's own code)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-m", __spec__.name, str(fd)], pass_fds=(fd,),
+                                          env=env)
+        finally:
+            child_conn.close()
+        level = logging.getLogger().getEffectiveLevel()  # the child has no logging set up
+        self._conn.send((scenario, str(out_dir), level))
         self.t_s = 0.0
         self._n_steps: int | None = None
 
@@ -204,8 +212,9 @@ class TrafficAhead:
         try:
             msg = self._conn.recv()
         except (EOFError, OSError):  # (OSError: it died in the middle of a message)
-            self._proc.join(JOIN_TIMEOUT_S)
-            raise RuntimeError(f"the traffic process ended without a word (exit code {self._proc.exitcode})"
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._proc.wait(JOIN_TIMEOUT_S)
+            raise RuntimeError(f"the traffic process ended without a word (exit code {self._proc.poll()})"
                                ) from None
         if msg[0] == "error":
             _raise_from_child(*msg[1:])
@@ -224,14 +233,33 @@ class TrafficAhead:
     def close(self) -> None:
         """End the child: once the pipe is closed it stops at its next send (its recorder closes)."""
         self._conn.close()
-        self._proc.join(JOIN_TIMEOUT_S)
-        if self._proc.is_alive():
+        try:
+            self._proc.wait(JOIN_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
             log.warning("the traffic process did not end in %.0f s: killed", JOIN_TIMEOUT_S)
             self._proc.kill()
-            self._proc.join()
+            self._proc.wait()
 
     def __enter__(self) -> TrafficAhead:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The child's entry: ``python -m simbridge.inprocess_traffic FD`` (FD: its end of the pipe)."""
+    from multiprocessing.connection import Connection
+
+    args = sys.argv[1:] if argv is None else argv
+    conn = Connection(int(args[0]))
+    try:
+        scenario, out_dir, level = conn.recv()
+    except (EOFError, OSError):  # the run's process went before it said what to run
+        return 1
+    _produce(conn, scenario, out_dir, level)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

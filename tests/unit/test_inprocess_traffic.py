@@ -6,7 +6,7 @@ there."""
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
+import os
 import pickle
 import sys
 import time
@@ -18,13 +18,26 @@ import pytest
 from obu.core.config import ConfigError
 from simbridge import inprocess, inprocess_traffic
 from simbridge.inprocess import run_inprocess
-from simbridge.inprocess_traffic import AHEAD_ENV, JOIN_TIMEOUT_S, STEPS_PER_BATCH, ahead_wanted
+from simbridge.inprocess_traffic import AHEAD_ENV, JOIN_TIMEOUT_S, STEPS_PER_BATCH, TrafficAhead, ahead_wanted
 from simbridge.scenario import load_scenario
 from simbridge.sweep import local_pool
 
 # 201 s of 0.25 s steps: 804, so the last batch is a short one
 SHORT = ["traffic.duration_s=201", "equipment.alpha=0.1"]
 REPO = Path(__file__).resolve().parents[2]
+
+
+def _traffic_children() -> list[int]:
+    """The pids of this process's children that run the traffic."""
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            stat, cmd = (d / "stat").read_text(), (d / "cmdline").read_bytes()
+        except (OSError, ValueError):
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == os.getpid() and b"simbridge.inprocess_traffic" in cmd:
+            out.append(int(d.name))
+    return out
 
 
 def _folder(d: Path) -> dict[str, bytes]:
@@ -48,7 +61,7 @@ def test_where_the_traffic_goes_ahead(monkeypatch):
     long_run, short_run = load_scenario("paper", []), load_scenario("paper", SHORT)
     assert float(long_run.traffic.duration_s) == 1200.0
     monkeypatch.delenv(AHEAD_ENV, raising=False)
-    assert ahead_wanted(long_run, None) is (len(__import__("os").sched_getaffinity(0)) >= 2)
+    assert ahead_wanted(long_run, None) is (len(os.sched_getaffinity(0)) >= 2)
     assert ahead_wanted(long_run, object()) is False  # a live view reads whole snapshots
     assert ahead_wanted(short_run, None) is False  # too short to win the child's start back
     with local_pool(1) as pool:  # a worker of a sweep's pool leaves the other cores to its siblings
@@ -63,7 +76,7 @@ def test_a_backend_that_cannot_open_is_said_before_any_child_starts(tmp_path, mo
     def no_child(*_args):
         raise AssertionError("a child was started")
 
-    monkeypatch.setattr(inprocess_traffic.multiprocessing, "get_context", no_child)
+    monkeypatch.setattr(inprocess_traffic.subprocess, "Popen", no_child)
     sc = load_scenario("paper", SHORT)
     broken = dataclasses.replace(sc, traffic=dataclasses.replace(sc.traffic, backend="no such backend"))
     with pytest.raises(ConfigError, match="no such backend"):
@@ -82,7 +95,7 @@ def test_an_error_of_the_traffic_process_is_raised_in_the_run(tmp_path, monkeypa
     with pytest.raises(ConfigError, match="no such backend") as info:
         run_inprocess(broken, tmp_path / "run", progress=False, traffic_ahead=True)
     assert any("in the traffic process" in n for n in getattr(info.value, "__notes__", []))
-    assert multiprocessing.active_children() == []
+    assert _traffic_children() == []
 
 
 class _Pipe:
@@ -160,8 +173,19 @@ def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_p
     with pytest.raises(RuntimeError, match="the OBUs failed"):
         run_inprocess(load_scenario("paper", SHORT), tmp_path, progress=False, traffic_ahead=True)
     assert time.monotonic() - t0 < JOIN_TIMEOUT_S  # the child ended at its send, it was not killed
-    assert multiprocessing.active_children() == []
+    assert _traffic_children() == []
     times = pq.read_table(tmp_path / "trajectories.parquet").column("t_s").to_pylist()
     # recorded every 1 s of traffic: at least up to the failed step (50 s), at most the whole run
     assert 50.0 <= max(times) <= 201.0
     assert len(list((tmp_path / "events").glob("obu-*.jsonl"))) > 0  # the OBUs' logs flushed
+
+
+def test_closing_before_the_end_ends_the_child_at_its_next_send(tmp_path):
+    t0 = time.monotonic()
+    with TrafficAhead(load_scenario("paper", ["traffic.duration_s=3600"]), tmp_path) as traffic:
+        assert traffic.n_steps == 14_400
+        assert _traffic_children() == [traffic._proc.pid]  # (what the other tests look for)
+        next(iter(traffic.steps()))
+    assert _traffic_children() == [] and traffic._proc.returncode == 0
+    assert time.monotonic() - t0 < JOIN_TIMEOUT_S  # ended by the closed pipe, not killed
+    assert pq.read_table(tmp_path / "trajectories.parquet").num_rows > 0  # written up to there
