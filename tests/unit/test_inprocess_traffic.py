@@ -143,19 +143,18 @@ def test_the_child_sends_the_steps_before_an_error_then_the_error(picklable):
     assert "raise self.error" in where  # the child's traceback comes along
 
 
-class OddError(Exception):
-    def __init__(self, a: int, b: int) -> None:  # pickles, but does not load (its args: one string)
-        super().__init__(f"{a}/{b}")
-
-
 def test_an_exception_that_does_not_load_comes_as_its_text():
-    with pytest.raises(TypeError):
-        pickle.loads(pickle.dumps(OddError(1, 2)))
-    pickled = pickle.dumps(OddError(1, 2))
+    # an exception of a class the run's process cannot import (a module only the child has):
+    # pickle's protocol 0 for "call traffic_only_module.SumoError()"
+    pickled = b"ctraffic_only_module\nSumoError\n(tR."
+    with pytest.raises(ModuleNotFoundError):
+        pickle.loads(pickled)
     with pytest.raises(RuntimeError, match="the traffic process failed:\nTraceback text"):
         inprocess_traffic._raise_from_child(pickled, "Traceback text")
     with pytest.raises(RuntimeError, match="failed:\nno pickle"):
         inprocess_traffic._raise_from_child(None, "no pickle")
+    with pytest.raises(RuntimeError, match="failed:\nnot even a pickle"):
+        inprocess_traffic._raise_from_child(b"\x80\x05junk", "not even a pickle")
 
 
 def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_path, monkeypatch):
