@@ -36,14 +36,12 @@ log = logging.getLogger(__name__)
 STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, ~20 kB at the paper's 3 %
 JOIN_TIMEOUT_S = 30.0  # the child's last act after the pipe closes: the recorder writes what it holds
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"  # (obu/cli.py's)
+AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.3 s here) and its pipe
 AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a live view still reads here)
 
 # one step: (t_s, vid, v_mps, x_m, carriageway) of the equipped vehicles (numpy columns), and
 # the whole snapshot where it is read (LocalTraffic; None from TrafficAhead)
 Step = tuple[float, Any, Any, Any, Any, Any]
-
-
-AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.5 s) and its pipe
 
 
 def ahead_wanted(scenario: Any, observer: Any) -> bool:
