@@ -6,6 +6,8 @@ import argparse
 import importlib
 import logging
 
+LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"  # every command line's, and their children's
+
 
 def run_subcommands(prog: str, description: str | None, subcommands: dict[str, tuple[str, str, str]],
                     argv: list[str] | None = None) -> int:
@@ -24,6 +26,5 @@ def run_subcommands(prog: str, description: str | None, subcommands: dict[str, t
         p.set_defaults(_func=getattr(module, func_name))
     args = parser.parse_args(argv)
     # force: a process forked by ``obu zygote`` has the zygote's handler already
-    logging.basicConfig(level=args.log_level.upper(), force=True,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(level=args.log_level.upper(), force=True, format=LOG_FORMAT)
     return int(args._func(args) or 0)

@@ -326,8 +326,7 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
         old.unlink()  # a fresh run: never append to a previous run's logs
     wall0 = time.perf_counter()
     config = scenario.obu_config()
-    ahead = ahead_wanted(scenario, observer) if traffic_ahead is None else traffic_ahead
-    with open_traffic_steps(scenario, out, ahead and observer is None) as traffic:
+    with open_traffic_steps(scenario, out, ahead_wanted(scenario, observer, traffic_ahead)) as traffic:
         capture = None
         if scenario.record_can or scenario.record_pcap:
             rec.write_obu_config(out, scenario)  # what `obu replay --config` needs

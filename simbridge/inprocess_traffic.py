@@ -35,7 +35,6 @@ log = logging.getLogger(__name__)
 
 STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, ~20 kB at the paper's 3 %
 JOIN_TIMEOUT_S = 30.0  # the child's last act after the pipe closes: the recorder writes what it holds
-LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"  # (obu/cli.py's)
 AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.3 s here) and its pipe
 AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a live view still reads here)
 
@@ -44,16 +43,19 @@ AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a liv
 Step = tuple[float, Any, Any, Any, Any, Any]
 
 
-def ahead_wanted(scenario: Any, observer: Any) -> bool:
-    """Whether an in-process run gets its traffic from a child process: a run of at least
-    ``AHEAD_FROM_S`` of traffic on a machine with two cores or more, for a program's own run
-    (not in a worker of a sweep's pool, whose runs already fill the cores), without a live view.
-    The environment's ``SIMBRIDGE_TRAFFIC_AHEAD`` = 0 or 1 says so instead (but for a live view)."""
-    env = os.environ.get(AHEAD_ENV, "")
-    if observer is not None or env == "0":
+def ahead_wanted(scenario: Any, observer: Any, forced: bool | None = None) -> bool:
+    """Whether an in-process run gets its traffic from a child process. Never with a live view
+    (``observer``, which reads whole snapshots); else ``forced`` if given, else the environment's
+    ``SIMBRIDGE_TRAFFIC_AHEAD`` = 0 or 1 if set, else for a run of at least ``AHEAD_FROM_S`` of
+    traffic on a machine with two cores or more, for a program's own run (not in a worker of a
+    sweep's pool, whose runs already fill the cores)."""
+    if observer is not None:
         return False
-    if env == "1":
-        return True
+    if forced is not None:
+        return forced
+    env = os.environ.get(AHEAD_ENV, "")
+    if env in ("0", "1"):
+        return env == "1"
     if multiprocessing.parent_process() is not None:
         return False
     return float(scenario.traffic.duration_s) >= AHEAD_FROM_S and _cores() >= 2
@@ -129,6 +131,8 @@ def _produce(conn: Any, scenario: Any, out_dir: str, log_level: int = logging.WA
              open_steps: Any = LocalTraffic) -> None:
     """The child: the traffic source stepped to the end, the trajectories written, the steps sent.
     An error is sent after the steps before it (the OBUs get as far as with ``LocalTraffic``)."""
+    from obu.cli import LOG_FORMAT
+
     logging.basicConfig(level=log_level, format=LOG_FORMAT)
     batch: list[Step] = []
     try:

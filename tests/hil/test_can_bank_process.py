@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ import pytest
 
 from obu.io.canio import UDP_HOP_LIMIT
 from tests.hil.test_can_obu_process import ROOT
+from tests.procs import terminate
 
 # every udp_multicast bus in this file is opened by obu.canio with hop_limit=UDP_HOP_LIMIT:
 # multicast TTL 0, nothing leaves this machine
@@ -80,12 +80,7 @@ def harness(base_port: int, out: Path) -> dict[str, Any]:
         finally:
             codes = {}
             for vid, p in procs.items():
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.communicate(timeout=30)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.communicate()
+                terminate(p)
                 codes[vid] = p.returncode
     return {"statuses": {str(v): s for v, s in statuses.items()}, "stats": stats, "codes": codes,
             "k0": k0}
