@@ -28,7 +28,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from geographiclib.geodesic import Geodesic
@@ -64,8 +64,7 @@ class GeoPoint:
     heading_deg: float  # clockwise from north, [0, 360)
 
 
-@dataclass(frozen=True, slots=True)
-class MapMatch:
+class MapMatch(NamedTuple):  # (a tuple: one per fix of every OBU)
     s_m: float  # road coordinate of the fix's foot point on the centre line
     carriageway: int  # 0 along the polyline direction, 1 against it
     offset_m: float  # lateral, + to the right of the polyline direction

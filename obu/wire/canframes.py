@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from cantools.database import Database
 
@@ -64,9 +64,9 @@ __all__ = ["CRC_SIGNAL", "DEFAULT_DBC_PATH", "R_CAR_CHECKSUM", "R_COUNTER_JUMP",
            "load_dbc", "toyota_checksum_ok"]
 
 
-@dataclass(frozen=True, slots=True)
-class VehicleSample:
-    """One own-vehicle sample, assembled at a GnssTime frame.
+class VehicleSample(NamedTuple):
+    """One own-vehicle sample, assembled at a GnssTime frame (a tuple: made every step of every
+    OBU, and in-process sent over a pipe).
 
     ``v_mps``/``x_m`` are the latest valid values (NaN if none ever arrived); ``x_m`` and
     ``carriageway`` come from the map-matched GNSS fix (or a RoadPosition frame). The stale flags
