@@ -6,12 +6,9 @@ buses or zenoh:
 - an OBU (``ObuCore(station_id=vid, config, seed)``) is created when an equipped vehicle enters
   and removed when it leaves; its events go to ``events/obu-<vid>.jsonl``;
 - per step at time t, in ascending vid: the vehicle's frames are made as in every mode and read by
-  the OBU's ``VehicleInputDecoder`` as on the CAN bus, and the decoded sample goes to the core
-  (``apply_sample``); so positions and speeds are quantised as in the process mode. The frames
-  go over as what decoding their bytes gives (``simbridge.vehframes.StepReader``: the same
-  quantisation, alive counters and checks, no bytes, CRC or bit unpacking: maker and reader are
-  this process); as bytes through the bank (``simbridge/canbus.py``) where they are recorded
-  (``[record] can``) or the DBC is one the plan does not know;
+  the OBU's ``VehicleInputDecoder`` as on the CAN bus (``simbridge.vehinputs``, where the traffic
+  is stepped: also in its child process, ahead of the cores), and the decoded sample goes to the
+  core (``apply_sample``); so positions and speeds are quantised as in the process mode;
 - then, for every OBU whose cycle is due, ``on_cycle(t)`` (ascending vid) collects the packets;
 - then the cycle's packets, published on the in-memory air (``InProcessRadio``), are handed to the
   OBUs by the rule of every run mode (``obu.io.reception.route``: decoded once, own station
@@ -31,14 +28,12 @@ from typing import Any
 
 from obu.core.config import ObuConfig
 from obu.core.events import Event
-from obu.core.geo import geometry_of
 from obu.core.obu_core import ObuCore
 from obu.io.reception import PREFILTER_MARGIN_M, Heard, Reception, route
 from obu.io.seclog import refusals
-from obu.wire.canframes import VehicleInputDecoder, VehicleSample, load_dbc
+from obu.wire.canframes import VehicleSample
 from obu.wire.ivc import wire_of
-from simbridge.canbus import VehicleBusBank
-from simbridge.vehframes import StepFramePlan, StepReader
+from simbridge.vehinputs import VehicleInput
 
 log = logging.getLogger(__name__)
 
@@ -120,42 +115,30 @@ class InProcessRadio:
 
 
 class _Obu:
-    __slots__ = ("core", "decoder", "events", "frames", "radio")
+    __slots__ = ("can_rejected", "core", "events", "radio")
 
-    def __init__(self, vid: int, config: ObuConfig, seed: int, db: Any, air: InProcessAir,
-                 security: Any = None, plan: StepFramePlan | None = None) -> None:
+    def __init__(self, vid: int, config: ObuConfig, seed: int, air: InProcessAir,
+                 security: Any = None) -> None:
         self.core = ObuCore(vid, config, seed, None if security is None else security(vid))
-        self.decoder = VehicleInputDecoder.from_config(config, db)
         self.radio = InProcessRadio(air, vid)
         self.events: list[str] = []
-        # the vehicle's frames as what its decoder reads (None: as bytes, by the bank)
-        self.frames = None if plan is None else plan.encoder()
+        self.can_rejected = 0  # its decoder's refused frames and fixes, as of the last step
 
 
 class InProcessFleet:
-    """All OBUs of a run and the in-memory radio; driven one traffic step at a time (no I/O).
+    """All OBU cores of a run and the in-memory radio; driven one traffic step at a time (no I/O).
 
-    ``step(t_s, vids, v_mps, x_m, carriageway)`` takes the equipped vehicles present after the
-    traffic step (any order; processed in ascending vid). Vehicles absent from one step to the
-    next have left: their OBU's lines are handed to ``on_close(vid, lines)``.
+    ``step(t_s, inputs)`` takes the equipped vehicles' inputs after the traffic step
+    (``simbridge.vehinputs.VehicleInputs.read``: ascending vid). Vehicles absent from one step to
+    the next have left: their OBU's lines are handed to ``on_close(vid, lines)``.
     """
 
     def __init__(self, config: ObuConfig, seed: int, on_close=None, *, prefilter: bool = True,
-                 security: Any = None, capture: Any = None, can_dir: Path | None = None) -> None:
+                 security: Any = None, capture: Any = None) -> None:
         self.config = config
         self.seed = seed
         # security: station id -> the core's SecurityGate (credentials handed directly in this mode)
         self._security = security
-        self._db = load_dbc(config.dbc_path)
-        # the frame encoding of every run mode (no buses here), GNSS fixes on the OBUs' own road
-        self._bank = VehicleBusBank(db=self._db, geometry=geometry_of(config))
-        # the frames are made and read in this process: handed over as the values a decoder of
-        # their bytes reads (the same quantisation and checks but CRC and bit packing; the bytes
-        # only where they are recorded, and for a DBC the plan does not know)
-        self._plan = None if can_dir is not None else self._bank.plan
-        self._reader = StepReader.of(self._plan)
-        if self._reader is None:
-            self._plan = None
         self._obus: dict[int, _Obu] = {}
         self._air = InProcessAir()
         self._on_close = on_close
@@ -166,8 +149,6 @@ class InProcessFleet:
                                          "packets_built": 0, "packets_delivered": 0, "events": 0}
         self.live: Any = None  # a deque that gets (vid, event lines) as they happen (the live view)
         self.capture = capture  # a simbridge.ivcpcap.BroadcastCapture ([record] pcap), or None
-        self._can_dir = can_dir  # [record] can: each vehicle's input frames as a candump .log
-        self._can_logs: dict[int, Any] = {}
 
     @property
     def active(self) -> list[int]:
@@ -177,14 +158,10 @@ class InProcessFleet:
         obu = self._obus.pop(vid)
         if obu.core.security is not None and refusals(obu.core.security):
             log.warning("OBU %d security refusals: %s", vid, refusals(obu.core.security))
-        self._bank.forget(vid)
         self.counters["obus_stopped"] += 1
-        rec = self._can_logs.pop(vid, None)
-        if rec is not None:
-            rec.stop()
         for k, v in obu.core.counters.items():
             self.counters[f"core_{k}"] = self.counters.get(f"core_{k}", 0) + v
-        self.counters["can_rejected"] = self.counters.get("can_rejected", 0) + obu.decoder.rejected_total
+        self.counters["can_rejected"] = self.counters.get("can_rejected", 0) + obu.can_rejected
         if self._on_close is not None:
             self._on_close(vid, obu.events)
 
@@ -199,55 +176,24 @@ class InProcessFleet:
         for vid in list(self._obus):
             self._close(vid)
 
-    def step(self, t_s: float, vids, v_mps, x_m, carriageway) -> None:
-        # numpy columns as Python numbers once (each item of an array would be a numpy scalar)
-        vids, v_mps, x_m, carriageway = (_items(a) for a in (vids, v_mps, x_m, carriageway))
-        present = {int(v) for v in vids}
+    def step(self, t_s: float, inputs: list[VehicleInput]) -> None:
+        """Each vehicle's sample to its core (an OBU made for a new vehicle), then the cycle."""
+        present = {i.vid for i in inputs}
         for vid in [v for v in self._obus if v not in present]:
             self._close(vid)
-        order = sorted(range(len(vids)), key=lambda i: int(vids[i]))
         obus = self._obus
-        encode = self._bank.encode
-        for i in order:
-            vid = int(vids[i])
+        for vid, sample, error, can_rejected in inputs:
             obu = obus.get(vid)
             if obu is None:
-                obu = obus[vid] = _Obu(vid, self.config, self.seed, self._db, self._air, self._security,
-                                       self._plan)
+                obu = obus[vid] = _Obu(vid, self.config, self.seed, self._air, self._security)
                 self.counters["obus_started"] += 1
-            state = (t_s, float(v_mps[i]), float(x_m[i]), int(carriageway[i]))
-            try:
-                if obu.frames is not None:
-                    sample = self._reader.read(obu.frames, obu.decoder, *state)
-                else:
-                    sample = self._feed(obu, vid, encode(vid, *state), t_s)
-            except ValueError as exc:  # a value CAN cannot carry: the bus would see no frame
+            obu.can_rejected = can_rejected
+            if error:  # a value CAN cannot carry: the bus saw no frame
                 self.counters["encode_errors"] += 1
-                log.warning("vehicle %d at t=%.3f: %s", vid, t_s, exc)
+                log.warning("vehicle %d at t=%.3f: %s", vid, t_s, error)
                 continue
             self._log(obu, apply_sample(obu.core, sample))
         self._cycle(t_s)
-
-    def _feed(self, obu: _Obu, vid: int, frames: list[tuple[int, bytes]], t_s: float) -> VehicleSample | None:
-        """The vehicle's frames as bytes through its decoder (recorded with ``[record] can``)."""
-        if self._can_dir is not None:
-            self._record_can(vid, t_s, frames)
-        sample = None
-        for fid, data in frames:
-            s = obu.decoder.feed(fid, data)
-            if s is not None:
-                sample = s
-        return sample
-
-    def _record_can(self, vid: int, t_s: float, frames: list[tuple[int, bytes]]) -> None:
-        """The frames as the process mode records the vehicle's input bus (stamped ``t_s``)."""
-        from obu.io.canio import make_message, open_recorder
-
-        rec = self._can_logs.get(vid)
-        if rec is None:
-            rec = self._can_logs[vid] = open_recorder(self._can_dir / f"obu-{vid}.log")
-        for fid, data in frames:
-            rec.on_message_received(make_message(fid, data, t_s))
 
     def _cycle(self, t_s: float) -> None:
         """Communication cycle: every due OBU builds and publishes its packet, then the cycle's
@@ -293,10 +239,6 @@ class InProcessFleet:
                 self.live.append((obu.core.station_id, lines))
 
 
-def _items(column: Any) -> list:
-    return column.tolist() if hasattr(column, "tolist") else list(column)
-
-
 def write_event_log(events_dir: Path, vid: int, lines: list[str]) -> Path:
     """Append one OBU's event lines to ``events/obu-<vid>.jsonl`` (one event per line)."""
     path = events_dir / f"obu-{vid}.jsonl"
@@ -336,8 +278,7 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
             capture = BroadcastCapture(out / IVC_PCAP, config.start_utc)
         security, revocations = _security(scenario, config, out if scenario.record_can else None)
         fleet = InProcessFleet(config, int(scenario.seed), security=security, capture=capture,
-                               on_close=lambda vid, lines: write_event_log(events_dir, vid, lines),
-                               can_dir=out / "can" if scenario.record_can else None)
+                               on_close=lambda vid, lines: write_event_log(events_dir, vid, lines))
         if observer is not None:  # e.g. simbridge.view's LiveObserver
             fleet.live = observer.lines
             observer.open("inprocess", lambda: dict(fleet.counters), tail_logs=False)
@@ -364,13 +305,12 @@ def _drive(fleet: InProcessFleet, traffic: Any, revocations: Any, observer: Any,
     try:
         n_steps = traffic.n_steps
         bar = _progress(progress, n_steps)
-        for k, (t_raw, vid, v_mps, x_m, carriageway, snap) in enumerate(traffic.steps()):
-            t_s = round(t_raw * 1000.0) / 1000.0
+        for k, (t_s, inputs, snap) in enumerate(traffic.steps()):
             if revocations is not None:
                 crl = revocations.due(t_s)
                 if crl is not None:
                     fleet.revoke(crl)
-            fleet.step(t_s, vid, v_mps, x_m, carriageway)
+            fleet.step(t_s, inputs)
             if observer is not None:
                 observer.step(t_s, snap)
             if bar is not None and (k % 200 == 0 or k == n_steps - 1):

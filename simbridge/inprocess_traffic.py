@@ -1,15 +1,16 @@
 """The traffic of an in-process run, here or on the other core (shell: a process and a pipe).
 
-The traffic does not depend on the OBUs (an OBU's warnings reach no driver), so it can run
-ahead of them: ``TrafficAhead`` is a child process that steps the traffic source, writes the
-trajectories and sends each step's equipped vehicles, a batch of steps at a time, while the
-run's process drives the OBU cores with them. The pipe's buffer bounds how far ahead the child
-gets (it blocks on a full pipe). The child is a fresh interpreter (``python -m
-simbridge.inprocess_traffic``): a forked one would inherit whatever zenoh objects the caller
-holds (see ``simbridge.sweep.local_pool``), and multiprocessing's spawn would import the
-caller's main script again (a benchmark's warm-up imports, a script without a main guard).
-``LocalTraffic`` steps the traffic in the run's own process (a live view reads every whole
-snapshot; a worker of a sweep's pool has no core to spare).
+The traffic does not depend on the OBUs (an OBU's warnings reach no driver), nor does what an
+OBU's decoder reads of its vehicle's frames; so both can run ahead of the OBU cores:
+``TrafficAhead`` is a child process that steps the traffic source, writes the trajectories,
+reads each step's equipped vehicles' frames (``simbridge.vehinputs``) and sends their inputs, a
+batch of steps at a time, while the run's process drives the OBU cores with them. The pipe's
+buffer bounds how far ahead the child gets (it blocks on a full pipe). The child is a fresh
+interpreter (``python -m simbridge.inprocess_traffic``): a forked one would inherit whatever
+zenoh objects the caller holds (see ``simbridge.sweep.local_pool``), and multiprocessing's spawn
+would import the caller's main script again (a benchmark's warm-up imports, a script without a
+main guard). ``LocalTraffic`` does the same in the run's own process (a live view reads every
+whole snapshot; a worker of a sweep's pool has no core to spare).
 
 Either way the run folder is the same (tests/unit/test_inprocess_traffic.py): the same steps in
 the same order, the same trajectories; a traffic error comes after the steps before it. If the
@@ -38,9 +39,10 @@ JOIN_TIMEOUT_S = 30.0  # the child's last act after the pipe closes: the recorde
 AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.3 s here) and its pipe
 AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a live view still reads here)
 
-# one step: (t_s, vid, v_mps, x_m, carriageway) of the equipped vehicles (numpy columns), and
-# the whole snapshot where it is read (LocalTraffic; None from TrafficAhead)
-Step = tuple[float, Any, Any, Any, Any, Any]
+# one step: its time (ms resolution: what the OBUs and their frames see), the equipped
+# vehicles' inputs (``VehicleInputs.read``), and the whole snapshot where it is read
+# (LocalTraffic; None from TrafficAhead)
+Step = tuple[float, list, Any]
 
 
 def ahead_wanted(scenario: Any, observer: Any, forced: bool | None = None) -> bool:
@@ -70,21 +72,20 @@ def open_traffic_steps(scenario: Any, out_dir: Path, ahead: bool) -> TrafficAhea
     return TrafficAhead(scenario, out_dir) if ahead else LocalTraffic(scenario, out_dir)
 
 
-def _equipped(snap: Any) -> tuple[float, Any, Any, Any, Any]:
-    eq = snap.equipped
-    return snap.t_s, snap.vid[eq], snap.v_mps[eq], snap.x_m[eq], snap.carriageway[eq]
-
-
 class LocalTraffic:
-    """The traffic source stepped in this process, its trajectories recorded."""
+    """The traffic source stepped in this process, its trajectories recorded, its equipped
+    vehicles' frames read (``[record] can``: recorded in ``can/``)."""
 
     def __init__(self, scenario: Any, out_dir: Path) -> None:
         from simbridge import recorder as rec
         from simbridge.trafficsource import open_traffic
+        from simbridge.vehinputs import VehicleInputs
 
         self._engine = open_traffic(scenario)
         self.n_steps = round(float(scenario.traffic.duration_s) / self._engine.dt_s)
         try:
+            can_dir = out_dir / "can" if scenario.record_can else None
+            self._inputs = VehicleInputs(scenario.obu_config(), can_dir)
             self._recorder = rec.TrajectoryRecorder(out_dir, scenario.record_interval_s).__enter__()
         except BaseException:
             self._engine.close()
@@ -95,19 +96,25 @@ class LocalTraffic:
         return float(self._engine.t_s)
 
     def steps(self) -> Iterator[Step]:
-        engine, recorder = self._engine, self._recorder
+        engine, recorder, read = self._engine, self._recorder, self._inputs.read
         for _ in range(self.n_steps):
             engine.step()
             snap = engine.snapshot()
             recorder.maybe_record(snap)
-            yield (*_equipped(snap), snap)
+            t_s = round(snap.t_s * 1000.0) / 1000.0
+            eq = snap.equipped
+            yield t_s, read(t_s, snap.vid[eq], snap.v_mps[eq], snap.x_m[eq], snap.carriageway[eq]), snap
 
     def close(self) -> None:
-        """The traffic source closed, the trajectories written (also after an error)."""
+        """The traffic source closed, the trajectories and CAN recordings written (also after an
+        error)."""
         try:
             self._engine.close()
         finally:
-            self._recorder.__exit__(None, None, None)
+            try:
+                self._inputs.close()
+            finally:
+                self._recorder.__exit__(None, None, None)
 
     def __enter__(self) -> LocalTraffic:
         return self
@@ -132,6 +139,7 @@ def _produce(conn: Any, scenario: Any, out_dir: str, log_level: int = logging.WA
     """The child: the traffic source stepped to the end, the trajectories written, the steps sent.
     An error is sent after the steps before it (the OBUs get as far as with ``LocalTraffic``)."""
     from obu.cli import LOG_FORMAT
+    from simbridge.vehinputs import as_rows
 
     logging.basicConfig(level=log_level, format=LOG_FORMAT)
     batch: list[Step] = []
@@ -140,7 +148,7 @@ def _produce(conn: Any, scenario: Any, out_dir: str, log_level: int = logging.WA
         try:
             _send(conn, ("start", traffic.n_steps))
             for step in traffic.steps():
-                batch.append((*step[:5], None))
+                batch.append((step[0], as_rows(step[1]), None))
                 if len(batch) >= STEPS_PER_BATCH:
                     _send(conn, ("steps", batch))
                     batch = []
@@ -225,11 +233,14 @@ class TrafficAhead:
         return msg
 
     def steps(self) -> Iterator[Step]:
+        from simbridge.vehinputs import from_rows
+
         done, n_steps = 0, self.n_steps
         while done < n_steps:
             _, batch = self._expect("steps")
             done += len(batch)
-            yield from batch
+            for t_s, rows, snap in batch:
+                yield t_s, from_rows(rows), snap
         self.t_s = float(self._expect("done")[1])
 
     def close(self) -> None:

@@ -11,6 +11,7 @@ from obu.wire.canframes import VehicleFrameEncoder, VehicleInputDecoder, load_db
 from simbridge.inprocess import InProcessFleet, apply_sample, run_inprocess
 from simbridge.scenario import load_scenario
 from simbridge.traffic.engine import TrafficEngine
+from simbridge.vehinputs import VehicleInputs
 
 SHORT = ["traffic.duration_s=300", "equipment.alpha=0.1"]
 
@@ -44,12 +45,12 @@ def test_prefilter_does_not_change_the_event_logs(paper_short):
         out: dict[int, list[str]] = {}
         fleet = InProcessFleet(cfg, paper_short.seed, prefilter=prefilter,
                                on_close=lambda v, lines: out.setdefault(v, list(lines)))
-        eng = TrafficEngine.from_scenario(paper_short)
+        eng, inputs = TrafficEngine.from_scenario(paper_short), VehicleInputs(cfg)
         for _ in range(round(200 / eng.dt_s)):
             eng.step()
             s = eng.snapshot()
-            e = s.equipped
-            fleet.step(round(s.t_s * 1000) / 1000, s.vid[e], s.v_mps[e], s.x_m[e], s.carriageway[e])
+            e, t_s = s.equipped, round(s.t_s * 1000) / 1000
+            fleet.step(t_s, inputs.read(t_s, s.vid[e], s.v_mps[e], s.x_m[e], s.carriageway[e]))
         fleet.close_all()
         return out, fleet.counters
 
@@ -79,9 +80,13 @@ def test_samples_pass_through_the_can_codec_quantisation(paper_short):
 def test_vehicle_leaving_closes_its_obu(paper_short):
     closed = []
     fleet = InProcessFleet(paper_short.obu_config(), 0, on_close=lambda v, lines: closed.append(v))
-    fleet.step(1.0, np.array([3, 1]), np.array([30.0, 30.0]), np.array([100.0, 200.0]), np.array([0, 1]))
+    inputs = VehicleInputs(paper_short.obu_config())
+    first = inputs.read(1.0, np.array([3, 1]), np.array([30.0, 30.0]), np.array([100.0, 200.0]),
+                        np.array([0, 1]))
+    assert [i.vid for i in first] == [1, 3] and all(i.sample is not None and not i.error for i in first)
+    fleet.step(1.0, first)
     assert fleet.active == [1, 3]
-    fleet.step(1.25, np.array([3]), np.array([30.0]), np.array([107.5]), np.array([0]))
+    fleet.step(1.25, inputs.read(1.25, np.array([3]), np.array([30.0]), np.array([107.5]), np.array([0])))
     assert closed == [1] and fleet.active == [3]
     fleet.close_all()
     assert closed == [1, 3] and fleet.counters["obus_started"] == 2

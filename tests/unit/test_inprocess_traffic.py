@@ -16,11 +16,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from obu.core.config import ConfigError
+from obu.wire.canframes import VehicleSample
 from simbridge import inprocess, inprocess_traffic
 from simbridge.inprocess import run_inprocess
 from simbridge.inprocess_traffic import AHEAD_ENV, JOIN_TIMEOUT_S, STEPS_PER_BATCH, TrafficAhead, ahead_wanted
 from simbridge.scenario import load_scenario
 from simbridge.sweep import local_pool
+from simbridge.vehinputs import VehicleInput, from_rows
 
 # 201 s of 0.25 s steps: 804, so the last batch is a short one
 SHORT = ["traffic.duration_s=201", "equipment.alpha=0.1"]
@@ -118,7 +120,10 @@ class _FailingTraffic:
 
     def steps(self):
         for k in range(30):
-            yield (0.25 * (k + 1), [k], [1.0], [2.0], [0], "a whole snapshot")
+            t_s = 0.25 * (k + 1)
+            sample = VehicleSample(t_s, 30.0, 100.0 + k, 0, False, k == 3)
+            inputs = [VehicleInput(k, sample, "", 0), VehicleInput(99, None, "too fast", 2)]
+            yield t_s, inputs, "a whole snapshot"
         raise self.error
 
     def close(self) -> None:
@@ -134,7 +139,13 @@ def test_the_child_sends_the_steps_before_an_error_then_the_error(picklable):
     assert [m[0] for m in pipe.sent] == ["start", "steps", "steps", "error"]
     steps = [s for m in pipe.sent if m[0] == "steps" for s in m[1]]
     assert [s[0] for s in steps] == [0.25 * (k + 1) for k in range(30)]  # every step before the error
-    assert all(s[5] is None for s in steps)  # the whole snapshot stays in the child
+    # the inputs as plain tuples (vid, sample's fields, error, rejected frames), made whole again
+    rows = [[(k, (0.25 * (k + 1), 30.0, 100.0 + k, 0, False, k == 3), "", 0), (99, None, "too fast", 2)]
+            for k in range(30)]
+    assert [s[1] for s in steps] == rows and all(type(r[1]) is tuple for s in steps for r in s[1][:1])
+    again = from_rows(steps[3][1])
+    assert again[0].sample.stale and again[0].sample.x_m == 103.0 and again[1].error == "too fast"
+    assert all(s[2] is None for s in steps)  # the whole snapshot stays in the child
     # the run's process raises it as itself, or (one that does not pickle) as its text
     with pytest.raises(ValueError if picklable else RuntimeError, match="the world broke") as info:
         inprocess_traffic._raise_from_child(*pipe.sent[-1][1:])
