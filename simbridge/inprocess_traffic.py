@@ -5,9 +5,12 @@ OBU's decoder reads of its vehicle's frames; so both can run ahead of the OBU co
 ``TrafficAhead`` is a child process that steps the traffic source, writes the trajectories,
 reads each step's equipped vehicles' frames (``simbridge.vehinputs``) and sends their inputs, a
 batch of steps at a time, while the run's process drives the OBU cores with them. The pipe's
-buffer bounds how far ahead the child gets (it blocks on a full pipe). The child is a fresh
-interpreter (``python -m simbridge.inprocess_traffic``): a forked one would inherit whatever
-zenoh objects the caller holds (see ``simbridge.sweep.local_pool``), and multiprocessing's spawn
+buffer bounds how far ahead the child gets (it blocks on a full pipe).
+
+The child is this process forked where that is safe (``fork_safe``: no thread that could hold a
+lock the child needs), else a fresh interpreter (``python -m simbridge.inprocess_traffic``),
+which has ~0.5 s of imports to make first. A fork from a process with zenoh's runtime or other
+threads can hang in the child (see ``simbridge.sweep.local_pool``); multiprocessing's spawn
 would import the caller's main script again (a benchmark's warm-up imports, a script without a
 main guard). ``LocalTraffic`` does the same in the run's own process (a live view reads every
 whole snapshot; a worker of a sweep's pool has no core to spare).
@@ -25,9 +28,13 @@ import logging
 import multiprocessing
 import os
 import pickle
+import signal
 import subprocess
 import sys
+import threading
+import time
 import traceback
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -38,6 +45,9 @@ STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, ~20 kB at th
 JOIN_TIMEOUT_S = 30.0  # the child's last act after the pipe closes: the recorder writes what it holds
 AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.3 s here) and its pipe
 AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a live view still reads here)
+# native threads that take their part at a fork (pyarrow's jemalloc); unnamed ones (numpy's BLAS
+# pool) carry the main thread's name
+FORK_SAFE_THREADS = frozenset({"jemalloc_bg_thd"})
 
 # one step: its time (ms resolution: what the OBUs and their frames see), the equipped
 # vehicles' inputs (``VehicleInputs.read``), and the whole snapshot where it is read
@@ -66,6 +76,20 @@ def ahead_wanted(scenario: Any, observer: Any, forced: bool | None = None) -> bo
 def _cores() -> int:
     getaffinity = getattr(os, "sched_getaffinity", None)  # (Linux; elsewhere the machine's count)
     return len(getaffinity(0)) if getaffinity is not None else os.cpu_count() or 1
+
+
+def fork_safe() -> bool:
+    """Whether this process may fork the traffic child: no Python thread but the main one, and
+    no native thread but unnamed ones and ``FORK_SAFE_THREADS``. zenoh's runtime (whose threads
+    stay after its session closes), a test runner's threads or an unknown library's: False."""
+    if not hasattr(os, "fork") or threading.active_count() != 1:
+        return False
+    try:
+        main = Path("/proc/self/comm").read_text()
+        names = [Path("/proc/self/task", t, "comm").read_text() for t in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc (not Linux): the threads are unknown
+        return False
+    return all(n == main or n.strip() in FORK_SAFE_THREADS for n in names)
 
 
 def open_traffic_steps(scenario: Any, out_dir: Path, ahead: bool) -> TrafficAhead | LocalTraffic:
@@ -189,26 +213,79 @@ def _raise_from_child(pickled: bytes | None, text: str) -> None:
     raise exc
 
 
+def _interpreter(child_conn: Any) -> subprocess.Popen:
+    """The child as a fresh interpreter: this module as its main (not the caller's script, which
+    spawn would import again) with the caller's import path (a checkout's own code)."""
+    fd = child_conn.fileno()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    return subprocess.Popen([sys.executable, "-m", __spec__.name, str(fd)], pass_fds=(fd,), env=env)
+
+
+def _fork(conn: Any, child_conn: Any, scenario: Any, out_dir: Path, level: int) -> _Forked:
+    """The child as this process forked: it produces, then leaves by ``os._exit`` (never back
+    into the caller's stack, its atexit handlers, its objects' finalizers or its buffered files,
+    whose locks a thread of the caller may hold; logging flushes at every record)."""
+    with warnings.catch_warnings():  # (Python >= 3.12 warns of any thread; fork_safe judged them)
+        warnings.filterwarnings("ignore", r"This process .* is multi-threaded", DeprecationWarning)
+        pid = os.fork()
+    if pid:
+        return _Forked(pid)
+    code = 1
+    try:
+        conn.close()
+        _produce(child_conn, scenario, str(out_dir), level)
+        code = 0
+    finally:
+        os._exit(code)
+
+
+class _Forked:
+    """A forked child as much of a ``subprocess.Popen`` as ``TrafficAhead`` uses."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while (code := self.poll()) is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"traffic process {self.pid}", timeout or 0.0)
+            time.sleep(0.01)
+        return code
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, signal.SIGKILL)
+
+
 class TrafficAhead:
     """The child of the module docstring; ``n_steps`` waits for its start, ``steps()`` gives every
     step in order, then ``t_s`` is the traffic's end time."""
 
-    def __init__(self, scenario: Any, out_dir: Path) -> None:
+    def __init__(self, scenario: Any, out_dir: Path, fork: bool | None = None) -> None:
+        """``fork``: fork this process (None: where ``fork_safe``), else a fresh interpreter."""
         from simbridge.trafficsource import check_traffic
 
         check_traffic(scenario)  # a backend that is unknown or not installed: said here, no child
         self._conn, child_conn = multiprocessing.Pipe(duplex=True)
-        fd = child_conn.fileno()
-        # this module as the child's main (not the caller's script, which spawn would import
-        # again) and the caller's import path (a checkout's own code)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        level = logging.getLogger().getEffectiveLevel()  # (a fresh child has no logging set up)
+        self._proc: subprocess.Popen | _Forked
         try:
-            self._proc = subprocess.Popen([sys.executable, "-m", __spec__.name, str(fd)], pass_fds=(fd,),
-                                          env=env)
+            if fork if fork is not None else fork_safe():
+                self._proc = _fork(self._conn, child_conn, scenario, out_dir, level)
+            else:
+                self._proc = _interpreter(child_conn)
+                self._conn.send((scenario, str(out_dir), level))
         finally:
             child_conn.close()
-        level = logging.getLogger().getEffectiveLevel()  # the child has no logging set up
-        self._conn.send((scenario, str(out_dir), level))
         self.t_s = 0.0
         self._n_steps: int | None = None
 

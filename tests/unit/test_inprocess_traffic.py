@@ -1,13 +1,14 @@
-"""The traffic of an in-process run in a child process (simbridge/inprocess_traffic.py): the same
-run folder as with the traffic in the run's own process, its errors raised in the run's process
-after the steps before them, the child ended when the run fails, the trajectories written up to
-there."""
+"""The traffic of an in-process run in a child process (simbridge/inprocess_traffic.py), forked or
+a fresh interpreter: the same run folder as with the traffic in the run's own process, its errors
+raised in the run's process after the steps before them, the child ended when the run fails, the
+trajectories written up to there; a fork only from a process without threads that could hang it."""
 
 from __future__ import annotations
 
 import dataclasses
 import os
 import pickle
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -30,33 +31,45 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _traffic_children() -> list[int]:
-    """The pids of this process's children that run the traffic."""
-    out = []
+    """The pids of this process's children that run the traffic: fresh ones, and forked ones (this
+    process's command line)."""
+    out, mine = [], Path("/proc/self/cmdline").read_bytes()
     for d in Path("/proc").iterdir():
         try:
             stat, cmd = (d / "stat").read_text(), (d / "cmdline").read_bytes()
         except (OSError, ValueError):
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == os.getpid() and b"simbridge.inprocess_traffic" in cmd:
+        ours = b"simbridge.inprocess_traffic" in cmd or cmd == mine
+        if int(stat.rsplit(")", 1)[1].split()[1]) == os.getpid() and ours:
             out.append(int(d.name))
     return out
+
+
+@pytest.fixture(params=[True, False], ids=["forked", "fresh"])
+def fork(request, monkeypatch):
+    """Each test with the child forked and as a fresh interpreter."""
+    monkeypatch.setattr(inprocess_traffic, "fork_safe", lambda: request.param)
+    return request.param
 
 
 def _folder(d: Path) -> dict[str, bytes]:
     return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
-def test_the_traffic_ahead_gives_the_same_run_folder(tmp_path):
+def test_the_traffic_ahead_gives_the_same_run_folder(tmp_path, monkeypatch):
     assert 804 % STEPS_PER_BATCH != 0
     sc = load_scenario("paper", [*SHORT, "record.can=true", "record.pcap=true",
                                  'security.salt="fixed: the same keys in both runs"'])
     here = run_inprocess(sc, tmp_path / "here", progress=False, traffic_ahead=False)
-    ahead = run_inprocess(sc, tmp_path / "ahead", progress=False, traffic_ahead=True)
-    a, b = _folder(tmp_path / "here"), _folder(tmp_path / "ahead")
-    assert sorted(a) == sorted(b) and {"trajectories.parquet", "run.json"} <= set(a) and len(a) > 10
-    assert [k for k in a if a[k] != b[k]] == []
-    assert ahead.counters == here.counters and ahead.sim_s == here.sim_s == pytest.approx(201.0)
+    a = _folder(tmp_path / "here")
+    assert {"trajectories.parquet", "run.json"} <= set(a) and len(a) > 10
     assert here.counters["obus_started"] > 5 and here.counters["events"] > 100
+    for fork in (True, False):
+        monkeypatch.setattr(inprocess_traffic, "fork_safe", lambda fork=fork: fork)
+        ahead = run_inprocess(sc, tmp_path / f"ahead-{fork}", progress=False, traffic_ahead=True)
+        b = _folder(tmp_path / f"ahead-{fork}")
+        assert sorted(a) == sorted(b) and [k for k in a if a[k] != b[k]] == []
+        assert ahead.counters == here.counters and ahead.sim_s == here.sim_s == pytest.approx(201.0)
 
 
 def test_where_the_traffic_goes_ahead(monkeypatch):
@@ -89,13 +102,18 @@ def test_a_backend_that_cannot_open_is_said_before_any_child_starts(tmp_path, mo
         run_inprocess(sumo, tmp_path / "sumo", progress=False, traffic_ahead=True)
 
 
-def test_an_error_of_the_traffic_process_is_raised_in_the_run(tmp_path, monkeypatch):
-    # the check before the start skipped: the child's own open_traffic refuses the backend
-    monkeypatch.setattr("simbridge.trafficsource.check_traffic", lambda scenario: None)
+def test_an_error_of_the_traffic_process_is_raised_in_the_run(tmp_path, monkeypatch, fork):
     sc = load_scenario("paper", SHORT)
-    broken = dataclasses.replace(sc, traffic=dataclasses.replace(sc.traffic, backend="no such backend"))
+    if fork:  # the forked child has this process's modules: their open_traffic refuses
+        def refuse(scenario):
+            raise ConfigError("traffic.backend 'no such backend' is not known")
+
+        monkeypatch.setattr("simbridge.trafficsource.open_traffic", refuse)
+    else:  # the check before the start skipped: the fresh child's own open_traffic refuses the backend
+        monkeypatch.setattr("simbridge.trafficsource.check_traffic", lambda scenario: None)
+        sc = dataclasses.replace(sc, traffic=dataclasses.replace(sc.traffic, backend="no such backend"))
     with pytest.raises(ConfigError, match="no such backend") as info:
-        run_inprocess(broken, tmp_path / "run", progress=False, traffic_ahead=True)
+        run_inprocess(sc, tmp_path / "run", progress=False, traffic_ahead=True)
     assert any("in the traffic process" in n for n in getattr(info.value, "__notes__", []))
     assert _traffic_children() == []
 
@@ -168,7 +186,7 @@ def test_an_exception_that_does_not_load_comes_as_its_text():
         inprocess_traffic._raise_from_child(b"\x80\x05junk", "not even a pickle")
 
 
-def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_path, monkeypatch):
+def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_path, monkeypatch, fork):
     steps = []
 
     def step(self, t_s, *columns):
@@ -190,7 +208,7 @@ def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_p
     assert len(list((tmp_path / "events").glob("obu-*.jsonl"))) > 0  # the OBUs' logs flushed
 
 
-def test_closing_before_the_end_ends_the_child_at_its_next_send(tmp_path):
+def test_closing_before_the_end_ends_the_child_at_its_next_send(tmp_path, fork):
     t0 = time.monotonic()
     with TrafficAhead(load_scenario("paper", ["traffic.duration_s=3600"]), tmp_path) as traffic:
         assert traffic.n_steps == 14_400
@@ -199,3 +217,33 @@ def test_closing_before_the_end_ends_the_child_at_its_next_send(tmp_path):
     assert _traffic_children() == [] and traffic._proc.returncode == 0
     assert time.monotonic() - t0 < JOIN_TIMEOUT_S  # ended by the closed pipe, not killed
     assert pq.read_table(tmp_path / "trajectories.parquet").num_rows > 0  # written up to there
+
+
+FORK_SAFE_PROBE = """
+import threading, time
+import numpy, pyarrow as pa, pyarrow.parquet as pq
+from obu.io.radio import zenoh_config
+from simbridge.inprocess_traffic import fork_safe
+pq.write_table(pa.table({"a": [1, 2]}), "probe.parquet")  # (pyarrow's allocator thread runs)
+print(fork_safe())
+stop = threading.Event()
+worker = threading.Thread(target=stop.wait)
+worker.start()
+print(fork_safe())
+stop.set()
+worker.join()
+print(fork_safe())
+import zenoh
+zenoh.open(zenoh_config("peer")).close()  # (no endpoint: it listens nowhere)
+time.sleep(0.2)
+print(fork_safe())  # zenoh's runtime threads stay after its session closes
+"""
+
+
+def test_a_fork_only_from_a_process_without_threads_that_could_hang_it(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    out = subprocess.run([sys.executable, "-c", FORK_SAFE_PROBE], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    # numpy and pyarrow alone; a Python thread; that thread ended; zenoh's runtime
+    assert out.stdout.split() == ["True", "False", "True", "False"]
