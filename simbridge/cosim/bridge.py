@@ -9,7 +9,8 @@ Per step (the lockstep protocol of ``obu/cosim/protocol.py``, bridge side):
     -> (real time) sleep until the step's wall-clock deadline, report the lag
 
 Only barrier steps (``LockstepBarrier.is_barrier``: the cycle steps and the step before each) are
-acked and waited for; between them the OBUs work through their frames in their own time.
+acked and waited for; between them the OBUs work through their frames in their own time (in
+lockstep those frames are held back and sent with the barrier step's: ``held.HeldFrames``).
 
 The pieces are objects of their own: the hosts (``hosts.HostPool``), the control channel
 (``control.ControlChannel``), what a wait still waits for (``barrier.LockstepBarrier``, pure), the
@@ -38,6 +39,7 @@ from simbridge.attack import AttackDriver
 from simbridge.canbus import VehicleBusBank
 from simbridge.cosim.barrier import LockstepBarrier, publishers
 from simbridge.cosim.control import ControlChannel
+from simbridge.cosim.held import HeldFrames, holds_frames
 from simbridge.cosim.hosts import CosimError, Host, HostPool
 from simbridge.cosim.pacing import RateKeeper
 from simbridge.cosim.report import write_report
@@ -89,6 +91,7 @@ class Bridge(StationTurnover):
         self.control: ControlChannel | None = None
         self.pool: HostPool | None = None
         self.bank: VehicleBusBank | None = None
+        self.held: HeldFrames | None = None  # the frames between barrier steps (held.py)
         self.keys: Any = None
         self.capture: Any = None
         self.attack: AttackDriver | None = None
@@ -160,6 +163,7 @@ class Bridge(StationTurnover):
                             stations=stations)
             self.barrier.host_died(host.host_id, stations)
             for station in stations:
+                self.held.drop(station)
                 self.counters["obus_killed"] += 1
                 (self.restart if self.settings.restart_killed else self.no_obu).add(station)
 
@@ -234,9 +238,7 @@ class Bridge(StationTurnover):
             self.control.send(host.host_id, revoke)  # before this step's cycle close: ordered
         t_ms = round(self.t_s * 1000.0)
         self._barrier_step = self.barrier.open_step(t_ms, sending)
-        for vid in sending:
-            self.bank.send(vid, frames[vid][1])
-        self._last_sent.update(dict.fromkeys(sending, t_ms))
+        self.held.step(t_ms, {vid: frames[vid][1] for vid in sending}, self._barrier_step)
         self.counters["steps"] += 1
 
     def _end_step(self) -> None:
@@ -295,6 +297,7 @@ class Bridge(StationTurnover):
                                    record_dir=(self.out / "can") if record_can else None,
                                    geometry=geometry_of(obu_config),
                                    zenoh_session=self.control.session, zenoh_run=self.run_id)
+        self.held = HeldFrames(self.bank, self._last_sent, holds_frames(s))
         self.capture = open_recording(self.scenario, self.out, record_can, self.control.session, s.road,
                                       obu_config.start_utc, s.close_timeout_s)
         self.attack = AttackDriver.of_bridge(self)  # None without [attack]

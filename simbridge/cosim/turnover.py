@@ -33,6 +33,7 @@ class StationTurnover:
     no_obu: set[int]
     restart: set[int]
     _last_sent: dict[int, int]
+    held: Any  # held.HeldFrames
     _releasing: list[int]  # vids released since the last barrier step, in release order
     _shutting: list[Any]   # their hosts to shut down once released (no recycling)
 
@@ -89,6 +90,7 @@ class StationTurnover:
             if host is None:
                 continue
             self.counters["obus_stopped"] += count
+            self.held.send(vid)  # what was held for it first: it reads up to its last step sent
             self.control.send(host.host_id, cp.Release(vid, self._last_sent.get(vid, -1)))
             self.barrier.expect_released(vid, host.host_id)
             if shut:
