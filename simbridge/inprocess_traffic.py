@@ -24,6 +24,7 @@ written what it holds.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import multiprocessing
 import os
@@ -43,7 +44,8 @@ log = logging.getLogger(__name__)
 
 STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, ~20 kB at the paper's 3 %
 JOIN_TIMEOUT_S = 30.0  # the child's last act after the pipe closes: the recorder writes what it holds
-AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.3 s here) and its pipe
+AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.55 s fresh) and its pipe
+SILENCE_S = 300.0  # a child that sends nothing for this long hangs (25 steps take milliseconds): killed
 AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a live view still reads here)
 # native threads that take their part at a fork (pyarrow's jemalloc); unnamed ones (numpy's BLAS
 # pool) carry the main thread's name
@@ -225,18 +227,30 @@ def _fork(conn: Any, child_conn: Any, scenario: Any, out_dir: Path, level: int) 
     """The child as this process forked: it produces, then leaves by ``os._exit`` (never back
     into the caller's stack, its atexit handlers, its objects' finalizers or its buffered files,
     whose locks a thread of the caller may hold; logging flushes at every record)."""
-    with warnings.catch_warnings():  # (Python >= 3.12 warns of any thread; fork_safe judged them)
-        warnings.filterwarnings("ignore", r"This process .* is multi-threaded", DeprecationWarning)
-        pid = os.fork()
-    if pid:
-        return _Forked(pid)
-    code = 1
+    for f in (sys.stdout, sys.stderr):  # (else the child could write the caller's buffered text again)
+        with contextlib.suppress(Exception):
+            f.flush()
+    # no signal until the child is inside its try (a Ctrl-C must not unwind the caller's stack
+    # there); the caller's objects frozen, so that the child's collector never finalizes them
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    gc.freeze()
     try:
-        conn.close()
-        _produce(child_conn, scenario, str(out_dir), level)
-        code = 0
+        with warnings.catch_warnings():  # (Python >= 3.12 warns of any thread; fork_safe judged them)
+            warnings.filterwarnings("ignore", r"This process .* is multi-threaded", DeprecationWarning)
+            pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+                conn.close()
+                _produce(child_conn, scenario, str(out_dir), level)
+                code = 0
+            finally:
+                os._exit(code)
     finally:
-        os._exit(code)
+        gc.unfreeze()
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    return _Forked(pid)
 
 
 class _Forked:
@@ -248,7 +262,11 @@ class _Forked:
 
     def poll(self) -> int | None:
         if self.returncode is None:
-            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped by someone else (SIGCHLD ignored): as Popen says
+                self.returncode = 0
+                return 0
             if pid:
                 self.returncode = os.waitstatus_to_exitcode(status)
         return self.returncode
@@ -297,6 +315,9 @@ class TrafficAhead:
 
     def _expect(self, kind: str) -> tuple[Any, ...]:
         try:
+            if not self._conn.poll(SILENCE_S):
+                self._proc.kill()
+                raise RuntimeError(f"the traffic process sent nothing for {SILENCE_S:.0f} s: killed")
             msg = self._conn.recv()
         except (EOFError, OSError):  # (OSError: it died in the middle of a message)
             with contextlib.suppress(subprocess.TimeoutExpired):

@@ -95,7 +95,8 @@ class VehicleInputs:
                 else:
                     sample = self._feed(veh, vid, encode(vid, *state), t_s)
             except ValueError as exc:  # a value CAN cannot carry: the bus would see no frame
-                out.append(VehicleInput(vid, None, str(exc), veh.decoder.rejected_total))
+                why = str(exc) or type(exc).__name__  # (never "", which means no error)
+                out.append(VehicleInput(vid, None, why, veh.decoder.rejected_total))
                 continue
             out.append(VehicleInput(vid, sample, "", veh.decoder.rejected_total))
         return out

@@ -23,6 +23,7 @@ stations are dropped, or restarted with ``restart_killed``). A signed run's keys
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -326,6 +327,9 @@ class Bridge(StationTurnover):
         return Path(self.settings.tls_dir) if self.settings.tls_dir else self.out / "tls"
 
     def _close(self) -> None:
+        if self.held is not None:  # an abort or an error: what was held goes before the Shutdown
+            with contextlib.suppress(Exception):
+                self.held.flush()
         if self.pool is not None:
             self.pool.shutdown(lambda h: self.control.send(h.host_id, cp.Shutdown("run complete")))
         if self.bank is not None:

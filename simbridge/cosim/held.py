@@ -66,6 +66,11 @@ class HeldFrames:
             self._bank.send(vid, step)
             self._last_sent[vid] = t_ms
 
+    def flush(self) -> None:
+        """Everything held, now (a run that ends early: its OBUs may still read it)."""
+        for vid in sorted(self._held):
+            self.send(vid)
+
     def drop(self, vid: int) -> None:
         """The vehicle's OBU died: what was held for it is lost."""
         self._held.pop(vid, None)

@@ -208,6 +208,16 @@ def test_a_failing_run_ends_the_traffic_process_and_keeps_the_trajectories(tmp_p
     assert len(list((tmp_path / "events").glob("obu-*.jsonl"))) > 0  # the OBUs' logs flushed
 
 
+def test_a_child_that_hangs_is_killed_with_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(inprocess_traffic, "fork_safe", lambda: True)  # the child has this patch:
+    monkeypatch.setattr("simbridge.trafficsource.open_traffic", lambda scenario: time.sleep(60))
+    monkeypatch.setattr(inprocess_traffic, "SILENCE_S", 1.0)
+    t0 = time.monotonic()
+    with pytest.raises(RuntimeError, match="sent nothing for 1 s: killed"):
+        run_inprocess(load_scenario("paper", SHORT), tmp_path, progress=False, traffic_ahead=True)
+    assert time.monotonic() - t0 < 20.0 and _traffic_children() == []
+
+
 def test_closing_before_the_end_ends_the_child_at_its_next_send(tmp_path, fork):
     t0 = time.monotonic()
     with TrafficAhead(load_scenario("paper", ["traffic.duration_s=3600"]), tmp_path) as traffic:
