@@ -44,7 +44,8 @@ log = logging.getLogger(__name__)
 
 STEPS_PER_BATCH = 25  # of 0.25 s steps: a send per 6 s of traffic, ~20 kB at the paper's 3 %
 JOIN_TIMEOUT_S = 30.0  # the child's last act after the pipe closes: the recorder writes what it holds
-AHEAD_FROM_S = 600.0  # shorter runs do not win back the child's start (~0.55 s fresh) and its pipe
+AHEAD_FROM_S = 600.0  # a fresh child: shorter runs do not win back its start (~0.55 s) and its pipe
+AHEAD_FORKED_FROM_S = 100.0  # a forked child starts in ~0.03 s: the paper's first 150 s 0.26 against 0.33 s
 SILENCE_S = 300.0  # a child that sends nothing for this long hangs (25 steps take milliseconds): killed
 AHEAD_ENV = "SIMBRIDGE_TRAFFIC_AHEAD"  # "0": never; "1": whenever it can (a live view still reads here)
 # native threads that take their part at a fork (pyarrow's jemalloc); unnamed ones (numpy's BLAS
@@ -61,8 +62,9 @@ def ahead_wanted(scenario: Any, observer: Any, forced: bool | None = None) -> bo
     """Whether an in-process run gets its traffic from a child process. Never with a live view
     (``observer``, which reads whole snapshots); else ``forced`` if given, else the environment's
     ``SIMBRIDGE_TRAFFIC_AHEAD`` = 0 or 1 if set, else for a run of at least ``AHEAD_FROM_S`` of
-    traffic on a machine with two cores or more, for a program's own run (not in a worker of a
-    sweep's pool, whose runs already fill the cores)."""
+    traffic (``AHEAD_FORKED_FROM_S`` where the child can be forked, ``fork_safe``) on a machine
+    with two cores or more, for a program's own run (not in a worker of a sweep's pool, whose
+    runs already fill the cores)."""
     if observer is not None:
         return False
     if forced is not None:
@@ -72,7 +74,8 @@ def ahead_wanted(scenario: Any, observer: Any, forced: bool | None = None) -> bo
         return env == "1"
     if multiprocessing.parent_process() is not None:
         return False
-    return float(scenario.traffic.duration_s) >= AHEAD_FROM_S and _cores() >= 2
+    from_s = AHEAD_FORKED_FROM_S if fork_safe() else AHEAD_FROM_S
+    return float(scenario.traffic.duration_s) >= from_s and _cores() >= 2
 
 
 def _cores() -> int:

@@ -74,11 +74,16 @@ def test_the_traffic_ahead_gives_the_same_run_folder(tmp_path, monkeypatch):
 
 def test_where_the_traffic_goes_ahead(monkeypatch):
     long_run, short_run = load_scenario("paper", []), load_scenario("paper", SHORT)
+    tiny_run = load_scenario("paper", ["traffic.duration_s=99"])
     assert float(long_run.traffic.duration_s) == 1200.0
     monkeypatch.delenv(AHEAD_ENV, raising=False)
+    monkeypatch.setattr(inprocess_traffic, "fork_safe", lambda: False)  # a fresh child: slow to start
     assert ahead_wanted(long_run, None) is (len(os.sched_getaffinity(0)) >= 2)
     assert ahead_wanted(long_run, object()) is False  # a live view reads whole snapshots
     assert ahead_wanted(short_run, None) is False  # too short to win the child's start back
+    monkeypatch.setattr(inprocess_traffic, "fork_safe", lambda: True)  # a forked one: quick
+    assert ahead_wanted(short_run, None) is (len(os.sched_getaffinity(0)) >= 2)
+    assert ahead_wanted(tiny_run, None) is False
     with local_pool(1) as pool:  # a worker of a sweep's pool leaves the other cores to its siblings
         assert pool.submit(ahead_wanted, long_run, None).result(timeout=120) is False
     monkeypatch.setenv(AHEAD_ENV, "0")
