@@ -42,23 +42,19 @@ class HeldFrames:
         self._steps = 0
 
     def step(self, t_ms: int, frames: dict[int, Any], barrier: bool) -> None:
-        """This step's frames (vid -> the bank's step frames), held; or, at a barrier step or the
-        ``HOLD_STEPS``-th step held, sent with everything held (also of vehicles with no frame
-        this step), vehicle by vehicle."""
+        """This step's frames (vid -> the bank's step frames), held; at a barrier step or the
+        ``HOLD_STEPS``-th step held, everything held goes, vehicle by vehicle: at a barrier step
+        those with no frame this step first (ascending vid), then this step's in their order."""
+        for vid, step in frames.items():
+            self._held.setdefault(vid, []).append((t_ms, step))
+        self._steps += 1
         if self.hold and not barrier:
-            for vid, step in frames.items():
-                self._held.setdefault(vid, []).append((t_ms, step))
-            self._steps += 1
             if self._steps < HOLD_STEPS:
                 return
-            frames = {}  # this step's are held too now: everything goes below
+            frames = {}  # (all of it in ascending vid)
         self._steps = 0
-        for vid in sorted(self._held.keys() - frames.keys()):
+        for vid in [*sorted(self._held.keys() - frames.keys()), *frames]:
             self.send(vid)
-        for vid, step in frames.items():
-            self.send(vid)
-            self._bank.send(vid, step)
-            self._last_sent[vid] = t_ms
 
     def send(self, vid: int) -> None:
         """What is held for the vehicle, now (before its Release, or at a barrier step)."""
@@ -67,7 +63,8 @@ class HeldFrames:
             self._last_sent[vid] = t_ms
 
     def flush(self) -> None:
-        """Everything held, now (a run that ends early: its OBUs may still read it)."""
+        """Everything held, now, vehicle by vehicle in ascending vid (also when a run ends early:
+        its OBUs may still read it)."""
         for vid in sorted(self._held):
             self.send(vid)
 
