@@ -6,9 +6,14 @@ at 100 % equipment (``fleet_full``, about 500 OBUs on the road once it has fille
 goes to a temporary folder. The LAST line printed is one JSON object:
 
     {"rtf": {"process": .., "fleet": .., "inprocess": .., "fleet_full": ..}, "peak_rss_mb": ..,
-     "duration_s": .., "obus": {...}, "faults": {...}}
+     "duration_s": .., "runs": {MODE: {"obus": .., "faults": .., "wall_s": .., "steps": ..,
+     "cpu_s": .., "cpu_s_simbridge": .., "cpu_s_children": .., "cpu_ms_per_step": ..}}}
 
 ``peak_rss_mb`` is the largest resident set of simbridge or of any one OBU host process.
+``cpu_s`` splits into simbridge's own process (with its zenoh router; in-process mode: the cores)
+and the processes it started (OBU hosts and zygote; in-process mode: the traffic's child).
+``cpu_ms_per_step`` is all of it per traffic step: on this 2-core machine a run can reach rtf R
+only if it stays below 2 * dt_s / R (5 ms per 0.25 s step at rtf 100).
 Targets (issue 5): process >= 50, inprocess >= 5 x process, fleet_full >= 2.
 
 ``--wire jf1,denm`` runs every mode with each wire format (``obu.ivc.wire``), the formats
@@ -89,7 +94,7 @@ def _run_once(mode: str, alpha: float, duration_s: float, extra: list[str]) -> t
             if "Traceback" in text:  # a host died: say why before its folder goes
                 print(f"{host_log.name}:\n{text[text.index('Traceback'):][:3000]}", file=sys.stderr)
     return result.sim_s / wall, {"obus": result.counters.get("obus_started", 0), "faults": faults,
-                                 "wall_s": round(wall, 2)}
+                                 "wall_s": round(wall, 2), "steps": round(result.sim_s / sc.traffic.dt_s)}
 
 
 RUNS = (  # key, run mode, equipment rate
@@ -100,12 +105,16 @@ RUNS = (  # key, run mode, equipment rate
 )
 
 
-def _cpu_s() -> float:
-    """CPU seconds of this run: simbridge and every process it waited for (the OBU hosts, the
-    zygote), user + system; less sensitive to a loaded machine than the wall clock."""
+def _cpu_s() -> dict[str, float]:
+    """CPU seconds of this run, user + system (less sensitive to a loaded machine than the wall
+    clock): ``cpu_s`` in all, ``cpu_s_simbridge`` of this process (the bridge with its zenoh
+    router's threads; in-process mode the cores) and ``cpu_s_children`` of every process it
+    waited for (the OBU hosts and the zygote; in-process mode the traffic's child)."""
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return round(own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime, 2)
+    own_s, kids_s = own.ru_utime + own.ru_stime, kids.ru_utime + kids.ru_stime
+    return {"cpu_s": round(own_s + kids_s, 2), "cpu_s_simbridge": round(own_s, 2),
+            "cpu_s_children": round(kids_s, 2)}
 
 
 def _peak_rss_mb() -> float:
@@ -140,7 +149,10 @@ def main() -> int:
         if args.security:
             extra += [f'obu.ivc.security="{args.security}"', 'security.salt="bench-cosim-fixed-salt"']
         r, i = _run(mode, alpha, args.duration_s, extra + args.set)
-        print(json.dumps({"rtf": r, "info": {**i, "cpu_s": _cpu_s()}, "peak_rss_mb": _peak_rss_mb()}))
+        cpu = _cpu_s()
+        # what a step costs in all (2 cores at rtf R leave 2 * dt_s / R of CPU per step)
+        cpu["cpu_ms_per_step"] = round(1000.0 * cpu["cpu_s"] / max(i["steps"], 1), 3)
+        print(json.dumps({"rtf": r, "info": {**i, **cpu}, "peak_rss_mb": _peak_rss_mb()}))
         return 0
     if args.security and "," in args.wire:
         p.error("compare either wire formats or security settings, not both")
