@@ -130,7 +130,7 @@ class LocalTraffic:
             engine.step()
             snap = engine.snapshot()
             recorder.maybe_record(snap)
-            t_s = round(snap.t_s * 1000.0) / 1000.0
+            t_s = snap.step_t_s
             eq = snap.equipped
             yield t_s, read(t_s, snap.vid[eq], snap.v_mps[eq], snap.x_m[eq], snap.carriageway[eq]), snap
 

@@ -23,7 +23,6 @@ stations are dropped, or restarted with ``restart_killed``). A signed run's keys
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import time
@@ -213,7 +212,7 @@ class Bridge(StationTurnover):
         engine.step()
         snap = engine.snapshot()
         traj.maybe_record(snap)
-        t_s = round(snap.t_s * 1000.0) / 1000.0
+        t_s = snap.step_t_s
         eq = snap.equipped
         vids, x_m = snap.vid[eq].tolist(), snap.x_m[eq]
         steps = self.bank.encode_steps(t_s, vids, snap.v_mps[eq], x_m, snap.carriageway[eq])
@@ -328,8 +327,10 @@ class Bridge(StationTurnover):
 
     def _close(self) -> None:
         if self.held is not None:  # an abort or an error: what was held goes before the Shutdown
-            with contextlib.suppress(Exception):
+            try:
                 self.held.flush()
+            except Exception as exc:  # (a bus already gone): the close goes on, said in the log
+                log.warning("frames held for the OBUs not sent at the close: %s", exc)
         if self.pool is not None:
             self.pool.shutdown(lambda h: self.control.send(h.host_id, cp.Shutdown("run complete")))
         if self.bank is not None:
@@ -351,7 +352,7 @@ class Bridge(StationTurnover):
             nxt = self._advance(engine, traj) if n_steps and not self.abort else None
             for k in range(n_steps if nxt is not None else 0):
                 snap, frames = nxt
-                self.t_s = round(snap.t_s * 1000.0) / 1000.0
+                self.t_s = snap.step_t_s
                 self._begin_step(frames)
                 # the next traffic step and its frames while the OBUs work on this one
                 nxt = self._advance(engine, traj) if k + 1 < n_steps else None

@@ -104,6 +104,11 @@ class Snapshot:
     def __len__(self) -> int:
         return int(self.vid.size)
 
+    @property
+    def step_t_s(self) -> float:
+        """The step's time at millisecond resolution: what the OBUs and their vehicles' frames see."""
+        return round(self.t_s * 1000.0) / 1000.0
+
 
 @dataclass(frozen=True, slots=True)
 class StepResult:

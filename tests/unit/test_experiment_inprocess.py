@@ -49,7 +49,7 @@ def test_prefilter_does_not_change_the_event_logs(paper_short):
         for _ in range(round(200 / eng.dt_s)):
             eng.step()
             s = eng.snapshot()
-            e, t_s = s.equipped, round(s.t_s * 1000) / 1000
+            e, t_s = s.equipped, s.step_t_s
             fleet.step(t_s, inputs.read(t_s, s.vid[e], s.v_mps[e], s.x_m[e], s.carriageway[e]))
         fleet.close_all()
         return out, fleet.counters

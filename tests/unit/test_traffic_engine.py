@@ -13,7 +13,7 @@ from simbridge.analysis.fronts import estimate_fronts
 from simbridge.scenario import load_scenario
 from simbridge.traffic.engine import TrafficEngine
 from simbridge.traffic.idm import idm_accel
-from simbridge.traffic.road import BlockageConfig, driving_s_m
+from simbridge.traffic.road import BlockageConfig, Snapshot, driving_s_m
 
 PAPER = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "paper.toml"
 
@@ -215,3 +215,16 @@ def test_three_lanes_one_carriageway_partial_blockage_collision_free() -> None:
     assert eng.lane_change_count > 50
     inflow = eng.delivered_inflow()
     assert inflow["entered"][0] >= 0.97 * inflow["demand"][0]
+
+
+@pytest.mark.parametrize(("t_s", "step_t_s"), [
+    (0.1 + 0.2, 0.3),  # 0.30000000000000004: float dust of summed steps
+    (1199.9999999, 1200.0),
+    (0.25 * 3, 0.75),
+    (12.3456, 12.346),  # to the millisecond, as a GnssTime frame carries it
+])
+def test_step_time_is_the_millisecond_the_obus_see(t_s: float, step_t_s: float) -> None:
+    empty = np.zeros(0)
+    snap = Snapshot(t_s, empty.astype(np.int64), empty.astype(np.int8), empty.astype(np.int8), empty, empty,
+                    empty, empty.astype(bool))
+    assert snap.step_t_s == step_t_s
