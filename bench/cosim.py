@@ -14,7 +14,8 @@ goes to a temporary folder. The LAST line printed is one JSON object:
 and the processes it started (OBU hosts and zygote; in-process mode: the traffic's child).
 ``cpu_ms_per_step`` is all of it per traffic step: on this 2-core machine a run can reach rtf R
 only if it stays below 2 * dt_s / R (5 ms per 0.25 s step at rtf 100).
-Targets (issue 5): process >= 50, inprocess >= 5 x process, fleet_full >= 2.
+Targets: issue 5 set process >= 50, inprocess >= 5 x process, fleet_full >= 2; issue 14 raised
+them to process >= 100, inprocess >= 250 and fleet_full >= 5, all over the full 1200 s.
 
 ``--wire jf1,denm`` runs every mode with each wire format (``obu.ivc.wire``), the formats
 interleaved per mode (A/B on a shared machine), ``--repeat`` times; then ``rtf`` is keyed by
