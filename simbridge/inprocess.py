@@ -29,6 +29,7 @@ from typing import Any
 from obu.core.config import ObuConfig
 from obu.core.events import Event
 from obu.core.obu_core import ObuCore
+from obu.io.gcpolicy import collecting_less
 from obu.io.reception import PREFILTER_MARGIN_M, Heard, Reception, route
 from obu.io.seclog import refusals
 from obu.wire.canframes import VehicleSample
@@ -268,7 +269,8 @@ def run_inprocess(scenario: Any, out_dir: str | Path, *, progress: bool = True,
         old.unlink()  # a fresh run: never append to a previous run's logs
     wall0 = time.perf_counter()
     config = scenario.obu_config()
-    with open_traffic_steps(scenario, out, ahead_wanted(scenario, observer, traffic_ahead)) as traffic:
+    ahead = ahead_wanted(scenario, observer, traffic_ahead)
+    with collecting_less(), open_traffic_steps(scenario, out, ahead) as traffic:  # obu/io/gcpolicy.py
         capture = None
         if scenario.record_can or scenario.record_pcap:
             rec.write_obu_config(out, scenario)  # what `obu replay --config` needs

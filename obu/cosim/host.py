@@ -37,6 +37,7 @@ from obu.cosim import mesh
 from obu.cosim import protocol as cp
 from obu.cosim.station import HostOptions, Station
 from obu.io import canio, memtrace
+from obu.io.gcpolicy import collecting_less
 from obu.io.radio import RadioError
 from obu.io.reception import PREFILTER_MARGIN_M, Reception, route
 from obu.wire import keyspace as ks
@@ -382,7 +383,8 @@ def run_host(opts: HostOptions) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     try:
-        return host.serve()
+        with collecting_less():  # a fleet host's heap: obu/io/gcpolicy.py
+            return host.serve()
     except SystemExit:
         host.close("terminated")
         return 3

@@ -16,6 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from obu.io.gcpolicy import collecting_less
 from simbridge.cosim.bridge import Bridge
 from simbridge.cosim.hosts import CosimError
 from simbridge.cosim.pacing import RateKeeper
@@ -28,10 +29,12 @@ __all__ = ["Bridge", "CosimError", "CosimSettings", "RateKeeper", "full_obu_tree
 def run_process(scenario: Any, out_dir: str | Path, *, progress: bool = True,
                 observer: Any = None) -> RunResult:
     """One OBU process per equipped vehicle (warm pool), zenoh radio, lockstep or real time."""
-    return Bridge(scenario, out_dir, fleet=False, progress=progress, observer=observer).run()
+    with collecting_less():
+        return Bridge(scenario, out_dir, fleet=False, progress=progress, observer=observer).run()
 
 
 def run_fleet(scenario: Any, out_dir: str | Path, *, progress: bool = True,
               observer: Any = None) -> RunResult:
     """``[cosim] fleet_hosts`` ``obu fleet`` processes host all OBUs (for high equipment rates)."""
-    return Bridge(scenario, out_dir, fleet=True, progress=progress, observer=observer).run()
+    with collecting_less():
+        return Bridge(scenario, out_dir, fleet=True, progress=progress, observer=observer).run()
