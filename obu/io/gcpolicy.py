@@ -1,18 +1,17 @@
 """The cyclic garbage collector during a run (shell helper of the processes that run one).
 
-CPython starts a young-generation collection every 700 net allocations of container objects,
-every 10th of them also collects the middle generation and, now and then, the whole heap. A run
-that keeps hundreds of OBU cores in one process (in-process mode, a fleet host) allocates short-lived
-objects by the million (frames, samples, events, verdicts) beside a large, long-lived heap
-(stores, caches): at 100 % equipment the collector took ~9 % of an in-process run's CPU and ~5 %
-of a fleet host's, most of it walking live objects again, and its walks pushed the run's own data
-out of the caches. Almost all of those objects die by reference counting long before a
-collection, so collecting less often frees the same memory a little later.
+CPython collects its young generation every 700 net allocations of container objects, and with
+every tenth of those the middle one, now and then the whole heap. A process that keeps hundreds
+of OBU cores (in-process mode, a fleet host) allocates short-lived objects by the million
+(frames, samples, events, verdicts) beside a large, long-lived heap (stores, caches): the
+collector then walks live objects again and again, and its walks push the run's own data out of
+the caches. Almost all of those objects die by reference counting long before a collection, so
+collecting less often frees the same memory a little later.
 
-``RUN_GEN0_THRESHOLD`` young allocations between collections (the middle and old thresholds left
-as they are) roughly halve the collector's share; measured in docs/benchmarks.md ("The cyclic
-garbage collector"). A young collection then takes some tens of milliseconds at 100 % equipment,
-against a step of ~70 ms wall: larger thresholds would stall the lockstep for longer at a time.
+``RUN_GEN0_THRESHOLD`` allocations between young collections (the middle and old thresholds as
+they are): a young collection then takes some tens of milliseconds at 100 % equipment, against a
+lockstep step of ~70 ms of wall time; a larger threshold would stall the lockstep for longer at a
+time. The figures: docs/benchmarks.md, "the cyclic garbage collector".
 """
 
 from __future__ import annotations
