@@ -383,7 +383,9 @@ def run_host(opts: HostOptions) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     try:
-        with collecting_less():  # a fleet host's heap: obu/io/gcpolicy.py
+        # a fleet host's heap (obu/io/gcpolicy.py); a host of one OBU at a time collects seldom
+        # anyway, and keeps CPython's thresholds
+        with collecting_less() if opts.fleet else contextlib.nullcontext():
             return host.serve()
     except SystemExit:
         host.close("terminated")
