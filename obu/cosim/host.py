@@ -128,6 +128,7 @@ class LockstepHost:
         self._alive = self.session.liveliness().declare_token(mesh.alive_key(opts.run, opts.host_id))
         self._bridge_watch = self.session.liveliness().declare_subscriber(
             mesh.bridge_key(opts.run), self._on_bridge, history=True) if opts.joined else None
+        self._keys = ks.IvcKeyMemo()  # the publishers' keys of the closes (the main thread's)
         self._memtrace = memtrace.from_env(opts.host_id)  # debug: OBU_TRACEMALLOC (obu/io/memtrace.py)
 
     # zenoh thread: simbridge's token went (it exited, or the mesh is cut)
@@ -237,7 +238,7 @@ class LockstepHost:
         bad_keys = 0
         opts = self.opts
         for radio, stations, cells, own in self._listeners():
-            expected = cp.expected_senders(close, opts.road, cells, own)
+            expected = cp.expected_senders(close, opts.road, cells, own, self._keys)
             lost = radio.wait_for(expected, opts.close_timeout_s, self._parent_gone, close.t_ms)
             reach_m = max(st.config.range_m for st in stations) + PREFILTER_MARGIN_M
             # a packet that does not decode goes to the stations whose cells before the step hold its

@@ -67,7 +67,7 @@ from typing import Any, ClassVar
 
 import msgpack
 
-from obu.wire.keyspace import ProtocolError, parse_ivc_key
+from obu.wire.keyspace import IvcKeyMemo, ProtocolError, parse_ivc_key
 
 PROTOCOL_VERSION = 1
 
@@ -320,15 +320,16 @@ def ack_due(t_ms: int, step_ms: int, cycle_ms: int) -> bool:
 
 
 def expected_senders(close: CycleClose, road: str, cells: frozenset[int] | set[int] | None,
-                     self_station: int | None) -> set[int]:
+                     self_station: int | None, keys: IvcKeyMemo | None = None) -> set[int]:
     """Publishers of a close whose packet a receiver subscribed to ``cells`` must wait for
-    (``cells`` None: every publisher on ``road``). A station does not hear itself."""
+    (``cells`` None: every publisher on ``road``). A station does not hear itself. ``keys``: the
+    caller's memo of parsed keys (a host parses every publisher's key at every close)."""
     out = set()
     for station, key in close.publishers:
         if station == self_station:
             continue
         try:
-            k = parse_ivc_key(key)
+            k = parse_ivc_key(key) if keys is None else keys.parse(key, close.t_ms)
         except ProtocolError:
             continue
         if k.road == road and (cells is None or k.cell in cells):

@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from obu.wire.keyspace import ProtocolError, parse_ivc_key
+from obu.wire.keyspace import IvcKeyMemo, ProtocolError
 from obu.wire.packet import PacketError, decode_packet_view
 
 # sender station, the ivc cell it was sent from (None in process: no key), payload
@@ -46,13 +46,15 @@ class CycleBuffer:
     packets: list[tuple[int, int, int | None, int | None, bytes]] = field(default_factory=list)
     bad_keys: int = 0
     late: int = 0  # packets of an earlier cycle that arrived after its close: dropped
+    keys: IvcKeyMemo = field(default_factory=IvcKeyMemo)
     _n: int = 0
+    _now_ms: int = 0  # the last close taken: the memo's clock (the receiver's, not a sender's tag)
 
     def add(self, key: str, payload: bytes, cycle_ms: int | None = None) -> bool:
         """Buffer one received sample (its key parsed here, once); a malformed key is counted
         and dropped."""
         try:
-            k = parse_ivc_key(key)
+            k = self.keys.parse(key, self._now_ms)
         except ProtocolError:
             self.bad_keys += 1
             return False
@@ -74,6 +76,8 @@ class CycleBuffer:
         """The packets of cycle ``cycle_ms`` (and untagged ones) in ascending sender id (arrival
         order among equal ids). Packets of earlier cycles are dropped and counted in ``late``
         (delivering them a cycle late would make the log depend on timing); later ones stay."""
+        if cycle_ms is not None and cycle_ms > self._now_ms:
+            self._now_ms = cycle_ms
         out, keep = [], []
         for p in self.packets:
             if cycle_ms is None or p[2] is None or p[2] == cycle_ms:

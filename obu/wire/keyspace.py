@@ -13,10 +13,11 @@
 
 from __future__ import annotations
 
-import functools
 import math
 import re
 from dataclasses import dataclass, field
+
+from obu.core.agecache import AgeCache
 
 IVC_PREFIX = "ivc"
 _DECIMAL = re.compile(r"0|-?[1-9][0-9]*")  # an int as f"{n}" writes it (ASCII digits only)
@@ -71,14 +72,7 @@ def parse_ivc_key(key: str) -> IvcKey:
     """Split an ``ivc`` key; anything that is not ``ivc/<road>/<cw>/<cell>/<station>`` as
     ``ivc_key`` writes it (a plain road chunk, integers in decimal without sign or leading zeros)
     raises ProtocolError, so an accepted key is the one key of its fields."""
-    return _parse_ivc_key(str(key))
-
-
-# a host parses each sender's key at every sample and every cycle close, and a sender keeps a
-# key for several cycles: keep the accepted ones (an IvcKey is immutable; refusals are not kept),
-# more than the stations a fleet host hears (an LRU smaller than its cycle's senders never hits)
-@functools.lru_cache(maxsize=65_536)
-def _parse_ivc_key(key: str) -> IvcKey:
+    key = str(key)
     parts = key.split("/")
     if len(parts) != 5 or parts[0] != IVC_PREFIX:
         raise ProtocolError(f"not an ivc key: {key!r}")
@@ -92,6 +86,34 @@ def _parse_ivc_key(key: str) -> IvcKey:
     if cw not in (0, 1) or station < 0:
         raise ProtocolError(f"ivc key {key!r}: carriageway must be 0/1 and station >= 0")
     return IvcKey(parts[1], cw, cell, station)
+
+
+# A sender keeps its key while it stays in a cell, for many cycles, and a host parses every key it
+# hears at each sample and each cycle close. Kept by use on the receiver's clock, not by count: a
+# receiver that lives for hours meets every key of the road (obu/core/agecache.py says why).
+KEY_RETAIN_MS = 20_000  # ten of the paper's cycles; a key that comes back later is parsed again
+KEY_MEMO_ENTRIES = 65_536  # hard bound, above the keys a fleet host hears in that time
+
+
+class IvcKeyMemo:
+    """``parse_ivc_key`` with the accepted keys kept while in use on the caller's clock (ms; pure).
+    Refusals are not kept. Not locked: one per thread that parses."""
+
+    __slots__ = ("_cache",)
+
+    def __init__(self, retain_ms: int = KEY_RETAIN_MS, max_entries: int = KEY_MEMO_ENTRIES) -> None:
+        self._cache: AgeCache[str, IvcKey] = AgeCache(retain_ms, max_entries)
+
+    def __len__(self) -> int:
+        return len(self._cache)
+
+    def parse(self, key: str, now_ms: int) -> IvcKey:
+        """``parse_ivc_key(key)``, from the memo when ``key`` was accepted before."""
+        k = self._cache.get(key, now_ms)
+        if k is None:
+            k = parse_ivc_key(key)  # ProtocolError: not kept
+            self._cache.put(str(key), k, now_ms)
+        return k
 
 
 def up_key(run: str, host: str) -> str:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
+
 from obu.core.model import FrontType, JamFrontMessage
 from obu.io.reception import PREFILTER_MARGIN_M, CycleBuffer, Reception, route
+from obu.wire.keyspace import IvcKey, IvcKeyMemo, ProtocolError
 from obu.wire.packet import VERSION, Packet, PacketView, encode_packet
 
 
@@ -55,3 +58,34 @@ def test_route_on_a_road_wide_radio_hands_undecodable_bytes_by_cell() -> None:
     out = route(heard, [(1, 0.0), (2, 900.0), (5, None)], 300.0,
                 cells={1: frozenset({2, 3}), 2: frozenset({4}), 5: frozenset({3})})
     assert out == {1: [b"garbage", b"junk"], 2: [b"junk"], 5: [b"junk"]}
+
+
+def test_key_memo_keeps_accepted_keys_while_used_and_drops_them_after() -> None:
+    memo = IvcKeyMemo(retain_ms=20_000, max_entries=3)
+    assert memo.parse("ivc/r/0/5/7", 0) == IvcKey("r", 0, 5, 7)
+    with pytest.raises(ProtocolError):
+        memo.parse("ivc/r/0/05/7", 0)  # a leading zero: refused, and a refusal is not kept
+    assert len(memo) == 1
+    memo.parse("ivc/r/1/6/8", 10_000)
+    memo.parse("ivc/r/0/5/7", 15_000)  # used again: its age starts over
+    memo.parse("ivc/r/1/9/9", 30_000)  # 8's key was last used 20,000 ms before: kept
+    assert len(memo) == 3
+    memo.parse("ivc/r/1/2/2", 35_001)  # a new key prunes: 8's (10,000) and 7's (15,000) are too old
+    assert len(memo) == 2
+    for cell in range(5):  # the hard bound: the key used longest ago goes first
+        memo.parse(f"ivc/r/0/{cell}/1", 35_001)
+    assert len(memo) == 3 and memo.parse("ivc/r/0/4/1", 35_001) == IvcKey("r", 0, 4, 1)
+
+
+def test_cycle_buffer_forgets_keys_nobody_sends_any_more() -> None:
+    # a receiver of hours meets every key of the road: its memo holds what was heard lately, on
+    # the clock of the closes it took (not on a sender's cycle tag)
+    c = CycleBuffer()
+    for station in range(100):
+        assert c.add(f"ivc/r/0/3/{station}", b"p", 2000)
+    assert c.add("ivc/r/0/3/5", b"p", 10**9)  # a forged tag far ahead does not age the memo
+    c.take(2000)
+    assert len(c.keys) == 100
+    c.take(30_000)  # the clock moves at a take; the memo only grows at a new key, and prunes then
+    assert c.add("ivc/r/0/4/5", b"p", 32_000)
+    assert len(c.keys) == 1  # the 100 keys were last used 30 s before
