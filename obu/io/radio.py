@@ -314,8 +314,10 @@ class ZenohRadio(Reception):
             expr = self._key_exprs[key] = zenoh.KeyExpr(key)
         # a plain put, not a declared publisher: the key changes every few cycles, and declaring
         # and undeclaring a publisher each time would cost more than a declared one saves
-        self.session.put(expr, payload, attachment=ks.cycle_tag(round(t_s * 1000.0)),
+        t_ms = round(t_s * 1000.0)
+        self.session.put(expr, payload, attachment=ks.cycle_tag(t_ms),
                          congestion_control=zenoh.CongestionControl.BLOCK)
+        self.advance(t_ms)  # free-running, the key memo's only clock (a lockstep take moves it too)
         self.last_key = key
         self.published += 1
 

@@ -48,7 +48,7 @@ class CycleBuffer:
     late: int = 0  # packets of an earlier cycle that arrived after its close: dropped
     keys: IvcKeyMemo = field(default_factory=IvcKeyMemo)
     _n: int = 0
-    _now_ms: int = 0  # the last close taken: the memo's clock (the receiver's, not a sender's tag)
+    _now_ms: int = 0  # the memo's clock: the receiver's own time (``advance``), never a sender's tag
 
     def add(self, key: str, payload: bytes, cycle_ms: int | None = None) -> bool:
         """Buffer one received sample (its key parsed here, once); a malformed key is counted
@@ -66,6 +66,11 @@ class CycleBuffer:
         self._n += 1
         self.packets.append((sender, self._n, cycle_ms, cell, bytes(payload)))
 
+    def advance(self, now_ms: int) -> None:
+        """The receiver's clock for the key memo: a lockstep close taken, a free-running publish."""
+        if now_ms > self._now_ms:
+            self._now_ms = now_ms
+
     def senders(self, cycle_ms: int | None = None) -> set[int]:
         return {p[0] for p in self.packets if cycle_ms is None or p[2] is None or p[2] == cycle_ms}
 
@@ -76,8 +81,8 @@ class CycleBuffer:
         """The packets of cycle ``cycle_ms`` (and untagged ones) in ascending sender id (arrival
         order among equal ids). Packets of earlier cycles are dropped and counted in ``late``
         (delivering them a cycle late would make the log depend on timing); later ones stay."""
-        if cycle_ms is not None and cycle_ms > self._now_ms:
-            self._now_ms = cycle_ms
+        if cycle_ms is not None:
+            self.advance(cycle_ms)
         out, keep = [], []
         for p in self.packets:
             if cycle_ms is None or p[2] is None or p[2] == cycle_ms:
@@ -137,6 +142,10 @@ class Reception:
                     return missing
                 self._cond.wait(min(remaining, pause_s))
                 pause_s = min(2 * pause_s, self.MAX_PAUSE_S)
+
+    def advance(self, now_ms: int) -> None:
+        with self._cond:
+            self._buffer.advance(now_ms)
 
     def take(self, cycle_ms: int | None = None) -> list[Heard]:
         with self._cond:

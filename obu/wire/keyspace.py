@@ -97,7 +97,8 @@ KEY_MEMO_ENTRIES = 65_536  # hard bound, above the keys a fleet host hears in th
 
 class IvcKeyMemo:
     """``parse_ivc_key`` with the accepted keys kept while in use on the caller's clock (ms; pure).
-    Refusals are not kept. Not locked: one per thread that parses."""
+    Refusals are not kept. Not locked: its owner serializes the calls (a radio's lock, a host's main
+    thread)."""
 
     __slots__ = ("_cache",)
 

@@ -147,5 +147,7 @@ def test_free_running_poll_follows_position(sessions):
     assert rx.poll() == [b"near"]
     tx.move(5100.0)
     assert tx.cells and not tx._subs  # publish-only radio: plans cells, declares no subscriber
+    rx.publish(b"mine", 42.5, 5000.0, 1)  # its own publish is a free-running radio's clock
+    assert rx._buffer._now_ms == 42_500 and len(rx._buffer.keys) == 1
     rx.close()
     tx.close()

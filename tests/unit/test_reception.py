@@ -89,3 +89,14 @@ def test_cycle_buffer_forgets_keys_nobody_sends_any_more() -> None:
     c.take(30_000)  # the clock moves at a take; the memo only grows at a new key, and prunes then
     assert c.add("ivc/r/0/4/5", b"p", 32_000)
     assert len(c.keys) == 1  # the 100 keys were last used 30 s before
+
+
+def test_free_running_reception_ages_its_keys_on_its_own_publishes() -> None:
+    # free-running, takes carry no cycle: the radio moves the clock at each of its publishes
+    r = Reception()
+    for station in range(10):
+        assert r.hear(f"ivc/r/1/2/{station}", b"p", None)
+    r.take()
+    r.advance(25_000)
+    assert r.hear("ivc/r/1/3/1", b"p", None)
+    assert len(r._buffer.keys) == 1
