@@ -6,8 +6,10 @@ soak bench sets it for its own process too, ``bench/soak.py --tracemalloc DIR``)
 and, every ``OBU_TRACEMALLOC_EVERY_S`` simulated seconds (default 600) from
 ``OBU_TRACEMALLOC_FROM_S`` on (default 0), appends to ``DIR/<label>-<pid>.txt`` the memory
 tracemalloc sees in total and the allocation sites (file:line) that grew most since the first
-snapshot. What tracemalloc does not see (zenoh's Rust heap, OpenSSL, free lists and arenas the
-allocator keeps) is the difference to the RSS the bench samples.
+snapshot, each after a full collection (the garbage in reference cycles it freed is reported
+beside: memory that only waits for the collector is not a leak). What tracemalloc does not see
+(zenoh's Rust heap, OpenSSL, free lists and arenas the allocator keeps) is the difference to the
+RSS the bench samples.
 """
 
 from __future__ import annotations
@@ -50,10 +52,15 @@ class MemTrace:
             return
         while self._next_s <= t_s:
             self._next_s += self.every_s
+        # what is garbage in reference cycles, not yet collected, is told apart from what lives:
+        # the snapshot is taken after a full collection
+        before, _ = tracemalloc.get_traced_memory()
+        found = gc.collect()
         snap = tracemalloc.take_snapshot().filter_traces(
             (tracemalloc.Filter(False, tracemalloc.__file__),))
         current, peak = tracemalloc.get_traced_memory()
-        lines = [f"t_s={t_s:.0f} traced_mb={current / 1e6:.2f} peak_mb={peak / 1e6:.2f}"]
+        lines = [f"t_s={t_s:.0f} traced_mb={current / 1e6:.2f} peak_mb={peak / 1e6:.2f} "
+                 f"cyclic_garbage_mb={(before - current) / 1e6:.2f} ({found} objects)"]
         if self._first is None:
             self._first = snap
         else:
