@@ -86,25 +86,33 @@ def open_bus(interface: str, channel: str, *, port: int | None = None, session: 
              receive: bool = True) -> can.BusABC:
     """Open a python-can bus: ``virtual`` (one process), ``udp_multicast`` (IPv4, hop_limit=0),
     ``socketcan`` (a real interface such as can0) or ``zenoh`` (frames over zenoh between machines,
-    ``obu/io/zenoh_can.py``: on the zenoh ``session`` given; ``receive=False``: send only)."""
+    ``obu/io/zenoh_can.py``: on the zenoh ``session`` given; ``receive=False``: send only).
+
+    The simulated buses take exactly the arguments given here (``ignore_config``): python-can would
+    otherwise merge in ~/.canrc and the like, so that a user's file could change the rig (an echo of
+    a station's own frames), and its file parsers are garbage in reference cycles, one pile per bus
+    opened, that a fleet host opening thousands of them keeps until a full collection. A real bus
+    (``socketcan``) keeps python-can's configuration."""
     if interface not in INTERFACES:
         raise BusOpenError(f"CAN interface {interface!r}: use one of {', '.join(INTERFACES)}")
     try:
         if interface == "virtual":
-            return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+            return can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                           ignore_config=True)
         if interface == "udp_multicast":
             group = check_multicast_group(channel)
             if port is None or not 1024 <= int(port) <= 65535:
                 raise BusOpenError(f"udp_multicast needs a port in 1024..65535, got {port!r}")
             # hop_limit=0: the datagrams never leave this host; fd=False: classic CAN only
             bus = can.Bus(interface="udp_multicast", channel=group, port=int(port), hop_limit=UDP_HOP_LIMIT,
-                          fd=False)
+                          fd=False, ignore_config=True)
             _enlarge_receive_buffer(bus)
             return bus
         if interface == "zenoh":
             if session is None:
                 raise BusOpenError(f"zenoh CAN bus {channel!r} needs a zenoh session")
-            return can.Bus(interface="zenoh", channel=channel, session=session, receive=receive)
+            return can.Bus(interface="zenoh", channel=channel, session=session, receive=receive,
+                           ignore_config=True)
         return can.Bus(interface="socketcan", channel=channel)
     except BusOpenError:
         raise

@@ -4,9 +4,11 @@ GNSS-time and wall-clock staleness."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 import io
 import json
 
+import can
 import pytest
 
 from obu.core.model import FrontType, JamFrontMessage
@@ -296,3 +298,22 @@ def test_out_bus_takes_the_writes_and_the_input_bus_only_the_reads(request):
     finally:
         for b in (vehicle, obu_in, obu_out, reader):
             b.shutdown()
+
+
+def test_a_simulated_bus_takes_only_the_arguments_given(monkeypatch) -> None:
+    # python-can merges a user's configuration (CAN_CONFIG, ~/.canrc) into a bus's arguments: a
+    # receive queue of one frame there would drop a station's frames on the rig's buses
+    monkeypatch.setenv("CAN_CONFIG", '{"rx_queue_size": 1}')
+    gc.collect()
+    tx, rx = open_bus("virtual", "test-args-only"), open_bus("virtual", "test-args-only")
+    try:
+        for i in range(3):
+            tx.send(can.Message(arbitration_id=0x100 + i, data=bytes([i]), is_extended_id=False),
+                    timeout=0.5)  # (with that queue, the second frame's send would wait on a full one)
+        got = [rx.recv(timeout=1.0) for _ in range(3)]
+        assert [m.arbitration_id for m in got if m is not None] == [0x100, 0x101, 0x102]
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    # and the configuration's file parsers (reference cycles, one pile per bus) are not made
+    assert gc.collect() < 10
