@@ -115,6 +115,7 @@ class LockstepHost:
         self._by_fd: dict[int, Station | None] = {self._wake_r.fileno(): None}
         self._epoll.register(self._wake_r.fileno(), select.EPOLLIN)
         self.bad_messages = 0
+        self._released = 0  # stations released so far
         self.faults = 0
         self._last_heard = time.monotonic()
         self._parent_checked = self._last_heard
@@ -200,7 +201,10 @@ class LockstepHost:
             self._epoll.unregister(st.bus.fileno())
             self._by_fd.pop(st.bus.fileno(), None)
             st.close()
-            if not self.stations:  # a host between vehicles (process mode): a cheap moment
+            self._released += 1
+            # a cheap moment: a host between vehicles (process mode), or in a fleet every
+            # GIVE_BACK_EVERY releases (a fleet host is never empty)
+            if not self.stations or self._released % GIVE_BACK_EVERY == 0:
                 memtrace.give_back_free_memory()
         self.send(cp.Released(self.opts.host_id, station, read))
 
@@ -393,6 +397,10 @@ def run_host(opts: HostOptions) -> int:
         return 3
 
 
+# A fleet host's heap otherwise grows over hours with what waits for a full collection and with
+# free pages the allocator keeps (~1.1 MB per simulated hour in the 6 h soak in fleet mode; 0.65
+# with this): once per ~64 s of simulated time at 100 % equipment, a ~0.1 s collection
+GIVE_BACK_EVERY = 64
 PARENT_CHECK_S = 0.1  # a busy host looks for its parent this often (an idle one at every poll)
 HARD_EXIT_AFTER_S = 2.0  # a clean close (logs flushed, session closed) gets this long, then os._exit
 
