@@ -397,9 +397,9 @@ def run_host(opts: HostOptions) -> int:
         return 3
 
 
-# A fleet host's heap otherwise grows over hours with what waits for a full collection and with
-# free pages the allocator keeps (~1.1 MB per simulated hour in the 6 h soak in fleet mode; 0.65
-# with this): once per ~64 s of simulated time at 100 % equipment, a ~0.1 s collection
+# A fleet host is never empty: without this its heap grows over hours with what waits for a full
+# collection and with free pages the allocator keeps (figures: docs/cosim.md, "Soak"); rare
+# enough that the collection's cost does not show even at 100 % equipment
 GIVE_BACK_EVERY = 64
 PARENT_CHECK_S = 0.1  # a busy host looks for its parent this often (an idle one at every poll)
 HARD_EXIT_AFTER_S = 2.0  # a clean close (logs flushed, session closed) gets this long, then os._exit
