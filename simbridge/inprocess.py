@@ -27,11 +27,10 @@ from pathlib import Path
 from typing import Any
 
 from obu.core.config import ObuConfig
-from obu.core.delivery import Handed
 from obu.core.events import Event
 from obu.core.obu_core import ObuCore
 from obu.io.gcpolicy import collecting_less
-from obu.io.reception import PREFILTER_MARGIN_M, Heard, Reception, route_split
+from obu.io.reception import PREFILTER_MARGIN_M, Heard, Reception, route
 from obu.io.seclog import refusals
 from obu.wire.canframes import VehicleSample
 from obu.wire.ivc import wire_of
@@ -199,7 +198,7 @@ class InProcessFleet:
 
     def _cycle(self, t_s: float) -> None:
         """Communication cycle: every due OBU builds and publishes its packet, then the cycle's
-        packets are handed to the OBUs (``route_split``)."""
+        packets are handed to the OBUs (``route``)."""
         obus = self._obus
         built = 0
         for vid in sorted(obus):
@@ -218,8 +217,8 @@ class InProcessFleet:
         if self.capture is not None:
             self.capture.write_cycle(round(t_s * 1000.0), heard)
         order = sorted(obus)
-        handed = route_split(heard, [(vid, obus[vid].core.x_m, obus[vid].core.listener()) for vid in order],
-                             self._reach_m, decode=self._decode)
+        handed = route(heard, [(vid, obus[vid].core.x_m) for vid in order], self._reach_m,
+                       decode=self._decode)
         for rvid in order:
             items = handed[rvid]
             if not items:
@@ -227,9 +226,6 @@ class InProcessFleet:
             obu = obus[rvid]
             core = obu.core
             self.counters["packets_delivered"] += len(items)
-            if isinstance(items, Handed):
-                self._log(obu, core.on_split(t_s, items))
-                continue
             for p in items:
                 evs = core.on_packet(t_s, p) if isinstance(p, bytes) else core.on_packet_decoded(t_s, p)
                 if evs:

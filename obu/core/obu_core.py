@@ -40,7 +40,6 @@ from obu.core.budget import BudgetedRecords, budget_bytes
 from obu.core.channel import uniform
 from obu.core.channel_step import ChannelStep, channel_config_of, iid_only
 from obu.core.config import ObuConfig
-from obu.core.delivery import Handed, Listener
 from obu.core.detector import Detector
 from obu.core.events import (
     Detection,
@@ -61,7 +60,14 @@ from obu.core.store import MessageStore, Receiver
 from obu.core.tracking import FrontTracker
 from obu.core.warning import Warning, WarningLifecycle
 from obu.wire.ivc import HISTORY_POINTS, HISTORY_SPACING_M, OwnState, wire_of
-from obu.wire.packet import MAX_MESSAGES, MAX_T_S, MAX_U32, PacketError, decode_packet_view, encode_packet
+from obu.wire.packet import (
+    MAX_MESSAGES,
+    MAX_T_S,
+    MAX_U32,
+    PacketError,
+    decode_packet_view,
+    encode_packet,
+)
 
 CORE_COUNTER_NAMES = ("samples", "bad_samples", "stale_samples", "detections", "cycles",
                       "cycles_without_position", "packets_sent", "packets_rx", "packets_accepted",
@@ -352,29 +358,6 @@ class ObuCore:
                 self._counters["rejected"] += 1
                 return [Rejected(_event_t(t_s), f"packet: {exc}")]
         return self._receive(t_s, packet)
-
-    def listener(self) -> Listener | None:
-        """This core as ``obu.core.delivery.split`` sees it; None if it must be handed each packet
-        (a channel model or loss rolls come before the direction rule; no position yet)."""
-        x, cw, cfg = self.x_m, self.carriageway, self.config
-        if self._channel is not None or cfg.loss_probability > 0.0 or x is None or cw is None:
-            return None
-        return Listener(self.station_id, x, cw, cfg.range_m, self._wire.view_types)
-
-    def on_split(self, t_s: float, handed: Handed) -> list[Event]:
-        """``on_packet_decoded`` of each packet ``handed`` stands for: the judged in turn, the rest as
-        counts (same counters, heard senders, events: a bad time's, all alike, are their only ones)."""
-        c, n = self._counters, len(handed.heard) + handed.out_of_range
-        c["packets_rx"] += n
-        if not _valid_t(t_s):
-            c["rejected"] += n
-            bad = [Rejected(0.0, f"packet: receive time t_s = {t_s!r} is not valid") for _ in range(n)]
-            return bad + [e for p in handed.judged for e in self.on_packet_decoded(t_s, p)]
-        c["out_of_range"] += handed.out_of_range
-        c["wrong_direction_packets"] += len(handed.heard)
-        self._store.counters["wrong_direction"] += handed.heard_messages
-        self._heard.update(handed.heard)
-        return [e for p in handed.judged for e in self.on_packet_decoded(t_s, p)]
 
     def _receive(self, t_s: float, p: Any) -> list[Event]:
         c = self._counters

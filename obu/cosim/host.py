@@ -39,7 +39,7 @@ from obu.cosim.station import HostOptions, Station
 from obu.io import canio, memtrace
 from obu.io.gcpolicy import collecting_less
 from obu.io.radio import RadioError
-from obu.io.reception import PREFILTER_MARGIN_M, Reception, route_split
+from obu.io.reception import PREFILTER_MARGIN_M, Reception, route
 from obu.wire import keyspace as ks
 
 log = logging.getLogger(__name__)
@@ -250,9 +250,8 @@ class LockstepHost:
             # in this step): the same rejected lines in both modes (an attacker's bytes)
             heard_by = {st.station: st.cells_before_step for st in stations}
             # a host's stations share the scenario's [ivc] wire, [map] and [time]: one decoder
-            handed = route_split(radio.take(close.t_ms),
-                                 [(st.station, st.core.x_m, st.core.listener()) for st in stations],
-                                 reach_m, heard_by, stations[0].decode)
+            handed = route(radio.take(close.t_ms), [(st.station, st.core.x_m) for st in stations], reach_m,
+                           heard_by, stations[0].decode)
             for st in stations:
                 items = handed[st.station]
                 if st.open_t_s is not None or items:

@@ -14,7 +14,6 @@ from typing import IO, Any
 import zenoh
 
 from obu.core.config import ObuConfig
-from obu.core.delivery import Handed
 from obu.core.obu_core import ObuCore
 from obu.cosim import protocol as cp
 from obu.io import canio
@@ -177,7 +176,7 @@ class Station:
         self.last_t_ms = round(t_s * 1000.0)
         return self.last_t_ms, key
 
-    def finish_cycle(self, packets: list[PacketView | bytes] | Handed) -> None:
+    def finish_cycle(self, packets: list[PacketView | bytes]) -> None:
         """After the close: the cycle's packets in ascending sender id (``reception.route``: decoded
         views, or the bytes of a packet that does not decode), then the end of the step."""
         node = self.node

@@ -30,7 +30,6 @@ from collections.abc import Callable
 from typing import IO, Any
 
 from obu.core.config import ObuConfig
-from obu.core.delivery import Handed
 from obu.core.model import direction_sign, mps_to_kmh
 from obu.core.predictor import meeting_point
 from obu.core.warning import WarningState
@@ -163,13 +162,10 @@ class ObuNode:
             frame = self.out.jam_warning(w.front, w.state, w.front_id, distance, time_s, front_kmh, sd)
             self._send(frame, t_s)
 
-    def deliver(self, t_s: float, payloads: list[Any] | Handed) -> None:
+    def deliver(self, t_s: float, payloads: list[Any]) -> None:
         """Packets received for this step, in the order given (lockstep: ascending sender id).
         A packet already decoded (``obu.io.reception.route`` decodes each once) goes to
-        ``on_packet_decoded``, bytes to ``on_packet``; a ``Handed`` (``route_split``) to ``on_split``."""
-        if isinstance(payloads, Handed):
-            self._pending.extend(self.core.on_split(t_s, payloads))
-            return
+        ``on_packet_decoded``, bytes to ``on_packet``."""
         for p in payloads:
             if isinstance(p, bytes | bytearray | memoryview):
                 self._pending.extend(self.core.on_packet(t_s, p))

@@ -25,13 +25,11 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from obu.core.delivery import Handed, Listener, finite_positions, split
 from obu.wire.keyspace import IvcKeyMemo, ProtocolError
 from obu.wire.packet import PacketError, decode_packet_view
 
 # sender station, the ivc cell it was sent from (None in process: no key), payload
 Heard = tuple[int, int | None, bytes]
-Decoded = tuple[int, int | None, bytes, Any]  # a Heard and its view (None: it does not decode)
 
 PREFILTER_MARGIN_M = 50.0  # well above the CAN position quantum; the core applies the exact rule
 
@@ -174,53 +172,17 @@ def route(heard: Iterable[Heard], receivers: Sequence[tuple[int, float | None]],
     packet that does not decode reaches the receivers that would have heard it on their own.
     ``decode``: the receivers' wire format (``obu.wire.ivc.wire_of(config).decode``; jf1 by
     default); it raises PacketError for a packet that does not decode."""
-    return _hand(_decoded(heard, decode), receivers, reach_m, cells)
-
-
-def route_split(heard: Iterable[Heard], receivers: Sequence[tuple[int, float | None, Listener | None]],
-                reach_m: float, cells: Mapping[int, frozenset[int]] | None = None,
-                decode: Callable[[bytes], Any] = decode_packet_view) -> dict[int, list[Any] | Handed]:
-    """``route`` for receivers ``(station, x_m or None, core.listener())``: a receiver with a
-    listener gets a ``Handed`` (``obu.core.delivery.split``: the packets it judges, the others as
-    counts; for ``core.on_split``), the others their list as from ``route``. With a packet that does
-    not decode or a sender position that is not finite, every receiver gets its list."""
-    items = _decoded(heard, decode)
-    views = [v for _s, _c, _b, v in items if v is not None]
-    if len(views) < len(items) or not finite_positions(views):
-        return _hand(items, [(sid, x) for sid, x, _ in receivers], reach_m, cells)
-    types = {li.view_types for _s, _x, li in receivers if li is not None}
-    typed = {t: all(isinstance(v, t) for v in views) for t in types}
-    fast = [li for _s, _x, li in receivers if li is not None and typed[li.view_types]]
-    out: dict[int, list[Any] | Handed] = {}
-    out.update(_hand(items, [(sid, x) for sid, x, li in receivers if li is None or not typed[li.view_types]],
-                     reach_m, cells))
-    out.update(zip([li.station for li in fast], split(views, fast, reach_m), strict=True))
-    return out
-
-
-def _decoded(heard: Iterable[Heard], decode: Callable[[bytes], Any]) -> list[Decoded]:
-    """(sender, cell, payload, its view or None if it does not decode), each decoded once."""
-    out: list[Decoded] = []
-    for sender, cell, payload in heard:
-        try:
-            view = decode(payload)
-        except PacketError:
-            view = None
-        out.append((sender, cell, payload, view))
-    return out
-
-
-def _hand(items: list[Decoded], receivers: Sequence[tuple[int, float | None]],
-          reach_m: float, cells: Mapping[int, frozenset[int]] | None) -> dict[int, list[Any]]:
     out: dict[int, list[Any]] = {sid: [] for sid, _ in receivers}
     placed = sorted((x, sid) for sid, x in receivers if x is not None)
     xs = [p[0] for p in placed]
     unplaced = [sid for sid, x in receivers if x is None]
-    for sender, cell, payload, view in items:
-        if view is None:
-            for sid, got in out.items():
+    for sender, cell, payload in heard:
+        try:
+            view = decode(payload)
+        except PacketError:
+            for sid, items in out.items():
                 if sid != sender and (cells is None or cell is None or cell in cells.get(sid, ())):
-                    got.append(payload)
+                    items.append(payload)
             continue
         lo = bisect_left(xs, view.sender_x_m - reach_m)
         hi = bisect_right(xs, view.sender_x_m + reach_m)
