@@ -90,30 +90,42 @@ class RssSampler:
     """A run observer (the hooks ``Bridge`` calls: open, step, frames, close) that samples RSS
     on the simulated-time grid ``k * sample_s`` from ``warmup_s`` on, in the bridge's thread."""
 
-    def __init__(self, sample_s: float, warmup_s: float) -> None:
+    def __init__(self, sample_s: float, warmup_s: float, path: Path) -> None:
         self.sample_s = sample_s
         self.warmup_s = warmup_s
         self.first_station_t_s: dict[str, float] = {}  # host -> the tick at which it had had a station
         self.bridge: Bridge | None = None
-        # kind (VmRSS, RssAnon, RssShmem) -> name -> [(t_s, MB)]
-        # flat (t_s, MB, t_s, MB, ...) arrays: 16 bytes a sample, where tuples in lists would add
-        # ~0.7 MB per simulated hour to the very process whose slope is measured
-        self.samples: dict[str, dict[str, array]] = defaultdict(lambda: defaultdict(lambda: array("d")))
-        self.shm: list[tuple[float, float]] = []  # (t_s, MB of /dev/shm/*.zenoh)
+        # every sample goes to a file at once (``samples`` reads it back): kept in memory, the
+        # samples of hours grew the very process whose slope is measured, simbridge's (docs/cosim.md)
+        self.path = path
+        self._file: Any = None  # opened with the run (``open``), in the run folder as the bridge made it
         self.pids: dict[str, set[int]] = defaultdict(set)
         self._next_t_s = 0.0  # ticks from the start (first stations); samples from warmup_s on
-        self.wall_at: list[tuple[float, float]] = []  # (t_s, wall s since open)
-        self._wall0 = 0.0
         self.memtrace: memtrace.MemTrace | None = None
 
+    @property
+    def samples(self) -> dict[str, dict[str, array]]:
+        """kind (VmRSS, RssAnon, RssShmem, and ``shm`` for /dev/shm) -> name -> flat (t_s, MB, ...)."""
+        if self._file is not None and not self._file.closed:
+            self._file.flush()
+        out: dict[str, dict[str, array]] = defaultdict(lambda: defaultdict(lambda: array("d")))
+        if not self.path.exists():
+            return out
+        with self.path.open(encoding="ascii") as f:
+            for line in f:
+                kind, name, t_s, mb = line.split()
+                out[kind][name].extend((float(t_s), float(mb)))
+        return out
+
     def open(self, mode: str, counters: Any, **_: Any) -> None:
-        self._wall0 = time.perf_counter()
+        self._file = self.path.open("a", encoding="ascii")
 
     def frames(self, *_: Any, **__: Any) -> None:
         pass
 
     def close(self, info: dict[str, Any]) -> None:
-        pass
+        if self._file is not None:
+            self._file.close()
 
     def step(self, t_s: float, snap: Any) -> None:
         if self.memtrace is not None:
@@ -127,7 +139,6 @@ class RssSampler:
                 self.first_station_t_s[hid] = t_s
         if t_s + 1e-9 < self.warmup_s:
             return
-        self.wall_at.append((t_s, time.perf_counter() - self._wall0))
         procs: list[tuple[str, int]] = [("simbridge", os.getpid())]
         pool = self.bridge.pool if self.bridge is not None else None
         zyg = getattr(pool, "_zygote", None)
@@ -135,14 +146,15 @@ class RssSampler:
             procs.append(("zygote", zyg.pid))
         for hid, host in hosts:
             procs.append((hid, host.proc.pid))
+        lines = []
         for name, pid in procs:
             mem = memory_mb(pid)
             if mem is None:
                 continue
-            for kind, mb in mem.items():
-                self.samples[kind][name].extend((t_s, mb))
+            lines.extend(f"{kind} {name} {t_s!r} {mb!r}\n" for kind, mb in mem.items())
             self.pids[name].add(pid)
-        self.shm.append((t_s, zenoh_shm_mb()))
+        lines.append(f"shm dev_shm {t_s!r} {zenoh_shm_mb()!r}\n")
+        self._file.write("".join(lines))
 
 
 def slope_mb_per_h(points: list[tuple[float, float]]) -> float | None:
@@ -191,12 +203,14 @@ def memory_reports(sampler: RssSampler, min_span_h: float, host_warmup_s: float)
     ``private_from_run_warmup``: the private measure with every sample after the run's warm-up."""
     start = {h: t + host_warmup_s for h, t in sampler.first_station_t_s.items()}
     start.update({h: math.inf for h in sampler.pids if h.startswith("h") and h not in start})
-    out = {name: memory_report(sampler.samples[kind], sampler.pids, min_span_h, start)
+    series = sampler.samples
+    out = {name: memory_report(series[kind], sampler.pids, min_span_h, start)
            for name, kind in (("rss", "VmRSS"), ("private", "RssAnon"), ("shmem", "RssShmem"))}
-    out["private_from_run_warmup"] = memory_report(sampler.samples["RssAnon"], sampler.pids, min_span_h)
+    out["private_from_run_warmup"] = memory_report(series["RssAnon"], sampler.pids, min_span_h)
     for name, t in sampler.first_station_t_s.items():
         out["private"]["processes"].get(name, {})["first_station_t_s"] = t
-    shm = sampler.shm
+    a = series["shm"]["dev_shm"]
+    shm = list(zip(a[0::2], a[1::2], strict=True))
     out["dev_shm_zenoh_mb"] = {"first": round(shm[0][1], 1) if shm else None,
                                "last": round(shm[-1][1], 1) if shm else None,
                                "slope_mb_per_h": slope_mb_per_h(shm)}
@@ -239,7 +253,7 @@ def run(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     if args.mode == "fleet":
         overrides.append(f"cosim.fleet_hosts={args.fleet_hosts}")
     sc = load_scenario(args.scenario, overrides)
-    sampler = RssSampler(args.sample_s, args.warmup_s)
+    sampler = RssSampler(args.sample_s, args.warmup_s, out / "memory_samples.txt")
     if args.tracemalloc is not None:  # this process and (by the environment) every OBU host
         os.environ[memtrace.ENV_DIR] = str(args.tracemalloc.resolve())
         os.environ[memtrace.ENV_EVERY_S] = str(args.tracemalloc_every_s)
