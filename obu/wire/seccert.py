@@ -139,7 +139,9 @@ def issue_certificate(verification_key: bytes, issuer_key: ec.EllipticCurvePriva
         raise
     except Exception as exc:  # pycrate raises many types on out-of-range values
         raise SecuredError(f"certificate cannot be encoded: {exc}") from exc
-    return parse_certificate(encoded)
+    # not through the parse memo: an issuer (simbridge's PKI) would keep there every ticket it
+    # ever issued, long after it forgot them (``ScenarioPki.forget``); a receiver parses the bytes itself
+    return _parse_certificate.__wrapped__(encoded)
 
 
 def _signature_value(sig: bytes) -> tuple[str, Any]:

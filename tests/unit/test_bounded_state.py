@@ -94,3 +94,15 @@ def test_a_vehicle_that_left_has_its_tickets_dropped_and_issued_again_the_same()
     assert again.private_bytes() == first.private_bytes()
     eager = build_pki(7, TEST_SALT, [5], 1_000_000)
     assert eager.tickets_of(5)[0].certificate.encoded == first.certificate.encoded
+
+
+def test_issued_certificates_stay_out_of_the_parse_memo_and_a_receiver_still_shares_one():
+    from obu.wire.seccert import _parse_certificate, parse_certificate
+    from simbridge.pki import TEST_SALT, build_pki
+
+    pki = build_pki(7, TEST_SALT, [], 1_000_000)
+    before = _parse_certificate.cache_info().currsize
+    issued = [pki.tickets_of(sid)[0].certificate for sid in range(100, 140)]
+    assert _parse_certificate.cache_info().currsize == before  # simbridge issues them, keeps none
+    got = parse_certificate(issued[0].encoded)  # a receiver parses the bytes it heard: memoised
+    assert got == issued[0] and parse_certificate(bytes(issued[0].encoded)) is got
