@@ -266,14 +266,18 @@ class ZenohRadio(Reception):
         self._key_exprs: dict[str, zenoh.KeyExpr] = {}
         self.last_key = ""  # the key of the last publish ("" after take_key)
         self.published = 0
-        self.received = 0
 
     # zenoh thread
     def _on_sample(self, sample: zenoh.Sample) -> None:
         att = sample.attachment
-        if self.hear(str(sample.key_expr), sample.payload.to_bytes(),
-                     ks.parse_cycle_tag(att.to_bytes() if att is not None else None)):
-            self.received += 1
+        self.hear(str(sample.key_expr), sample.payload.to_bytes(),
+                  ks.parse_cycle_tag(att.to_bytes() if att is not None else None))
+
+    @property
+    def received(self) -> int:
+        """Samples buffered (a good key): counted under the buffer's lock, as several of zenoh's
+        threads may call ``_on_sample`` at once."""
+        return self.heard
 
     @property
     def cells(self) -> frozenset[int]:

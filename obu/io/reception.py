@@ -111,6 +111,7 @@ class Reception:
     def __init__(self) -> None:
         self._buffer = CycleBuffer()
         self._cond = threading.Condition()
+        self.heard = 0  # samples buffered by ``hear`` (a good key)
 
     def _pull(self) -> None:
         """Move what arrived into the buffer (called with the lock held)."""
@@ -119,6 +120,7 @@ class Reception:
         """Buffer one sample from another thread; False if its key is malformed."""
         with self._cond:
             ok = self._buffer.add(key, payload, cycle_ms)
+            self.heard += ok
             self._cond.notify_all()
         return ok
 

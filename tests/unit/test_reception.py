@@ -41,6 +41,7 @@ def test_reception_wait_and_take_in_sender_order() -> None:
     assert r.wait_for({3, 9, 11}, timeout_s=0.0, cycle_ms=2000) == {11}
     assert r.take(2000) == [(3, None, b"b"), (9, 1, b"a")]
     assert r.bad_keys == 1 and r.late == 0
+    assert r.heard == 1  # what ``hear`` buffered (a zenoh radio's ``received``), not the bad key
     r.hear_from(4, b"old", 2000)
     assert r.take(4000) == [] and r.late == 1
 
