@@ -100,9 +100,13 @@ def test_issued_certificates_stay_out_of_the_parse_memo_and_a_receiver_still_sha
     from obu.wire.seccert import _parse_certificate, parse_certificate
     from simbridge.pki import TEST_SALT, build_pki
 
+    def calls() -> int:  # every call of the memo is a hit or a miss, whatever it already holds
+        info = _parse_certificate.cache_info()
+        return info.hits + info.misses
+
     pki = build_pki(7, TEST_SALT, [], 1_000_000)
-    before = _parse_certificate.cache_info().currsize
+    before = calls()
     issued = [pki.tickets_of(sid)[0].certificate for sid in range(100, 140)]
-    assert _parse_certificate.cache_info().currsize == before  # simbridge issues them, keeps none
+    assert calls() == before  # simbridge issues them without the memo: it keeps none of them
     got = parse_certificate(issued[0].encoded)  # a receiver parses the bytes it heard: memoised
     assert got == issued[0] and parse_certificate(bytes(issued[0].encoded)) is got
