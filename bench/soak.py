@@ -47,7 +47,7 @@ import time
 from array import array
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -98,7 +98,7 @@ class RssSampler:
         # every sample goes to a file at once (``samples`` reads it back): kept in memory, the
         # samples of hours grew the very process whose slope is measured, simbridge's (docs/cosim.md)
         self.path = path
-        self._file: Any = None  # opened with the run (``open``), in the run folder as the bridge made it
+        self._file: IO[str] | None = None  # opened with the run (``open``), in the folder the bridge made
         self.pids: dict[str, set[int]] = defaultdict(set)
         self._next_t_s = 0.0  # ticks from the start (first stations); samples from warmup_s on
         self.memtrace: memtrace.MemTrace | None = None
@@ -154,6 +154,7 @@ class RssSampler:
             lines.extend(f"{kind} {name} {t_s!r} {mb!r}\n" for kind, mb in mem.items())
             self.pids[name].add(pid)
         lines.append(f"shm dev_shm {t_s!r} {zenoh_shm_mb()!r}\n")
+        assert self._file is not None, "the bridge opens a run (observer.open) before its first step"
         self._file.write("".join(lines))
 
 

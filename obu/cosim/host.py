@@ -398,8 +398,8 @@ def run_host(opts: HostOptions) -> int:
 
 
 # A fleet host is never empty: without this its heap grows over hours with what waits for a full
-# collection and with free pages the allocator keeps (figures: docs/cosim.md, "Soak"); rare
-# enough that the collection's cost does not show even at 100 % equipment
+# collection and with free pages the allocator keeps (figures: docs/cosim.md, "Soak"); every so
+# many releases, not each one, since a full collection of a fleet host's heap is not cheap
 GIVE_BACK_EVERY = 64
 PARENT_CHECK_S = 0.1  # a busy host looks for its parent this often (an idle one at every poll)
 HARD_EXIT_AFTER_S = 2.0  # a clean close (logs flushed, session closed) gets this long, then os._exit

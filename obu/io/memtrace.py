@@ -53,12 +53,13 @@ class MemTrace:
         while self._next_s <= t_s:
             self._next_s += self.every_s
         # what is garbage in reference cycles, not yet collected, is told apart from what lives:
-        # the snapshot is taken after a full collection
+        # the snapshot is taken after a full collection, the totals before it (its own objects
+        # are traced too, and would count as the process's)
         before, _ = tracemalloc.get_traced_memory()
         found = gc.collect()
+        current, peak = tracemalloc.get_traced_memory()
         snap = tracemalloc.take_snapshot().filter_traces(
             (tracemalloc.Filter(False, tracemalloc.__file__),))
-        current, peak = tracemalloc.get_traced_memory()
         lines = [f"t_s={t_s:.0f} traced_mb={current / 1e6:.2f} peak_mb={peak / 1e6:.2f} "
                  f"cyclic_garbage_mb={(before - current) / 1e6:.2f} ({found} objects)"]
         if self._first is None:

@@ -141,7 +141,7 @@ def issue_certificate(verification_key: bytes, issuer_key: ec.EllipticCurvePriva
         raise SecuredError(f"certificate cannot be encoded: {exc}") from exc
     # not through the parse memo: an issuer (simbridge's PKI) would keep there every ticket it
     # ever issued, long after it forgot them (``ScenarioPki.forget``); a receiver parses the bytes itself
-    return _parse_certificate.__wrapped__(encoded)
+    return _certificate_of_bytes(encoded)
 
 
 def _signature_value(sig: bytes) -> tuple[str, Any]:
@@ -241,10 +241,7 @@ def parse_certificate(data: bytes) -> Certificate:
     return _parse_certificate(bytes(data))
 
 
-# a fleet host meets every sender's ticket every cycle, in the same order: an LRU smaller than the
-# stations it hears never hits (5,000 a host at the 10,000 point), so it is sized above that
-@functools.lru_cache(maxsize=16_384)
-def _parse_certificate(data: bytes) -> Certificate:
+def _certificate_of_bytes(data: bytes) -> Certificate:
     if not 0 < len(data) <= MAX_CERTIFICATE_BYTES:
         raise SecuredError(f"certificate of {len(data)} bytes is empty or over {MAX_CERTIFICATE_BYTES}")
     val = decode_ticket(data) or _decode(_CERT, data, "certificate")
@@ -254,6 +251,11 @@ def _parse_certificate(data: bytes) -> Certificate:
         raise
     except Exception as exc:
         raise SecuredError(f"certificate outside this profile: {type(exc).__name__}: {exc}") from exc
+
+
+# a fleet host meets every sender's ticket every cycle, in the same order: an LRU smaller than the
+# stations it hears never hits (5,000 a host at the 10,000 point), so it is sized above that
+_parse_certificate = functools.lru_cache(maxsize=16_384)(_certificate_of_bytes)
 
 
 __all__ = ["CERTIFICATE_VERSION", "CRACA_ID", "MAX_CERTIFICATE_BYTES", "MAX_PSID", "PYCRATE_LOCK",
