@@ -7,6 +7,7 @@ import random
 import time
 
 import pytest
+import zenoh
 
 from obu.io import radio
 from obu.wire import keyspace as ks
@@ -47,7 +48,11 @@ def put_when_subscribed(session, key: str, payload: bytes) -> None:
 @pytest.fixture(scope="module")
 def router():
     r = radio.Router(port=random.randint(20000, 40000))
+    # as simbridge's (simbridge/cosim/control.py): a router-side subscriber of every ivc key, so that
+    # a client sends each packet to the router, which routes it by its own, up-to-date tables
+    sink = r.session.declare_subscriber("ivc/**", zenoh.handlers.RingChannel(1))
     yield r
+    sink.undeclare()
     r.close()
 
 
@@ -59,15 +64,16 @@ def sessions(router):
         s.close()
 
 
-def test_packets_reach_receivers_whose_cells_hold_the_sender(sessions):
+def test_packets_reach_receivers_whose_cells_hold_the_sender(router, sessions):
     a = radio.ZenohRadio(sessions[0], "r", 1, range_m=250.0, margin_m=50.0)
     b = radio.ZenohRadio(sessions[1], "r", 2, range_m=250.0, margin_m=50.0)
     c = radio.ZenohRadio(sessions[2], "r", 3, range_m=250.0, margin_m=50.0)
-    a.move(1000.0)  # cells of [650, 1350] -> 2..5
     b.move(1200.0)  # cells 3..5
     c.move(3000.0)  # cells 10..13
-    # subscriptions are declared before the publisher's put only by causality in lockstep; here we
-    # round-trip a packet first so the router surely knows them
+    # in lockstep causality orders a subscription before the put; here: the router knows b's
+    # subscription before a's put, and a's (declared on a's link before its put) before b answers
+    wait_subscribed(router.session, "ivc/r/0/4/1")
+    a.move(1000.0)  # cells of [650, 1350] -> 2..5
     a.publish(b"from-a", 0.0, 1000.0, 0)
     assert a.take_key() == "ivc/r/0/4/1" and a.take_key() == ""
     assert b.wait_for({1}, timeout_s=5.0) == set()
