@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import IO, Any
 
+from obu.cli import non_negative_float
 from obu.core.config import ConfigError, ObuConfig
 from obu.io.configfile import load_obu_config
 from obu.io.node import ObuNode
@@ -47,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the core's simulated packet loss")
     p.add_argument("--credentials", help="this OBU's credentials file (ticket, key, trust anchors; "
                                          "obu.wire.secsigner.Credentials) for [ivc] security = on")
-    p.add_argument("--wall-stale-timeout-s", type=float,
+    p.add_argument("--wall-stale-timeout-s", type=non_negative_float,
                    help="no GnssTime frame for this long (wall clock) -> stale; 0 disables "
                         "(default: [can] stale_timeout_s)")
 

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from obu.cli import port_number
 from obu.core.config import ConfigError
 from simbridge.modes import MODES, result_info, run_mode
 from simbridge.propagation_run import RELAY_RULES, propagation_point, rule_entry, run_propagation
@@ -76,19 +77,27 @@ def experiment_settings(scenario: Any) -> dict[str, Any]:
         raise ConfigError(f"[experiment] mode = {exp['mode']!r}: use one of {', '.join(MODES)}")
     for key in ("final_t_s", "max_t_s", "r_u_m", "warmup_s", "v_tr_estimate_kmh", "ks_target"):
         v = exp[key]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+        if not _is_number(v) or v < 0:
             raise ConfigError(f"[experiment] {key} = {v!r} is not a non-negative number")
-    if not 0.5 < float(exp["horizon_q"]) < 1.0:
-        raise ConfigError(f"[experiment] horizon_q = {exp['horizon_q']!r} outside (0.5, 1)")
+    if not _is_number(exp["horizon_q"]) or not 0.5 < exp["horizon_q"] < 1.0:
+        raise ConfigError(f"[experiment] horizon_q = {exp['horizon_q']!r} is not a number in (0.5, 1)")
+    if not _is_number(exp["p_reject"]) or not 0.0 < exp["p_reject"] < 1.0:
+        raise ConfigError(f"[experiment] p_reject = {exp['p_reject']!r} is not a number in (0, 1)")
+    for key, lo in (("min_messages", 1), ("considered_vid", 0)):
+        v = exp[key]
+        if (v is not None or key == "min_messages") and (
+                isinstance(v, bool) or not isinstance(v, int) or v < lo):
+            raise ConfigError(f"[experiment] {key} = {v!r} is not an integer >= {lo}")
     rules = exp["relay_rules"]
-    if (not isinstance(rules, list) or not rules or len(set(rules)) != len(rules)
-            or any(r not in RELAY_RULES for r in rules)):
+    if (not isinstance(rules, list) or not rules or not all(isinstance(r, str) for r in rules)
+            or len(set(rules)) != len(rules) or any(r not in RELAY_RULES for r in rules)):
         raise ConfigError(f"[experiment] relay_rules = {rules!r}: a list of distinct {sorted(RELAY_RULES)}")
     w = exp["workers"]
     if isinstance(w, bool) or not isinstance(w, int) or not 1 <= w <= 64:
         raise ConfigError(f"[experiment] workers = {w!r} is not an integer in [1, 64]")
-    if not isinstance(exp["reuse"], bool):
-        raise ConfigError(f"[experiment] reuse = {exp['reuse']!r} is not true or false")
+    for key in ("reuse", "auto_duration"):
+        if not isinstance(exp[key], bool):
+            raise ConfigError(f"[experiment] {key} = {exp[key]!r} is not true or false")
     if exp["speed_kind"] not in ("passage", "instant"):
         raise ConfigError(f"[experiment] speed_kind = {exp['speed_kind']!r}: use passage or instant")
     if exp["alphas"] is not None:
@@ -97,6 +106,25 @@ def experiment_settings(scenario: Any) -> dict[str, Any]:
                 isinstance(x, bool) or not isinstance(x, int | float) or not 0 < x <= 1 for x in a):
             raise ConfigError(f"[experiment] alphas = {a!r} is not a list of numbers in (0, 1]")
     return exp
+
+
+def check_run_inputs(scenario: Any) -> None:
+    """What a run reads besides the scenario, checked before it touches its folder (a folder of an
+    earlier run keeps its files when this fails): the OBUs' config and CAN layout (the DBC files,
+    the speed message) and the ``[cosim]`` section, which the in-process mode does not use."""
+    from obu.wire.canframes import ObuOutputEncoder, VehicleInputDecoder, load_dbc
+    from simbridge.cosim.settings import CosimSettings
+
+    config = scenario.obu_config()
+    db = load_dbc(config.dbc_path)
+    VehicleInputDecoder.from_config(config, db)
+    ObuOutputEncoder(db)
+    CosimSettings.from_tree(scenario.section("cosim"))
+
+
+def _is_number(v: Any) -> bool:
+    """A finite TOML number (a bool is none)."""
+    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
 
 
 def default_mode() -> str:
@@ -210,7 +238,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="summary.json only")
     p.add_argument("--view", action="store_true",
                    help="serve a live web view of the run on 127.0.0.1 (the URL is printed)")
-    p.add_argument("--view-port", type=int, default=0, help="the view's port (default: a free one)")
+    p.add_argument("--view-port", type=port_number, default=0, help="the view's port (default: a free one)")
     p.add_argument("--view-keep", type=float, default=0.0, metavar="S",
                    help="keep serving the view S seconds after the run (-1: until Ctrl-C)")
 
@@ -247,8 +275,10 @@ def main_run(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario, args.set)
         exp = experiment_settings(scenario)
         mode = args.mode or exp["mode"] or default_mode()
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+        check_run_inputs(scenario)
+        from simbridge.analysis.runfolder import make_run_folder
+
+        out = make_run_folder(args.out)
         progress = not args.no_progress
         if exp["kind"] in ("propagation", "propagation-grid") and getattr(args, "view", False):
             log.warning("--view: not for propagation experiments (several runs); no view")

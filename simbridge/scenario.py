@@ -275,7 +275,8 @@ def _inflow(tr: dict[str, Any], road: RoadConfig) -> tuple[float, ...]:
     if len(values) != road.carriageways:
         raise ConfigError(f"[traffic] inflow_veh_h_lane = {inflow_raw!r}: give one value or one per "
                           f"carriageway ({road.carriageways})")
-    return tuple(_num({"v": v}, "traffic", "v", None, lo=0.0, hi=5000.0) for v in values)
+    key = "inflow_veh_h_lane"
+    return tuple(_num({key: v}, "traffic", key, None, lo=0.0, hi=5000.0) for v in values)
 
 
 def _drivers(d: dict[str, Any]) -> DriverConfig:

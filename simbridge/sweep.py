@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from obu.cli import positive_int
 from obu.core.config import ConfigError, parse_override
 from obu.core.model import FrontType
 from simbridge.analysis.errors import T_BANDS_S
@@ -267,7 +268,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--mode", default="inprocess", choices=("inprocess", "process", "fleet"))
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed scenario override")
-    p.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2: both cores)")
+    p.add_argument("--jobs", type=positive_int, default=2, help="parallel runs (default 2: both cores)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="run on this Dask distributed scheduler instead of --jobs local processes")

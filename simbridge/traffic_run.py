@@ -19,6 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from obu.core.config import ConfigError
 from simbridge.analysis.fronts import FrontLine, estimate_fronts
+from simbridge.analysis.runfolder import make_run_folder
 from simbridge.analysis.spacetime import plot_spacetime
 from simbridge.recorder import TrajectoryRecorder, read_trajectories, trajectory_arrays, write_run_json
 from simbridge.scenario import Scenario, load_scenario
@@ -141,6 +142,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main_traffic(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario, args.overrides)
+        make_run_folder(args.out)
     except ConfigError as exc:
         log.error("%s", exc)
         return 2

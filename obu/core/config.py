@@ -328,7 +328,7 @@ class ObuConfig:
             **_channel(tree),
             channel_share_bps=number_in(tree.get("ivc", {}), "ivc", "channel_share_bps",
                                         DEFAULT_CHANNEL_SHARE_BPS, lo=0.0, hi=1e10),
-            window_s=_number(tree, "predictor", "window_s", lo=0.0, hi=86_400.0),
+            window_s=_number(tree, "predictor", "window_s", lo=0.0, hi=86_400.0, lo_open=True),
             can_interface=interface,
             dbc_path=str(dbc),
             stale_timeout_s=_number(tree, "can", "stale_timeout_s", lo=0.0, hi=3600.0, lo_open=True),

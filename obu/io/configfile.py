@@ -55,7 +55,10 @@ def load_obu_config(path: str | Path | None = None, overrides: list[str] | None 
     ConfigError (only) for anything wrong with the file or the overrides."""
     p = Path(path) if path is not None else DEFAULT_OBU_CONFIG_PATH
     tree = apply_overrides(read_json(p) if p.suffix == ".json" else read_toml(p), overrides)
-    return ObuConfig.from_tree(tree, base_dir=p.resolve().parent)
+    try:
+        return ObuConfig.from_tree(tree, base_dir=p.resolve().parent)
+    except ConfigError as exc:  # which file: the message names only the section and key
+        raise ConfigError(f"{p}: {exc}") from None
 
 
 def default_obu_tree() -> dict[str, Any]:

@@ -204,6 +204,8 @@ class Router:
         if not listen:
             self.port = port or free_loopback_port()
             listen = [f"{'tls' if tls is not None else 'tcp'}/{LOOPBACK_HOST}:{self.port}"]
+        for e in listen:  # before the port is read from it: a malformed endpoint is a RadioError
+            check_endpoint(e, allow_remote=allow_remote)
         local = [e for e in listen if is_loopback_endpoint(e)]
         self.endpoint = local[0] if local else listen[0]
         self.port = int(self.endpoint.rsplit(":", 1)[1])

@@ -180,5 +180,8 @@ def main_tls(args: argparse.Namespace) -> int:
     except TlsError as exc:
         log.error("%s", exc)
         return 2
+    except OSError as exc:  # the directory cannot be made or written (a file in the way, no room)
+        log.error("--dir %s: cannot write the certificates there (%s)", args.dir, exc.strerror or exc)
+        return 2
     print(f"{files.ca}\n{files.cert}\n{files.key}")
     return 0

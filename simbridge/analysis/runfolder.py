@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from obu.core.config import ConfigError
 from obu.core.events import EventFormatError, event_from_json
 
 log = logging.getLogger(__name__)
@@ -96,6 +97,23 @@ def load_run(out_dir: str | Path) -> RunData:
         except (OSError, ValueError) as exc:
             log.warning("%s unreadable: %s", rj, exc)
     return RunData(out, traj, logs, bad, info)
+
+
+def make_run_folder(path: str | Path) -> Path:
+    """The run folder ``path``, made if absent; a ConfigError, before anything runs, if it cannot be
+    (a file in the way, no permission, a name the run's JSON files cannot carry)."""
+    out = Path(path)
+    try:
+        str(out).encode("utf-8")
+    except UnicodeEncodeError:
+        raise ConfigError(f"--out {str(out)!r}: the folder name is not valid UTF-8") from None
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot make the folder ({exc.strerror or exc})") from None
+    return out
 
 
 def write_json(path: str | Path, obj: Any) -> Path:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from obu.cli import port_number, positive_float
 from obu.core.config import ConfigError
 
 log = logging.getLogger(__name__)
@@ -74,8 +75,9 @@ def hold(seconds: float | None) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", type=Path, help="a run folder written by `simbridge run`")
-    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: a free one, printed)")
-    p.add_argument("--speed", type=float, default=20.0, help="replay speed: simulated s per wall s")
+    p.add_argument("--port", type=port_number, default=0,
+                   help="port on 127.0.0.1 (default: a free one, printed)")
+    p.add_argument("--speed", type=positive_float, default=20.0, help="replay speed: simulated s per wall s")
     p.add_argument("--seconds", type=float, default=None,
                    help="serve this long, then exit (default: until Ctrl-C)")
 

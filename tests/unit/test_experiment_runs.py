@@ -134,7 +134,17 @@ def test_propagation_short_run(propagation_short_run):
 
 
 @pytest.mark.parametrize("bad", [["experiment.kind=bogus"], ["experiment.no_such_key=1"],
-                                 ["experiment.final_t_s=-1"], ["experiment.kind=propagation"]])
+                                 ["experiment.final_t_s=-1"], ["experiment.kind=propagation"],
+                                 # a value of the wrong type is refused before the run, never a TypeError
+                                 ["experiment.horizon_q=[1]"], ['experiment.horizon_q="x"'],
+                                 ["experiment.relay_rules=[[1]]"], ["experiment.considered_vid=[1]"],
+                                 ['experiment.considered_vid="abc"'], ["experiment.min_messages=[1]"],
+                                 ["experiment.p_reject=[1]"], ["experiment.p_reject=0"],
+                                 ['experiment.auto_duration="x"'],
+                                 # the [cosim] section is checked in every mode
+                                 ['cosim.mode="zzz"'], ["cosim.no_such_key=1"],
+                                 # the OBUs' CAN layout before the run starts
+                                 ['obu.can.dbc="/nonexistent.dbc"']])
 def test_bad_experiment_settings_are_clear_errors(tmp_path, bad, caplog):
     args = ["run", "config/scenarios/paper.toml", "--out", str(tmp_path / "x"), "--mode", "inprocess",
             "--no-progress"]
@@ -142,6 +152,16 @@ def test_bad_experiment_settings_are_clear_errors(tmp_path, bad, caplog):
         args += ["--set", b]
     assert simbridge_main(args) == 2
     assert not (tmp_path / "x" / "events").exists()  # nothing ran
+
+
+def test_a_refused_run_leaves_an_earlier_run_folder_as_it_was(paper_run):
+    # the folder of a run, given again with a DBC that does not exist: refused before it is touched
+    before = {p: p.read_bytes() for p in sorted(paper_run.rglob("*")) if p.is_file()}
+    args = ["run", "config/scenarios/paper.toml", "--out", str(paper_run), "--mode", "inprocess",
+            "--no-progress", "--set", 'obu.can.dbc="/nonexistent.dbc"']
+    assert simbridge_main(args) == 2
+    assert {p: p.read_bytes() for p in sorted(paper_run.rglob("*")) if p.is_file()} == before
+    assert any(p.parent.name == "events" for p in before)
 
 
 def test_broken_event_lines_are_counted_not_fatal(paper_run, tmp_path):
