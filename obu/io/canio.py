@@ -400,14 +400,7 @@ class LogFrames:
 
     def __iter__(self) -> Iterator[can.Message]:
         if self.path.suffix != ".log":
-            reader = can.LogReader(str(self.path))
-            try:
-                yield from reader
-            except (ValueError, IndexError) as exc:
-                self.bad_lines += 1
-                log.warning("%s: stopped at an unreadable record: %s", self.path, exc)
-            finally:
-                reader.stop()
+            yield from self._records()
             return
         with self.path.open("r", encoding="utf-8", errors="replace") as f:
             for lineno, line in enumerate(f, 1):
@@ -422,6 +415,25 @@ class LogFrames:
                     self.bad_lines += 1
                     continue
                 yield from msgs
+
+
+    def _records(self) -> Iterator[can.Message]:
+        """The frames of a log python-can reads as a whole (blf, asc, trc, csv, mf4, ...). Its
+        readers fail in their own ways on broken bytes (BLFParseError, struct.error, zlib.error, a
+        missing optional library): a log that cannot be opened is a ValueError, a record that
+        cannot be read ends the replay there, counted in ``bad_lines``."""
+        try:
+            reader = can.LogReader(str(self.path))
+        except Exception as exc:  # any reader's failure on outside bytes
+            raise ValueError(f"{self.path}: not a readable CAN log ({type(exc).__name__}: {exc})") from None
+        try:
+            yield from reader
+        except Exception as exc:  # as above, for a record
+            self.bad_lines += 1
+            log.warning("%s: stopped at an unreadable record (%s: %s); the frames after it are not read",
+                        self.path, type(exc).__name__, exc)
+        finally:
+            reader.stop()
 
 
 def read_log(path: str | Path) -> Iterator[can.Message]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import re
 import sys
 from collections.abc import Callable
@@ -190,21 +191,34 @@ def main_replay(args: argparse.Namespace) -> int:
         return 2
     station = args.station_id if args.station_id is not None else (station_of_log(args.log) or 0)
     out: Any = sys.stdout
-    close = False
+    partial = Path(f"{args.events}.partial") if args.events else None
+    if args.events and Path(args.events).is_dir():
+        log.error("--events %s: is a folder, not a file", args.events)
+        return 2
     try:
-        if args.events:
-            Path(args.events).parent.mkdir(parents=True, exist_ok=True)
-            out = open(args.events, "w", encoding="utf-8")  # noqa: SIM115 - closed below
-            close = True
+        if partial is not None:  # the named file is replaced only by a whole replay
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            out = partial.open("w", encoding="utf-8")
         node = replay_log(args.log, config, station_id=station, seed=args.seed, events=out,
                           extra_dbc=tuple(args.car_dbc), speed_checksum=args.speed_checksum,
                           ivc=args.ivc, credentials=args.credentials)
-    except (FileNotFoundError, CanLayoutError, ConfigError, ValueError) as exc:
+    except (OSError, CanLayoutError, ConfigError, ValueError) as exc:
         log.error("%s", exc)
+        if partial is not None and partial.exists():
+            if partial.stat().st_size == 0:
+                partial.unlink()
+            else:
+                log.error("the events so far are in %s; %s is unchanged", partial, args.events)
         return 2
     finally:
-        if close:
+        if partial is not None and out is not sys.stdout:
             out.close()
+    if partial is not None:
+        try:
+            os.replace(partial, args.events)
+        except OSError as exc:
+            log.error("could not write %s (%s); the events are in %s", args.events, exc, partial)
+            return 2
     log.info("replayed %s as station %d: %d frames, %d samples, %d events, rejected %s", args.log, station,
              node.frames_in, node.steps, node.event_lines, dict(node.decoder.rejected))
     return 0
