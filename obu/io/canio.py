@@ -411,7 +411,7 @@ class LogFrames:
                 except (ValueError, IndexError, TypeError) as exc:
                     msgs = []
                     log.warning("%s:%d: unreadable line skipped: %s", self.path, lineno, exc)
-                if not msgs:
+                if not msgs or _too_wide_id(line):
                     self.bad_lines += 1
                     continue
                 yield from msgs
@@ -434,6 +434,16 @@ class LogFrames:
                         self.path, type(exc).__name__, exc)
         finally:
             reader.stop()
+
+
+_CANDUMP_ID = re.compile(r"\s*\(\S*\)\s+\S+\s+([0-9A-Fa-f]*)#")
+
+
+def _too_wide_id(line: str) -> bool:
+    """An id of more than 8 hex digits (29 bits and candump's flags): python-can would mask it to
+    29 bits, or read its high bits as an error frame, where the line is simply not a frame."""
+    m = _CANDUMP_ID.match(line)
+    return m is not None and len(m.group(1)) > 8
 
 
 def read_log(path: str | Path) -> Iterator[can.Message]:

@@ -162,3 +162,14 @@ def test_an_inflow_error_names_its_key(tmp_path, capsys):
             "--no-progress", "--set", "traffic.inflow_veh_h_lane=-100"]
     assert simbridge_main(argv) == 2
     assert "inflow_veh_h_lane = -100" in capsys.readouterr().err
+
+
+def test_a_log_line_with_an_id_wider_than_candump_writes_is_counted(tmp_path):
+    lines = PROFILE_LOG.read_text().splitlines()
+    p = tmp_path / "wide.log"
+    wide, extended = "(1.0) vcan0 FFFFFFFFFFFF#00", "(1.0) vcan0 1FFFFFFF#00"
+    p.write_text("\n".join([lines[0], wide, extended, *lines[1:3]]) + "\n")
+    frames = LogFrames(p)
+    got = list(frames)
+    assert frames.bad_lines == 1 and len(got) == 4  # a 29-bit id is a frame, a 48-bit one none
+    assert got[1].arbitration_id == 0x1FFFFFFF and got[1].is_extended_id
