@@ -83,11 +83,10 @@ def experiment_settings(scenario: Any) -> dict[str, Any]:
         raise ConfigError(f"[experiment] horizon_q = {exp['horizon_q']!r} is not a number in (0.5, 1)")
     if not _is_number(exp["p_reject"]) or not 0.0 < exp["p_reject"] < 1.0:
         raise ConfigError(f"[experiment] p_reject = {exp['p_reject']!r} is not a number in (0, 1)")
-    for key, lo in (("min_messages", 1), ("considered_vid", 0)):
-        v = exp[key]
-        if (v is not None or key == "min_messages") and (
-                isinstance(v, bool) or not isinstance(v, int) or v < lo):
-            raise ConfigError(f"[experiment] {key} = {v!r} is not an integer >= {lo}")
+    if not _is_int(exp["min_messages"], lo=1):
+        raise ConfigError(f"[experiment] min_messages = {exp['min_messages']!r} is not an integer >= 1")
+    if exp["considered_vid"] is not None and not _is_int(exp["considered_vid"], lo=0):
+        raise ConfigError(f"[experiment] considered_vid = {exp['considered_vid']!r} is not a vehicle id")
     rules = exp["relay_rules"]
     if (not isinstance(rules, list) or not rules or not all(isinstance(r, str) for r in rules)
             or len(set(rules)) != len(rules) or any(r not in RELAY_RULES for r in rules)):
@@ -125,6 +124,10 @@ def check_run_inputs(scenario: Any) -> None:
 def _is_number(v: Any) -> bool:
     """A finite TOML number (a bool is none)."""
     return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+
+
+def _is_int(v: Any, *, lo: int) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int) and v >= lo
 
 
 def default_mode() -> str:

@@ -416,7 +416,6 @@ class LogFrames:
                     continue
                 yield from msgs
 
-
     def _records(self) -> Iterator[can.Message]:
         """The frames of a log python-can reads as a whole (blf, asc, trc, csv, mf4, ...). Its
         readers fail in their own ways on broken bytes (BLFParseError, struct.error, zlib.error, a
