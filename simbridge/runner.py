@@ -271,6 +271,7 @@ def _stop_view(view: Any, keep_s: float) -> None:
 
 
 def main_run(args: argparse.Namespace) -> int:
+    from simbridge.cosim.hosts import CosimError
     from simbridge.scenario import load_scenario
 
     t0 = time.perf_counter()
@@ -322,5 +323,8 @@ def main_run(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError, FileNotFoundError) as exc:
         log.error("%s", exc)
         return 2
+    except CosimError as exc:  # the co-simulation ended early (its faults are in cosim.json)
+        log.error("%s", exc)
+        return 1
     log.info("done in %.1f s: %s", time.perf_counter() - t0, args.out)
     return 0

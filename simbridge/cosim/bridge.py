@@ -23,10 +23,14 @@ stations are dropped, or restarted with ``restart_killed``). A signed run's keys
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import signal
+import threading
 import time
 import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +118,12 @@ class Bridge(StationTurnover):
         entry = {"kind": kind, **info}
         self.faults.append(entry)
         log.warning("fault: %s", json.dumps(entry, sort_keys=True))
+
+    def _stop(self, signum: int) -> None:
+        """SIGTERM or a first SIGINT: the run ends after this step, with its report and run folder."""
+        name = signal.Signals(signum).name
+        log.warning("%s: the co-simulation ends after this step (again to end it at once)", name)
+        self.abort = self.abort or f"stopped by {name}"
 
     def _fault_now(self, kind: str, **info: Any) -> None:
         self._fault(kind, **info, t_s=self.t_s)
@@ -387,10 +397,11 @@ class Bridge(StationTurnover):
         self.step_ms = round(engine.dt_s * 1000.0)
         traj = TrajectoryRecorder(self.out, self.scenario.record_interval_s)
         try:
-            self._open()
-            log.info("co-simulation %s (%s): run %s, router %s, %d steps", self.mode, s.mode, self.run_id,
-                     self.control.endpoint, n_steps)
-            self._loop(engine, traj, n_steps, keeper)
+            with stop_on_signals(self._stop):
+                self._open()
+                log.info("co-simulation %s (%s): run %s, router %s, %d steps", self.mode, s.mode,
+                         self.run_id, self.control.endpoint, n_steps)
+                self._loop(engine, traj, n_steps, keeper)
         finally:
             engine.close()
             self._close()
@@ -408,3 +419,27 @@ class Bridge(StationTurnover):
                  "cosim": self.out / "cosim.json"}
         return RunResult(out_dir=self.out, paths=paths, counters=counters, wall_s=wall, sim_s=engine.t_s,
                          mode=self.mode)
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: Callable[[int], None]) -> Iterator[None]:
+    """SIGTERM and SIGINT call ``stop`` once, then have their default effect (a second Ctrl-C
+    ends the run at once); only in the main thread, where Python delivers signals."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signums = (signal.SIGTERM, signal.SIGINT)
+    before = {n: signal.getsignal(n) for n in signums}
+
+    def once(signum: int, _frame: Any) -> None:
+        for n in signums:
+            signal.signal(n, before[n])
+        stop(signum)
+
+    for n in signums:
+        signal.signal(n, once)
+    try:
+        yield
+    finally:
+        for n in signums:
+            signal.signal(n, before[n])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -81,5 +82,39 @@ def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
         if sim.poll() is None:
             sim.kill()
         for k in kids:  # never leave a process behind, even when the test fails
+            if _running(k):
+                os.kill(k, signal.SIGKILL)
+
+
+def test_simbridge_stopped_by_sigterm_writes_its_report(tmp_path):
+    # SIGTERM (a timeout wrapper, systemd, kill): the run ends after its step, the report and the
+    # run folder are written, the CLI says so in one line (exit 1), no OBU process is left
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "simbridge", "run", "config/scenarios/paper.toml", "--out", str(out),
+           "--mode", "process", "--no-progress", "--no-figures",
+           "--set", "road.length_m=2000", "--set", "blockage.x_m=1500", "--set", "traffic.duration_s=600",
+           "--set", "equipment.alpha=0.1", "--set", f"cosim.router_port={random.randint(30000, 39999)}"]
+    sim = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    kids: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            kids = _descendants(sim.pid)
+            if kids and len(list((out / "events").glob("obu-*.jsonl"))) >= 2:
+                break
+            assert sim.poll() is None, "simbridge ended early"
+            time.sleep(0.1)
+        os.kill(sim.pid, signal.SIGTERM)
+        _, err = sim.communicate(timeout=60)
+        assert sim.returncode == 1, err
+        assert "Traceback" not in err and "stopped by SIGTERM" in err
+        report = json.loads((out / "cosim.json").read_text())
+        assert report["ended_early"] == "stopped by SIGTERM"
+        assert (out / "run.json").is_file()
+        assert not [k for k in kids if _running(k)]
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+        for k in kids:
             if _running(k):
                 os.kill(k, signal.SIGKILL)
