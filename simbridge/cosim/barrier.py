@@ -97,6 +97,11 @@ class LockstepBarrier:
         self._ready_done[msg.station] = (msg.host, msg.ok, msg.error)
         return True
 
+    def station_gone(self, station: int) -> None:
+        """A station closed by its host unasked: no step waits for it any more."""
+        self._step_waiting.discard(station)
+        self._step_hosts.pop(station, None)
+
     def host_died(self, host: str, stations: Iterable[int]) -> None:
         """A host is gone: its stations and its close ack are no longer waited for, and its
         stations' pending starts fail with ``HOST_DIED``."""

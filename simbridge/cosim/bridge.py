@@ -135,13 +135,15 @@ class Bridge(StationTurnover):
             return False
         if self.attack is not None and self.attack.feed(msg):  # the attacker's own messages
             return True
-        self.barrier.feed(msg)
+        answered = self.barrier.feed(msg)
         if isinstance(msg, cp.StepAck | cp.Ready):
             pass  # the barrier's
         elif isinstance(msg, cp.Released):  # the barrier's; an OBU that missed its last steps is a fault
-            if msg.last_t_ms < self._last_sent.get(msg.station, -1):
+            if answered and msg.last_t_ms < self._last_sent.get(msg.station, -1):
                 self._fault_now("release_short", vid=msg.station, host=msg.host, read_t_ms=msg.last_t_ms,
                                 last_t_ms=self._last_sent[msg.station])
+            elif not answered and self.station_host.get(msg.station) == msg.host:
+                self._station_closed(msg.station, msg.host)
         elif isinstance(msg, cp.CloseAck):
             if msg.missing:
                 self.counters["packets_missing"] += len(msg.missing)
@@ -155,6 +157,17 @@ class Bridge(StationTurnover):
         else:
             self.control.bad_messages += 1
         return True
+
+    def _station_closed(self, station: int, host: str) -> None:
+        """A running station's host closed it unasked (a Release nobody here sent: another client
+        of the router can send one): it is gone as if its host had died, and no barrier waits for
+        it any more (else every barrier step would time out until its vehicle left)."""
+        self._fault_now("released_unasked", vid=station, host=host)
+        self.pool.release(station)
+        self.barrier.station_gone(station)
+        self.held.drop(station)
+        self.counters["obus_killed"] += 1
+        (self.restart if self.settings.restart_killed else self.no_obu).add(station)
 
     def _wait(self, timeout_s: float) -> None:
         self._pump(timeout_s)

@@ -1,0 +1,77 @@
+"""A forged control message from another client of the router, in a live co-simulation.
+
+The control keys are not authenticated (docs/cosim.md, "Credentials": any client of the router may
+publish on ``cosim/<run>/**``). A ``Release`` that simbridge did not send makes a host close a
+running station; the run must count that and go on at its pace, not wait at every barrier step
+for a station that is gone."""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from obu.cosim import protocol as cp
+from obu.io import radio
+from obu.wire import keyspace as ks
+
+pytestmark = [pytest.mark.hil, pytest.mark.usefixtures("private_netns")]  # tests/conftest.py
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _open_client(endpoint: str, deadline: float):
+    while True:
+        try:
+            return radio.open_client(endpoint)
+        except radio.RadioError:
+            assert time.monotonic() < deadline, f"no router at {endpoint}"
+            time.sleep(0.2)
+
+
+def test_a_forged_release_is_counted_and_the_run_goes_on(tmp_path):
+    port = random.randint(30000, 39999)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "simbridge", "run", "config/scenarios/paper.toml", "--out", str(out),
+           "--mode", "process", "--no-progress", "--no-figures",
+           "--set", "road.length_m=2000", "--set", "blockage.x_m=1500", "--set", "traffic.duration_s=240",
+           "--set", "equipment.alpha=0.1", "--set", f"cosim.router_port={port}",
+           "--set", "cosim.step_timeout_s=3.0"]
+    sim = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    assigns: list[tuple[str, str, int]] = []  # (run, host, station) in the order assigned
+    seen = threading.Event()
+
+    def on_down(sample) -> None:
+        _, run, _, host = str(sample.key_expr).split("/")
+        msg = cp.decode(sample.payload.to_bytes())
+        if isinstance(msg, cp.Assign):
+            assigns.append((run, host, msg.station))
+            seen.set()
+
+    session = None
+    try:
+        session = _open_client(f"tcp/127.0.0.1:{port}", time.monotonic() + 60)
+        sub = session.declare_subscriber(f"{ks.COSIM_PREFIX}/*/down/*", on_down)
+        assert seen.wait(60), "no Assign seen"
+        time.sleep(2.0)  # the station runs a few steps
+        run, host, station = assigns[0]
+        session.put(ks.down_key(run, host), cp.Release(station, -1).encode())
+        _, err = sim.communicate(timeout=240)
+        sub.undeclare()
+        assert sim.returncode == 0, err
+        report = json.loads((out / "cosim.json").read_text())
+        forged = [f for f in report["faults"] if f["kind"] == "released_unasked"]
+        assert [(f["vid"], f["host"]) for f in forged] == [(station, host)]
+        assert report["counters"]["step_ack_timeouts"] == 0  # no barrier waited for the closed station
+        assert report["counters"]["obus_killed"] == 1
+    finally:
+        if session is not None:
+            session.close()
+        if sim.poll() is None:
+            sim.kill()
