@@ -80,7 +80,8 @@ class _StartError(RuntimeError):
 def _open_io(args: argparse.Namespace, interface: str) -> tuple[IO[str], Any, Any, Any]:
     """The event log, the bus recorder (or None), the bus and the output bus (or None). Files
     first, then the buses; on a failure whatever was opened is closed again."""
-    from obu.io.canio import BusOpenError, open_bus, open_out_bus, open_recorder
+    from obu.io.canio import BusOpenError, open_bus, open_out_bus
+    from obu.io.canlog import open_recorder
 
     try:
         Path(args.events).parent.mkdir(parents=True, exist_ok=True)

@@ -43,11 +43,11 @@ from obu.io.canio import (
     hear_only_own_group,
     make_message,
     open_bus,
-    open_recorder,
     recv_nowait,
     udp_endpoint,
     udp_out_endpoint,
 )
+from obu.io.canlog import open_recorder
 from obu.wire.canframes import (
     JamWarningFrame,
     ObuOutputDecoder,

@@ -115,7 +115,8 @@ class VehicleInputs:
 
     def _record_can(self, vid: int, t_s: float, frames: list[tuple[int, bytes]]) -> None:
         """The frames as the process mode records the vehicle's input bus (stamped ``t_s``)."""
-        from obu.io.canio import make_message, open_recorder
+        from obu.io.canio import make_message
+        from obu.io.canlog import open_recorder
 
         rec = self._can_logs.get(vid)
         if rec is None:

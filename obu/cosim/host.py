@@ -268,7 +268,8 @@ class LockstepHost:
 
     # ------------------------------------------------------------------ main loop
     def _read_bus(self, st: Station, acks: list[tuple[int, int, str]]) -> None:
-        frames = canio.drain_frames(st.bus)
+        rejected = st.node.decoder.rejected  # an unreadable datagram is counted there
+        frames = canio.drain_frames(st.bus, rejected=rejected)
         for _ in range(8):  # a step's frames come back to back: wait briefly for its GnssTime
             completed = False
             accepted = st.node.decoder.accepted
@@ -283,7 +284,7 @@ class LockstepHost:
                 return
             if not wait_readable(st.bus.fileno(), 0.002):  # saves a trip through the event loop
                 return
-            frames = canio.drain_frames(st.bus)  # (an unreadable datagram: dropped and logged there)
+            frames = canio.drain_frames(st.bus, rejected=rejected)
 
     def serve(self) -> int:
         """Run until Shutdown / parent death / idle timeout; returns the exit code."""

@@ -1,4 +1,4 @@
-"""python-can shell: open a bus from config, send and drain frames, record and read candump logs.
+"""python-can shell: open a bus from config, send and drain frames (recorded logs: obu/io/canlog.py).
 
 Network safety: ``udp_multicast`` is IPv4 only, with ``hop_limit=0`` so that no datagram leaves the
 host, and one port per vehicle (two groups on one port hear each other).
@@ -6,15 +6,14 @@ host, and one port per vehicle (two groups on one port hear each other).
 
 from __future__ import annotations
 
-import io
 import ipaddress
 import logging
 import math
 import re
 import socket
 import struct
-from collections.abc import Callable, Iterable, Iterator
-from pathlib import Path
+from collections import Counter
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
@@ -328,28 +327,33 @@ def plain_frame_of_datagram(data: bytes) -> Frame | can.Message:
     return frame_of_datagram(data)
 
 
-def drain_frames(bus: can.BusABC, max_frames: int = 100_000) -> list[Frame | can.Message]:
+def drain_frames(bus: can.BusABC, max_frames: int = 100_000, rejected: Counter[str] | None = None
+                 ) -> list[Frame | can.Message]:
     """``drain`` for a reader that only reads the frames' fields (a lockstep host's station): on a
     udp_multicast bus each plain datagram becomes a ``Frame`` (``plain_frame_of_datagram``)."""
     mc = getattr(bus, "_multicast", None)
     sock = getattr(mc, "_socket", None)
     if sock is None:
-        return list(drain(bus, max_frames))
-    return _drain_socket(sock, getattr(mc, "max_buffer", 4096), max_frames, plain_frame_of_datagram)
+        return list(drain(bus, max_frames, rejected))
+    return _drain_socket(sock, getattr(mc, "max_buffer", 4096), max_frames, plain_frame_of_datagram,
+                         rejected)
 
 
-def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
-    """Every frame already waiting on the bus, without blocking (``recv_nowait``: any fd number)."""
+def drain(bus: can.BusABC, max_frames: int = 100_000, rejected: Counter[str] | None = None
+          ) -> list[can.Message]:
+    """Every frame already waiting on the bus, without blocking (``recv_nowait``: any fd number).
+    A datagram that is no frame is dropped and counted in ``rejected["unreadable"]`` (the
+    decoder's counters: the OBU's status frame reports them), as ``obu run`` counts it."""
     mc = getattr(bus, "_multicast", None)
     sock = getattr(mc, "_socket", None)
     if sock is not None:
-        return _drain_socket(sock, getattr(mc, "max_buffer", 4096), max_frames)
+        return _drain_socket(sock, getattr(mc, "max_buffer", 4096), max_frames, None, rejected)
     out: list[can.Message] = []
     while len(out) < max_frames:
         try:
             msg = recv_nowait(bus)
         except can.CanOperationError as exc:  # e.g. a datagram that does not unpack to a frame
-            log.warning("dropped an unreadable frame: %s", exc)
+            _unreadable(rejected, exc)
             continue
         if msg is None:
             break
@@ -358,7 +362,8 @@ def drain(bus: can.BusABC, max_frames: int = 100_000) -> list[can.Message]:
 
 
 def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int,
-                  unpack: Callable[[bytes], Any] | None = None) -> list[Any]:
+                  unpack: Callable[[bytes], Any] | None = None, rejected: Counter[str] | None = None
+                  ) -> list[Any]:
     """``drain`` of a udp_multicast bus: ``recv_nowait``'s read and unpack (``unpack``: default
     ``frame_of_datagram``), the socket looked up once."""
     unpack = unpack if unpack is not None else frame_of_datagram
@@ -370,81 +375,23 @@ def _drain_socket(sock: socket.socket, max_buffer: int, max_frames: int,
         except (BlockingIOError, InterruptedError):
             break
         except OSError as exc:
-            log.warning("dropped an unreadable frame: failed to receive on the udp_multicast socket: %s", exc)
+            _unreadable(rejected, f"failed to receive on the udp_multicast socket: {exc}")
             continue
         try:
             out.append(unpack(data))
         except can.CanOperationError as exc:
-            log.warning("dropped an unreadable frame: %s", exc)
+            _unreadable(rejected, exc)
     return out
 
 
-def open_recorder(path: str | Path) -> can.Listener:
-    """A candump ``.log`` writer (python-can's Logger picks CanutilsLogWriter by suffix)."""
-    p = Path(path)
-    if p.suffix != ".log":
-        raise ValueError(f"{p}: recordings are candump .log files")
-    p.parent.mkdir(parents=True, exist_ok=True)
-    return can.Logger(str(p))
+_UNREADABLE: Counter[str] = Counter()  # of a drain without counters: only for the log's pace
 
 
-class LogFrames:
-    """Frames of a recorded log in file order. A candump ``.log`` is read line by line so that an
-    unreadable line is skipped and counted in ``bad_lines`` instead of ending the replay."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise FileNotFoundError(f"{self.path}: no such CAN log")
-        self.bad_lines = 0
-
-    def __iter__(self) -> Iterator[can.Message]:
-        if self.path.suffix != ".log":
-            yield from self._records()
-            return
-        with self.path.open("r", encoding="utf-8", errors="replace") as f:
-            for lineno, line in enumerate(f, 1):
-                if not line.strip() or line.lstrip().startswith("#"):
-                    continue
-                try:
-                    msgs = list(can.CanutilsLogReader(io.StringIO(line)))
-                except (ValueError, IndexError, TypeError) as exc:
-                    msgs = []
-                    log.warning("%s:%d: unreadable line skipped: %s", self.path, lineno, exc)
-                if not msgs or _too_wide_id(line):
-                    self.bad_lines += 1
-                    continue
-                yield from msgs
-
-    def _records(self) -> Iterator[can.Message]:
-        """The frames of a log python-can reads as a whole (blf, asc, trc, csv, mf4, ...). Its
-        readers fail in their own ways on broken bytes (BLFParseError, struct.error, zlib.error, a
-        missing optional library): a log that cannot be opened is a ValueError, a record that
-        cannot be read ends the replay there, counted in ``bad_lines``."""
-        try:
-            reader = can.LogReader(str(self.path))
-        except Exception as exc:  # any reader's failure on outside bytes
-            raise ValueError(f"{self.path}: not a readable CAN log ({type(exc).__name__}: {exc})") from None
-        try:
-            yield from reader
-        except Exception as exc:  # as above, for a record
-            self.bad_lines += 1
-            log.warning("%s: stopped at an unreadable record (%s: %s); the frames after it are not read",
-                        self.path, type(exc).__name__, exc)
-        finally:
-            reader.stop()
-
-
-_CANDUMP_ID = re.compile(r"\s*\(\S*\)\s+\S+\s+([0-9A-Fa-f]*)#")
-
-
-def _too_wide_id(line: str) -> bool:
-    """An id of more than 8 hex digits (29 bits and candump's flags): python-can would mask it to
-    29 bits, or read its high bits as an error frame, where the line is simply not a frame."""
-    m = _CANDUMP_ID.match(line)
-    return m is not None and len(m.group(1)) > 8
-
-
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Frames of a recorded log, in file order (bad lines skipped, see ``LogFrames``)."""
-    return iter(LogFrames(path))
+def _unreadable(rejected: Counter[str] | None, why: object) -> None:
+    """Count an unreadable datagram; log the 1st, 2nd, 4th, 8th, ... (a flood of them must not
+    flood the log too)."""
+    counts = rejected if rejected is not None else _UNREADABLE
+    counts["unreadable"] += 1
+    n = counts["unreadable"]
+    if n & (n - 1) == 0:
+        log.warning("dropped an unreadable frame (%d so far on this bus): %s", n, why)

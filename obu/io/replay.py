@@ -128,7 +128,7 @@ def replay_log(path: str | Path, config: ObuConfig, *, station_id: int = 0, seed
     shows in its sent sizes and in what it refuses.
     """
     from obu.core.obu_core import ObuCore
-    from obu.io.canio import LogFrames
+    from obu.io.canlog import LogFrames
 
     gate = _gate(config, credentials)
     db = load_dbc(config.dbc_path, *extra_dbc)

@@ -23,14 +23,11 @@ stations are dropped, or restarted with ``restart_killed``). A signed run's keys
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import signal
-import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +45,7 @@ from simbridge.cosim.hosts import CosimError, Host, HostPool
 from simbridge.cosim.pacing import RateKeeper
 from simbridge.cosim.report import write_report
 from simbridge.cosim.settings import CosimSettings, endpoints, full_obu_tree, router_hosts
+from simbridge.cosim.signals import stop_on_signals
 from simbridge.cosim.turnover import StationTurnover
 from simbridge.inprocess import RunResult, StepBar
 from simbridge.recorder import open_recording
@@ -433,26 +431,3 @@ class Bridge(StationTurnover):
         return RunResult(out_dir=self.out, paths=paths, counters=counters, wall_s=wall, sim_s=engine.t_s,
                          mode=self.mode)
 
-
-@contextlib.contextmanager
-def stop_on_signals(stop: Callable[[int], None]) -> Iterator[None]:
-    """SIGTERM and SIGINT call ``stop`` once, then have their default effect (a second Ctrl-C
-    ends the run at once); only in the main thread, where Python delivers signals."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    signums = (signal.SIGTERM, signal.SIGINT)
-    before = {n: signal.getsignal(n) for n in signums}
-
-    def once(signum: int, _frame: Any) -> None:
-        for n in signums:
-            signal.signal(n, before[n])
-        stop(signum)
-
-    for n in signums:
-        signal.signal(n, once)
-    try:
-        yield
-    finally:
-        for n in signums:
-            signal.signal(n, before[n])

@@ -180,7 +180,7 @@ def _candump_seeds() -> list[bytes]:
 def _candump_decode(data: bytes) -> Any:
     import logging
 
-    from obu.io.canio import LogFrames
+    from obu.io.canlog import LogFrames
 
     logging.getLogger("obu.io.canio").setLevel(logging.ERROR)  # a warning per bad line otherwise
     frames = LogFrames(_read_file(data, "replay.log"))

@@ -65,7 +65,7 @@ def _timeline() -> list[tuple[float, float, float, int]]:
 def _frames_by_gnss_time(log_path: Path) -> list[tuple[float, str, Any, str]]:
     """(GNSS time of the step, message name, decoded frame, data in hex) for every OBU frame in the
     OBU's log."""
-    from obu.io.canio import LogFrames
+    from obu.io.canlog import LogFrames
     from obu.wire.canframes import ObuOutputDecoder, VehicleInputDecoder
 
     vin, out = VehicleInputDecoder(), ObuOutputDecoder()

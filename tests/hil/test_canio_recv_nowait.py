@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import random
 import socket
 import time
+from collections import Counter
 
 import can
 import pytest
@@ -118,3 +120,29 @@ def test_every_udp_multicast_bus_has_hop_limit_zero():
     finally:
         for bus in buses:
             bus.shutdown()
+
+
+def test_drain_counts_unreadable_datagrams_and_logs_few_of_them(caplog):
+    # a flood of datagrams that are no frames: each counted where the OBU's status frame reads its
+    # rejections, the good frames between them kept, and the log at the pace 1, 2, 4, 8, ...
+    a, b = _pair()
+    try:
+        mc = a._multicast
+        for i in range(20):
+            mc._socket.sendto(b"\xc1 not msgpack %d" % i, (mc.group, mc.port))
+            if i % 5 == 4:
+                a.send(canio.make_message(0x310 + i, b"\x01"))
+        rejected: Counter[str] = Counter()
+        got = []
+        caplog.set_level(logging.WARNING, logger="obu.io.canio")
+        for _ in range(200):
+            got += canio.drain_frames(b, rejected=rejected)
+            if len(got) == 4 and rejected["unreadable"] == 20:
+                break
+            time.sleep(0.005)
+        assert [m.arbitration_id for m in got] == [0x314, 0x319, 0x31E, 0x323]
+        assert rejected == Counter(unreadable=20)
+        assert len([r for r in caplog.records if "unreadable" in r.getMessage()]) == 5  # 1 2 4 8 16
+    finally:
+        a.shutdown()
+        b.shutdown()

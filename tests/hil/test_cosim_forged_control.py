@@ -44,14 +44,14 @@ def test_a_forged_release_is_counted_and_the_run_goes_on(tmp_path):
            "--set", "equipment.alpha=0.1", "--set", f"cosim.router_port={port}",
            "--set", "cosim.step_timeout_s=3.0"]
     sim = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    assigns: list[tuple[str, str, int]] = []  # (run, host, station) in the order assigned
+    assigns: list[tuple[float, str, str, int]] = []  # (when, run, host, station) in the order assigned
     seen = threading.Event()
 
     def on_down(sample) -> None:
         _, run, _, host = str(sample.key_expr).split("/")
         msg = cp.decode(sample.payload.to_bytes())
         if isinstance(msg, cp.Assign):
-            assigns.append((run, host, msg.station))
+            assigns.append((time.monotonic(), run, host, msg.station))
             seen.set()
 
     session = None
@@ -59,8 +59,10 @@ def test_a_forged_release_is_counted_and_the_run_goes_on(tmp_path):
         session = _open_client(f"tcp/127.0.0.1:{port}", time.monotonic() + 60)
         sub = session.declare_subscriber(f"{ks.COSIM_PREFIX}/*/down/*", on_down)
         assert seen.wait(60), "no Assign seen"
-        time.sleep(2.0)  # the station runs a few steps
-        run, host, station = assigns[0]
+        time.sleep(2.0)
+        # the vehicle that entered last but not just now (its station is running): the road is
+        # pre-filled, and one of the first may be about to leave
+        _, run, host, station = [a for a in assigns if a[0] < time.monotonic() - 0.5][-1]
         session.put(ks.down_key(run, host), cp.Release(station, -1).encode())
         _, err = sim.communicate(timeout=240)
         sub.undeclare()

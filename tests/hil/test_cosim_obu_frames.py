@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from obu.io.canio import UDP_HOP_LIMIT, LogFrames
+from obu.io.canio import UDP_HOP_LIMIT
+from obu.io.canlog import LogFrames
 from simbridge import cosim
 from simbridge.scenario import SCENARIO_DIR, load_scenario
 

@@ -55,7 +55,8 @@ def record(log_path: Path = LOG_PATH, events_path: Path = EVENTS_PATH) -> None:
     import can
 
     from obu.core.obu_core import ObuCore
-    from obu.io.canio import drain, open_bus, open_recorder, send_frames
+    from obu.io.canio import drain, open_bus, send_frames
+    from obu.io.canlog import open_recorder
     from obu.io.configfile import load_obu_config
     from obu.io.node import ObuNode
     from obu.io.radio import NullRadio

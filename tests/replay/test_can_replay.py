@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from obu.io.canio import read_log
+from obu.io.canlog import read_log
 from obu.io.configfile import load_obu_config
 from obu.io.replay import replay_log
 from obu.wire.canframes import JamWarningFrame, ObuOutputDecoder, ObuStatusFrame, load_dbc
@@ -127,7 +127,8 @@ def _toyota_speed_frame(db, v_kmh: float) -> bytes:
 def test_replay_reads_speed_from_a_real_car_layout(tmp_path):
     """A car with Toyota's SPEED 0xB4 (opendbc layout) instead of VehicleSpeed: the jam profile is
     detected from it, with the car's checksum checked, over the CLI."""
-    from obu.io.canio import make_message, open_recorder
+    from obu.io.canio import make_message
+    from obu.io.canlog import open_recorder
     from obu.wire.canframes import VehicleFrameEncoder
     from tests.replay.jam_profile import jam_profile
 
@@ -158,7 +159,8 @@ def test_the_profile_as_gnss_fixes_gives_the_recorded_events(tmp_path):
     profile sent as GNSS fixes on the default road (1e-7 deg, map-matched) gives the same events:
     same kinds, times, fronts and counts; positions within 3.8 mm (half of 1e-7 deg of longitude
     on this eastward road at 48.137 N is 3.7 mm, plus the 0.5 mm of the recorded millimetres)."""
-    from obu.io.canio import make_message, open_recorder
+    from obu.io.canio import make_message
+    from obu.io.canlog import open_recorder
     from obu.wire.canframes import VehicleFrameEncoder
     from tests.replay.jam_profile import jam_profile
 

@@ -107,7 +107,7 @@ def test_replay_writes_the_live_status_frames_apart_from_the_stored_count():
     """The live OBU's ObuStatus frames (in its log) and the replay's: same staleness flags and the
     same counted bad input (1 bad CRC, 3 repeated counters, 1 time not advancing, 1 counter jump
     after the speed gap); the stored-message count differs by the relayed message."""
-    from obu.io.canio import LogFrames
+    from obu.io.canlog import LogFrames
     from obu.io.configfile import load_obu_config
     from obu.io.replay import replay_log
     from obu.wire.canframes import ObuOutputDecoder, ObuStatusFrame

@@ -12,7 +12,7 @@ import pytest
 from obu.__main__ import main as obu_main
 from obu.cli import log_level, non_negative_float, port_number, positive_float, positive_int
 from obu.core.config import ConfigError
-from obu.io.canio import LogFrames
+from obu.io.canlog import LogFrames
 from obu.io.configfile import load_obu_config
 from obu.io.radio import RadioError, Router
 from simbridge.__main__ import main as simbridge_main

@@ -8,7 +8,8 @@ import json
 import pytest
 
 from obu.core.obu_core import ObuCore
-from obu.io.canio import UDP_HOP_LIMIT, BusOpenError, LogFrames, drain, open_bus, udp_endpoint
+from obu.io.canio import UDP_HOP_LIMIT, BusOpenError, drain, open_bus, udp_endpoint
+from obu.io.canlog import LogFrames
 from obu.io.configfile import load_obu_config
 from obu.io.node import ObuNode
 from obu.io.radio import NullRadio

@@ -1,0 +1,86 @@
+"""Recorded CAN logs (shell): the candump ``.log`` writer of a recording and the frames of any log
+python-can reads, for ``obu replay``. Outside bytes: an unreadable line or record is counted in
+``LogFrames.bad_lines``, a file that is no log is a ValueError; never a crash."""
+
+from __future__ import annotations
+
+import io
+import logging
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+
+log = logging.getLogger(__name__)
+
+
+def open_recorder(path: str | Path) -> can.Listener:
+    """A candump ``.log`` writer (python-can's Logger picks CanutilsLogWriter by suffix)."""
+    p = Path(path)
+    if p.suffix != ".log":
+        raise ValueError(f"{p}: recordings are candump .log files")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return can.Logger(str(p))
+
+
+class LogFrames:
+    """Frames of a recorded log in file order. A candump ``.log`` is read line by line so that an
+    unreadable line is skipped and counted in ``bad_lines`` instead of ending the replay."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: no such CAN log")
+        self.bad_lines = 0
+
+    def __iter__(self) -> Iterator[can.Message]:
+        if self.path.suffix != ".log":
+            yield from self._records()
+            return
+        with self.path.open("r", encoding="utf-8", errors="replace") as f:
+            for lineno, line in enumerate(f, 1):
+                if not line.strip() or line.lstrip().startswith("#"):
+                    continue
+                try:
+                    msgs = list(can.CanutilsLogReader(io.StringIO(line)))
+                except (ValueError, IndexError, TypeError) as exc:
+                    msgs = []
+                    log.warning("%s:%d: unreadable line skipped: %s", self.path, lineno, exc)
+                if not msgs or _too_wide_id(line):
+                    self.bad_lines += 1
+                    continue
+                yield from msgs
+
+    def _records(self) -> Iterator[can.Message]:
+        """The frames of a log python-can reads as a whole (blf, asc, trc, csv, mf4, ...). Its
+        readers fail in their own ways on broken bytes (BLFParseError, struct.error, zlib.error, a
+        missing optional library): a log that cannot be opened is a ValueError, a record that
+        cannot be read ends the replay there, counted in ``bad_lines``."""
+        try:
+            reader = can.LogReader(str(self.path))
+        except Exception as exc:  # any reader's failure on outside bytes
+            raise ValueError(f"{self.path}: not a readable CAN log ({type(exc).__name__}: {exc})") from None
+        try:
+            yield from reader
+        except Exception as exc:  # as above, for a record
+            self.bad_lines += 1
+            log.warning("%s: stopped at an unreadable record (%s: %s); the frames after it are not read",
+                        self.path, type(exc).__name__, exc)
+        finally:
+            reader.stop()
+
+
+_CANDUMP_ID = re.compile(r"\s*\(\S*\)\s+\S+\s+([0-9A-Fa-f]*)#")
+
+
+def _too_wide_id(line: str) -> bool:
+    """An id of more than 8 hex digits (29 bits and candump's flags): python-can would mask it to
+    29 bits, or read its high bits as an error frame, where the line is simply not a frame."""
+    m = _CANDUMP_ID.match(line)
+    return m is not None and len(m.group(1)) > 8
+
+
+def read_log(path: str | Path) -> Iterator[can.Message]:
+    """Frames of a recorded log, in file order (bad lines skipped, see ``LogFrames``)."""
+    return iter(LogFrames(path))
