@@ -239,7 +239,7 @@ class LockstepHost:
         """Wait for the cycle's packets each radio must hear, hand them to the stations (``route``),
         finish every open step, and ack the close with what did not arrive."""
         missing: list[tuple[int, int]] = []
-        bad_keys = 0
+        bad_keys = dropped = 0
         opts = self.opts
         for radio, stations, cells, own in self._listeners():
             expected = cp.expected_senders(close, opts.road, cells, own, self._keys)
@@ -256,13 +256,14 @@ class LockstepHost:
                 items = handed[st.station]
                 if st.open_t_s is not None or items:
                     st.finish_cycle(items)
-            bad_keys += radio.bad_keys
+            bad, gone = radio.counts_since_last()
+            bad_keys, dropped = bad_keys + bad, dropped + gone
             missing.extend((st.station, s) for s in sorted(lost) for st in stations if st.station != s)
         if missing:
             self.faults += len(missing)
             log.warning("host %s: cycle %d ms: %d packets did not arrive in %.1f s: %s", opts.host_id,
                         close.t_ms, len(missing), opts.close_timeout_s, missing[:10])
-        self.send(cp.CloseAck(opts.host_id, close.t_ms, tuple(missing), bad_keys))
+        self.send(cp.CloseAck(opts.host_id, close.t_ms, tuple(missing), bad_keys, dropped))
         if self._memtrace is not None:
             self._memtrace.tick(close.t_ms / 1000.0)
 

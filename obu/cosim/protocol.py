@@ -270,14 +270,17 @@ class CycleClose(Message):
 @dataclass(frozen=True, slots=True)
 class CloseAck(Message):
     """host -> bridge: the cycle's packets were fed to the cores. ``missing`` lists
-    (receiver, sender) pairs that timed out; ``bad_keys`` counts packets on malformed keys."""
+    (receiver, sender) pairs that timed out; since the host's last CloseAck, ``bad_keys`` samples
+    came on malformed keys and ``dropped`` packets were dropped by the radios (late, tagged too far
+    ahead, or beyond the buffer's bound: ``obu.io.reception.CycleBuffer``)."""
 
     KIND: ClassVar[str] = "close_ack"
-    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "int_pairs", "int")
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "int_pairs", "int", "int")
     host: str
     t_ms: int
     missing: tuple[tuple[int, int], ...]
     bad_keys: int
+    dropped: int = 0
 
 
 @dataclass(frozen=True, slots=True)

@@ -32,6 +32,12 @@ from obu.wire.packet import PacketError, decode_packet_view
 Heard = tuple[int, int | None, bytes]
 
 PREFILTER_MARGIN_M = 50.0  # well above the CAN position quantum; the core applies the exact rule
+# In lockstep no packet of a later cycle can be heard before a close (see CycleBuffer); one that
+# claims to be is kept for at most this far ahead, and at most this many of them, or dropped and
+# counted (``early``): a sender's tag must not make a receiver keep its packets for ever.
+MAX_AHEAD_MS = 10_000
+MAX_KEPT_AHEAD = 4096
+MAX_BUFFERED = 1 << 17  # packets waiting for a close (~500 a cycle at full equipment); more: ``overflow``
 
 
 @dataclass(slots=True)
@@ -46,6 +52,8 @@ class CycleBuffer:
     packets: list[tuple[int, int, int | None, int | None, bytes]] = field(default_factory=list)
     bad_keys: int = 0
     late: int = 0  # packets of an earlier cycle that arrived after its close: dropped
+    early: int = 0  # packets tagged beyond MAX_AHEAD_MS (or beyond MAX_KEPT_AHEAD of them): dropped
+    overflow: int = 0  # packets heard while MAX_BUFFERED waited: dropped
     keys: IvcKeyMemo = field(default_factory=IvcKeyMemo)
     _n: int = 0
     _now_ms: int = 0  # the memo's clock: the receiver's own time (``advance``), never a sender's tag
@@ -63,6 +71,9 @@ class CycleBuffer:
 
     def add_from(self, sender: int, payload: bytes, cycle_ms: int | None, cell: int | None = None) -> None:
         """Buffer a packet whose sender is known (in process: no key, no cell)."""
+        if len(self.packets) >= MAX_BUFFERED:
+            self.overflow += 1
+            return
         self._n += 1
         self.packets.append((sender, self._n, cycle_ms, cell, bytes(payload)))
 
@@ -80,7 +91,8 @@ class CycleBuffer:
     def take(self, cycle_ms: int | None = None) -> list[Heard]:
         """The packets of cycle ``cycle_ms`` (and untagged ones) in ascending sender id (arrival
         order among equal ids). Packets of earlier cycles are dropped and counted in ``late``
-        (delivering them a cycle late would make the log depend on timing); later ones stay."""
+        (delivering them a cycle late would make the log depend on timing); later ones stay, up
+        to ``MAX_AHEAD_MS`` ahead and ``MAX_KEPT_AHEAD`` of them (more: dropped, ``early``)."""
         if cycle_ms is not None:
             self.advance(cycle_ms)
         out, keep = [], []
@@ -89,6 +101,8 @@ class CycleBuffer:
                 out.append(p)
             elif p[2] < cycle_ms:
                 self.late += 1
+            elif p[2] > cycle_ms + MAX_AHEAD_MS or len(keep) >= MAX_KEPT_AHEAD:
+                self.early += 1
             else:
                 keep.append(p)
         self.packets = keep
@@ -112,6 +126,7 @@ class Reception:
         self._buffer = CycleBuffer()
         self._cond = threading.Condition()
         self.heard = 0  # samples buffered by ``hear`` (a good key)
+        self._told = (0, 0)  # what ``counts_since_last`` has reported
 
     def _pull(self) -> None:
         """Move what arrived into the buffer (called with the lock held)."""
@@ -163,6 +178,15 @@ class Reception:
     def late(self) -> int:
         with self._cond:
             return self._buffer.late
+
+    def counts_since_last(self) -> tuple[int, int]:
+        """(samples on malformed keys, packets dropped: late, early or overflow) since the last call."""
+        with self._cond:
+            b = self._buffer
+            now = (b.bad_keys, b.late + b.early + b.overflow)
+            since = (now[0] - self._told[0], now[1] - self._told[1])
+            self._told = now
+            return since
 
 
 def route(heard: Iterable[Heard], receivers: Sequence[tuple[int, float | None]], reach_m: float,

@@ -86,7 +86,7 @@ class Bridge(StationTurnover):
             "steps": 0, "obus_started": 0, "obus_stopped": 0, "obus_killed": 0, "obus_restarted": 0,
             "hosts_started": 0, "encode_errors": 0, "cycles": 0, "packets_published": 0,
             "step_ack_timeouts": 0, "close_ack_timeouts": 0, "packets_missing": 0, "bad_keys": 0,
-            "ready_failures": 0}
+            "packets_dropped": 0, "ready_failures": 0}
         self.python: str | None = None  # the hosts' interpreter (None: this one)
         self.step_ms = 0  # the traffic step (set in run())
         self.abort = ""  # why the run must end now (a router of the mesh went), "" = go on
@@ -147,7 +147,8 @@ class Bridge(StationTurnover):
                 self.counters["packets_missing"] += len(msg.missing)
                 self._fault("packets_missing", t_ms=msg.t_ms, host=msg.host,
                             pairs=[list(p) for p in msg.missing[:20]], n=len(msg.missing))
-            self.counters["bad_keys"] = max(self.counters["bad_keys"], msg.bad_keys)
+            self.counters["bad_keys"] += msg.bad_keys  # (each host's since its last CloseAck)
+            self.counters["packets_dropped"] += msg.dropped
         elif isinstance(msg, cp.Hello):
             self.pool.hello(msg.host, msg.pid, msg.capacity, msg.box_key)
         elif isinstance(msg, cp.Bye):

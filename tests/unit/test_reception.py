@@ -5,7 +5,15 @@ from __future__ import annotations
 import pytest
 
 from obu.core.model import FrontType, JamFrontMessage
-from obu.io.reception import PREFILTER_MARGIN_M, CycleBuffer, Reception, route
+from obu.io.reception import (
+    MAX_AHEAD_MS,
+    MAX_BUFFERED,
+    MAX_KEPT_AHEAD,
+    PREFILTER_MARGIN_M,
+    CycleBuffer,
+    Reception,
+    route,
+)
 from obu.wire.keyspace import IvcKey, IvcKeyMemo, ProtocolError
 from obu.wire.packet import VERSION, Packet, PacketView, encode_packet
 
@@ -101,3 +109,30 @@ def test_free_running_reception_ages_its_keys_on_its_own_publishes() -> None:
     r.advance(25_000)
     assert r.hear("ivc/r/1/3/1", b"p", None)
     assert len(r._buffer.keys) == 1
+
+
+def test_packets_tagged_far_ahead_are_dropped_and_counted() -> None:
+    # a sender's cycle tag must not make a receiver keep its packets for ever (a tag of 1e15 ms)
+    r = Reception()
+    r.hear_from(5, b"next", 4000)
+    r.hear_from(6, b"far", 10**15)
+    r.hear_from(7, b"edge", 2000 + MAX_AHEAD_MS)
+    assert r.take(2000) == []
+    assert r.take(4000) == [(5, None, b"next")]
+    assert r.take(2000 + MAX_AHEAD_MS) == [(7, None, b"edge")]
+    assert r.counts_since_last() == (0, 1)  # the far one; nothing was late
+    assert r.counts_since_last() == (0, 0)  # since the last call
+    r.hear_from(8, b"old", 2000)
+    assert not r.hear("ivc/r/0/1/x", b"bad key", 20_000)
+    assert r.take(20_000) == [] and r.counts_since_last() == (1, 1)
+
+
+def test_at_most_so_many_packets_ahead_and_buffered() -> None:
+    c = CycleBuffer()
+    for i in range(MAX_KEPT_AHEAD + 3):
+        c.add_from(i, b"x", 4000)
+    assert c.take(2000) == [] and c.early == 3 and len(c.packets) == MAX_KEPT_AHEAD
+    c = CycleBuffer()
+    for i in range(MAX_BUFFERED + 2):
+        c.add_from(i % 7, b"", 2000)
+    assert c.overflow == 2 and len(c.take(2000)) == MAX_BUFFERED
