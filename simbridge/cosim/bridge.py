@@ -162,11 +162,7 @@ class Bridge(StationTurnover):
         of the router can send one): it is gone as if its host had died, and no barrier waits for
         it any more (else every barrier step would time out until its vehicle left)."""
         self._fault_now("released_unasked", vid=station, host=host)
-        self.pool.release(station)
-        self.barrier.station_gone(station)
-        self.held.drop(station)
-        self.counters["obus_killed"] += 1
-        (self.restart if self.settings.restart_killed else self.no_obu).add(station)
+        self._give_up(station, tell_host=False)
 
     def _wait(self, timeout_s: float) -> None:
         self._pump(timeout_s)
@@ -207,8 +203,26 @@ class Bridge(StationTurnover):
         t_ms = self.barrier.step_t_ms
         if not self._until(self.barrier.step_waiting, time.monotonic() + self.settings.step_timeout_s):
             self.counters["step_ack_timeouts"] += 1
-            self._fault("step_ack_timeout", t_ms=t_ms, stations=sorted(self.barrier.step_waiting()))
+            silent = sorted(self.barrier.step_waiting())
+            self._fault("step_ack_timeout", t_ms=t_ms, stations=silent)
+            for station in silent:
+                self._give_up(station)
         return self.barrier.end_step()
+
+    def _give_up(self, station: int, *, tell_host: bool = True) -> None:
+        """A station that did not ack a barrier step in ``step_timeout_s`` (hung, or its clock
+        was thrown off) is given up, as if its host had died: its host is told to release it and
+        gets no new station, no barrier waits for it again (else each one would wait
+        ``step_timeout_s`` until its vehicle left), and with ``restart_killed`` the vehicle gets a
+        fresh OBU (``tell_host`` false: its host closed it already)."""
+        host = self.pool.release(station)
+        if tell_host and host is not None and not host.dead:
+            self.control.send(host.host_id, cp.Release(station, self._last_sent.get(station, -1)))
+            host.leaving = True  # a host that did not answer gets no new station
+        self.barrier.station_gone(station)
+        self.held.drop(station)
+        self.counters["obus_killed"] += 1
+        (self.restart if self.settings.restart_killed else self.no_obu).add(station)
 
     def _close_cycle(self, t_ms: int, published: list[tuple[int, str]]) -> None:
         hosts = self.pool.busy_hosts()

@@ -7,8 +7,11 @@ for a station that is gone."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import random
+import signal
 import subprocess
 import sys
 import threading
@@ -77,3 +80,56 @@ def test_a_forged_release_is_counted_and_the_run_goes_on(tmp_path):
             session.close()
         if sim.poll() is None:
             sim.kill()
+
+
+def test_a_hung_obu_is_given_up_after_one_timeout(tmp_path):
+    # an OBU process stopped (SIGSTOP: it neither reads nor acks) is waited for once, then given
+    # up like a dead one: the run goes on at its pace
+    port = random.randint(30000, 39999)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "simbridge", "run", "config/scenarios/paper.toml", "--out", str(out),
+           "--mode", "process", "--no-progress", "--no-figures",
+           "--set", "road.length_m=2000", "--set", "blockage.x_m=1500", "--set", "traffic.duration_s=240",
+           "--set", "equipment.alpha=0.1", "--set", f"cosim.router_port={port}",
+           "--set", "cosim.step_timeout_s=5.0"]
+    sim = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    stopped: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not stopped and time.monotonic() < deadline:
+            obus = _obu_processes(sim.pid)
+            if len(obus) >= 3:  # the first: it runs a station or is about to get one
+                stopped.append(obus[0])
+                os.kill(obus[0], signal.SIGSTOP)
+            time.sleep(0.2)
+        assert stopped, "no OBU process came up"
+        # waited for once: at a barrier step (then given up), a close, or its first Ready (then
+        # its host gets no other station); before, every later barrier step or Ready waited again,
+        # ~30 x step_timeout_s over the vehicle's time on the road
+        _, err = sim.communicate(timeout=150)
+        assert sim.returncode == 0, err
+        report = json.loads((out / "cosim.json").read_text())
+        counters, kinds = report["counters"], [f["kind"] for f in report["faults"]]
+        assert counters["step_ack_timeouts"] + kinds.count("ready_timeout") >= 1
+        assert kinds.count("ready_timeout") <= 1
+    finally:
+        for pid in stopped:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        if sim.poll() is None:
+            sim.kill()
+
+
+def _obu_processes(pid: int) -> list[int]:
+    """The OBU processes of simbridge ``pid``: the children of its zygote (``obu zygote`` forks
+    them), oldest first."""
+    procs = {}  # pid -> (ppid, start time, argv)
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
+                procs[int(d.name)] = (int(stat[1]), int(stat[19]), (d / "cmdline").read_bytes())
+            except OSError:
+                continue
+    zygotes = {p for p, (pp, _, argv) in procs.items() if pp == pid and b"zygote" in argv}
+    return [p for _, p in sorted((t, p) for p, (pp, t, _) in procs.items() if pp in zygotes)]
