@@ -69,7 +69,7 @@ import msgpack
 
 from obu.wire.keyspace import IvcKeyMemo, ProtocolError, parse_ivc_key
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: CloseAck.dropped
 
 # ---------------------------------------------------------------------------------------------
 # control messages

@@ -394,4 +394,4 @@ def _unreadable(rejected: Counter[str] | None, why: object) -> None:
     counts["unreadable"] += 1
     n = counts["unreadable"]
     if n & (n - 1) == 0:
-        log.warning("dropped an unreadable frame (%d so far on this bus): %s", n, why)
+        log.warning("dropped an unreadable frame (%d so far): %s", n, why)

@@ -158,11 +158,11 @@ class Bridge(StationTurnover):
         return True
 
     def _station_closed(self, station: int, host: str) -> None:
-        """A running station's host closed it unasked (a Release nobody here sent: another client
-        of the router can send one): it is gone as if its host had died, and no barrier waits for
-        it any more (else every barrier step would time out until its vehicle left)."""
+        """A Released nobody asked for (another client of the router can send a Release, or a
+        Released): the station is given up; its host is told to release it all the same, so that
+        a forged Released does not leave it running beside a fresh OBU."""
         self._fault_now("released_unasked", vid=station, host=host)
-        self._give_up(station, tell_host=False)
+        self._give_up(station, hung=False)
 
     def _wait(self, timeout_s: float) -> None:
         self._pump(timeout_s)
@@ -209,16 +209,17 @@ class Bridge(StationTurnover):
                 self._give_up(station)
         return self.barrier.end_step()
 
-    def _give_up(self, station: int, *, tell_host: bool = True) -> None:
-        """A station that did not ack a barrier step in ``step_timeout_s`` (hung, or its clock
-        was thrown off) is given up, as if its host had died: its host is told to release it and
-        gets no new station, no barrier waits for it again (else each one would wait
-        ``step_timeout_s`` until its vehicle left), and with ``restart_killed`` the vehicle gets a
-        fresh OBU (``tell_host`` false: its host closed it already)."""
+    def _give_up(self, station: int, *, hung: bool = True) -> None:
+        """Give a station up as if its host had died (``hung``: it missed a barrier's ack; else its
+        host closed it unasked): its host is told to release it, no barrier waits for it again,
+        ``restart_killed`` applies. A hung OBU process of process mode is killed (a fresh OBU must
+        not share its bus and log); a fleet host keeps its other stations."""
         host = self.pool.release(station)
-        if tell_host and host is not None and not host.dead:
+        if host is not None and not host.dead:
             self.control.send(host.host_id, cp.Release(station, self._last_sent.get(station, -1)))
-            host.leaving = True  # a host that did not answer gets no new station
+            if hung and not self.fleet and not host.joined:
+                host.leaving = True
+                host.proc.kill()
         self.barrier.station_gone(station)
         self.held.drop(station)
         self.counters["obus_killed"] += 1

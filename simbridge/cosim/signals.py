@@ -16,8 +16,10 @@ def stop_on_signals(stop: Callable[[int], None]) -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    signums = (signal.SIGTERM, signal.SIGINT)
-    before = {n: signal.getsignal(n) for n in signums}
+    # a signal ignored (SIG_IGN: a background job's SIGINT) stays ignored; None: not set from Python
+    before = {n: h if h is not None else signal.SIG_DFL
+              for n in (signal.SIGTERM, signal.SIGINT) if (h := signal.getsignal(n)) != signal.SIG_IGN}
+    signums = tuple(before)
 
     def once(signum: int, _frame: Any) -> None:
         for n in signums:

@@ -75,7 +75,8 @@ class StationTurnover:
             if time.monotonic() > deadline:
                 for vid, hid in sorted(self.barrier.give_up_ready().items()):
                     self._station_failed(vid, hid, "ready_timeout")
-                    self.pool.hosts[hid].leaving = True  # it did not answer: no new station for it
+                    if not self.fleet:  # an OBU process that did not answer gets no new station
+                        self.pool.hosts[hid].leaving = True
                 return
             self._wait(0.05)
 

@@ -111,7 +111,7 @@ def test_a_hung_obu_is_given_up_after_one_timeout(tmp_path):
         report = json.loads((out / "cosim.json").read_text())
         counters, kinds = report["counters"], [f["kind"] for f in report["faults"]]
         assert counters["step_ack_timeouts"] + kinds.count("ready_timeout") >= 1
-        assert kinds.count("ready_timeout") <= 1
+        assert counters["step_ack_timeouts"] <= 2 and kinds.count("ready_timeout") <= 1
     finally:
         for pid in stopped:
             with contextlib.suppress(ProcessLookupError):
