@@ -44,25 +44,23 @@ def log_level(text: str) -> str:
     return level
 
 
-def port_number(text: str) -> int:
-    """A TCP port, 0 for a free one."""
-    try:
-        port = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"{port} is not a port number in 0..65535")
-    return port
-
-
-def positive_int(text: str) -> int:
+def _integer_in(text: str, lo: int, hi: int, what: str) -> int:
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{n} is not an integer >= 1")
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+    if not lo <= n <= hi:
+        raise argparse.ArgumentTypeError(f"{n} is not {what} in {lo}..{hi}")
     return n
+
+
+def port_number(text: str) -> int:
+    """A TCP port, 0 for a free one."""
+    return _integer_in(text, 0, 65535, "a port number")
+
+
+def positive_int(text: str) -> int:
+    return _integer_in(text, 1, 2**63 - 1, "an integer")
 
 
 def _finite(text: str) -> float:

@@ -38,15 +38,19 @@ def _open_client(endpoint: str, deadline: float):
             time.sleep(0.2)
 
 
+def _start_run(out: Path, port: int, *, step_timeout_s: float) -> subprocess.Popen:
+    """A short process-mode run of the paper scenario (240 s, 2 km, 10 %) on router ``port``."""
+    sets = ["road.length_m=2000", "blockage.x_m=1500", "traffic.duration_s=240", "equipment.alpha=0.1",
+            f"cosim.router_port={port}", f"cosim.step_timeout_s={step_timeout_s}"]
+    cmd = [sys.executable, "-m", "simbridge", "run", "config/scenarios/paper.toml", "--out", str(out),
+           "--mode", "process", "--no-progress", "--no-figures", *(a for s in sets for a in ("--set", s))]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
 def test_a_forged_release_is_counted_and_the_run_goes_on(tmp_path):
     port = random.randint(30000, 39999)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "simbridge", "run", "config/scenarios/paper.toml", "--out", str(out),
-           "--mode", "process", "--no-progress", "--no-figures",
-           "--set", "road.length_m=2000", "--set", "blockage.x_m=1500", "--set", "traffic.duration_s=240",
-           "--set", "equipment.alpha=0.1", "--set", f"cosim.router_port={port}",
-           "--set", "cosim.step_timeout_s=3.0"]
-    sim = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sim = _start_run(out, port, step_timeout_s=3.0)
     assigns: list[tuple[float, str, str, int]] = []  # (when, run, host, station) in the order assigned
     seen = threading.Event()
 
@@ -85,14 +89,8 @@ def test_a_forged_release_is_counted_and_the_run_goes_on(tmp_path):
 def test_a_hung_obu_is_given_up_after_one_timeout(tmp_path):
     # an OBU process stopped (SIGSTOP: it neither reads nor acks) is waited for once, then given
     # up like a dead one: the run goes on at its pace
-    port = random.randint(30000, 39999)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "simbridge", "run", "config/scenarios/paper.toml", "--out", str(out),
-           "--mode", "process", "--no-progress", "--no-figures",
-           "--set", "road.length_m=2000", "--set", "blockage.x_m=1500", "--set", "traffic.duration_s=240",
-           "--set", "equipment.alpha=0.1", "--set", f"cosim.router_port={port}",
-           "--set", "cosim.step_timeout_s=5.0"]
-    sim = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sim = _start_run(out, random.randint(30000, 39999), step_timeout_s=5.0)
     stopped: list[int] = []
     try:
         deadline = time.monotonic() + 60
