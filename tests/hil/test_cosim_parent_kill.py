@@ -47,6 +47,15 @@ def _running(pid: int) -> bool:
     return state != "Z"  # a zombie has exited (whoever adopted it may not have reaped it yet)
 
 
+def _kill_all(sim: subprocess.Popen, kids: list[int]) -> None:
+    """Never leave a process behind, even when the test fails."""
+    if sim.poll() is None:
+        sim.kill()
+    for k in kids:
+        if _running(k):
+            os.kill(k, signal.SIGKILL)
+
+
 @pytest.mark.parametrize("mode", ["process", "fleet"])
 def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
     script = textwrap.dedent(f"""
@@ -79,11 +88,7 @@ def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
         left = [k for k in kids if _running(k)]
         assert not left, f"OBU processes {left} still running 5 s after simbridge was killed"
     finally:
-        if sim.poll() is None:
-            sim.kill()
-        for k in kids:  # never leave a process behind, even when the test fails
-            if _running(k):
-                os.kill(k, signal.SIGKILL)
+        _kill_all(sim, kids)
 
 
 def test_simbridge_stopped_by_sigterm_writes_its_report(tmp_path):
@@ -113,8 +118,4 @@ def test_simbridge_stopped_by_sigterm_writes_its_report(tmp_path):
         assert (out / "run.json").is_file()
         assert not [k for k in kids if _running(k)]
     finally:
-        if sim.poll() is None:
-            sim.kill()
-        for k in kids:
-            if _running(k):
-                os.kill(k, signal.SIGKILL)
+        _kill_all(sim, kids)
