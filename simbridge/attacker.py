@@ -25,6 +25,7 @@ import json
 import logging
 import os
 import queue
+import secrets
 import sys
 import threading
 import time
@@ -34,6 +35,7 @@ from typing import Any
 import zenoh
 
 from obu.cosim import protocol as cp
+from obu.cosim.control_seal import NONCE_BYTES, HostSeal
 from obu.cosim.host import HARD_EXIT_AFTER_S, set_parent_death_signal
 from obu.io.radio import RadioError, open_client
 from obu.wire import keyspace as ks
@@ -112,18 +114,20 @@ class Attacker:
         self.inbox: queue.SimpleQueue[cp.Message] = queue.SimpleQueue()
         self.bad_messages = 0
         self.cycles = 0
+        self._seal = HostSeal(bytes.fromhex(cfg["control_key"]), self.run, ATTACKER_HOST,
+                              secrets.token_bytes(NONCE_BYTES))
         self._up = session.declare_publisher(ks.up_key(self.run, ATTACKER_HOST),
                                              congestion_control=zenoh.CongestionControl.BLOCK)
         self._down = session.declare_subscriber(ks.down_key(self.run, ATTACKER_HOST), self._on_down)
 
     def _on_down(self, sample: zenoh.Sample) -> None:
         try:
-            self.inbox.put(cp.decode(sample.payload.to_bytes()))
+            self.inbox.put(cp.decode(self._seal.down(sample.payload.to_bytes())))
         except cp.ProtocolError:
             self.bad_messages += 1
 
     def send(self, msg: cp.Message) -> None:
-        self._up.put(msg.encode())
+        self._up.put(self._seal.up(msg.encode()))
 
     def on_close(self, close: cp.CycleClose) -> None:
         expected = cp.expected_senders(close, self.road, None, None)

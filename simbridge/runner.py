@@ -118,7 +118,14 @@ def check_run_inputs(scenario: Any) -> None:
     db = load_dbc(config.dbc_path)
     VehicleInputDecoder.from_config(config, db)
     ObuOutputEncoder(db)
-    CosimSettings.from_tree(scenario.section("cosim"))
+    cosim = CosimSettings.from_tree(scenario.section("cosim"))
+    if cosim.control_key_file and Path(cosim.control_key_file).exists():
+        from obu.io.control_key import ControlKeyError, read_key
+
+        try:
+            read_key(cosim.control_key_file)
+        except ControlKeyError as exc:
+            raise ConfigError(f"[cosim] control_key_file: {exc}") from exc
 
 
 def _is_number(v: Any) -> bool:

@@ -36,18 +36,37 @@ def add_cosim_arguments(p: argparse.ArgumentParser, *, host: bool = False) -> No
     p.add_argument("--idle-timeout-s", type=float, default=60.0,
                    help="lockstep: exit after this long without a message from simbridge")
     p.add_argument("--parent-pid", type=int, default=0, help="lockstep: exit when this parent is gone")
+    p.add_argument("--control-key", default="", metavar="FILE",
+                   help="the run's control key (default: $OBU_CONTROL_KEY, as simbridge gives it to the "
+                        "hosts it starts, else --tls-dir's control.key); a joining node needs it")
     from obu.cosim.mesh import add_remote_arguments
 
     add_remote_arguments(p)
 
 
+def control_key_of(args: argparse.Namespace) -> bytes:
+    """The run's control key: ``--control-key FILE``, ``$OBU_CONTROL_KEY``, ``--tls-dir``'s file;
+    ControlKeyError if a named file holds none, b"" if there is none at all."""
+    from pathlib import Path
+
+    from obu.io import control_key
+
+    if args.control_key:
+        return control_key.read_key(args.control_key)
+    key = control_key.key_from_env()
+    if not key and args.tls_dir and (path := Path(args.tls_dir) / control_key.FILE_NAME).is_file():
+        key = control_key.read_key(path)
+    return key
+
+
 def options_from_args(args: argparse.Namespace, *, fleet: bool, capacity: int) -> HostOptions:
+    """The host's options; ControlKeyError for a control key that cannot be read."""
     return HostOptions(endpoint=args.zenoh_endpoint, run=args.cosim_run, host_id=args.host_id,
                        road=args.road, capacity=capacity, fleet=fleet, margin_m=args.margin_m,
                        close_timeout_s=args.close_timeout_s, idle_timeout_s=args.idle_timeout_s,
                        parent_pid=args.parent_pid, allow_remote=args.allow_remote, tls_dir=args.tls_dir,
                        tls_name=args.tls_name, router=getattr(args, "router", False),
-                       listen=tuple(getattr(args, "listen", None) or ()))
+                       listen=tuple(getattr(args, "listen", None) or ()), control_key=control_key_of(args))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -89,7 +108,15 @@ def main_fleet(args: argparse.Namespace) -> int:
     if not args.zenoh_endpoint:
         log.error("obu fleet needs --connect (or --zenoh-endpoint) tcp/127.0.0.1:PORT")
         return 2
-    opts = options_from_args(args, fleet=True, capacity=args.capacity)
+    try:
+        opts = options_from_args(args, fleet=True, capacity=args.capacity)
+    except ValueError as exc:  # ControlKeyError
+        log.error("obu fleet: %s", exc)
+        return 2
+    if not opts.control_key:
+        log.error("obu fleet: no control key: give the run's with --control-key FILE (simbridge makes it: "
+                  "[cosim] control_key_file, by default control.key in the run folder or its tls_dir)")
+        return 2
     if not (args.cosim_run and args.host_id and args.parent_pid):  # not started by simbridge: join
         try:
             opts = join_options(opts, args.join_wait_s)
@@ -105,4 +132,9 @@ def main_cosim_run(args: argparse.Namespace) -> int:
     if not args.zenoh_endpoint or not args.host_id:
         log.error("obu run --cosim-run needs --zenoh-endpoint and --host-id")
         return 2
-    return run_host(options_from_args(args, fleet=False, capacity=1))
+    try:
+        opts = options_from_args(args, fleet=False, capacity=1)
+    except ValueError as exc:  # ControlKeyError
+        log.error("obu run: %s", exc)
+        return 2
+    return run_host(opts)

@@ -24,6 +24,7 @@ import logging
 import math
 import os
 import queue
+import secrets
 import select
 import signal
 import socket
@@ -35,6 +36,7 @@ import zenoh
 
 from obu.cosim import mesh
 from obu.cosim import protocol as cp
+from obu.cosim.control_seal import NONCE_BYTES, HostSeal
 from obu.cosim.station import HostOptions, Station
 from obu.io import canio, memtrace
 from obu.io.gcpolicy import collecting_less
@@ -100,6 +102,10 @@ class LockstepHost:
 
     def __init__(self, opts: HostOptions, session: zenoh.Session | None = None) -> None:
         self.opts = opts
+        if not opts.control_key:
+            raise cp.ProtocolError("no control key: a host started by simbridge gets it in $OBU_CONTROL_KEY, "
+                                   "a joining node reads it with --control-key FILE (docs/cosim.md)")
+        self._seal = HostSeal(opts.control_key, opts.run, opts.host_id, secrets.token_bytes(NONCE_BYTES))
         self._own_session = session is None
         self._router = self._presence = None
         if session is None:
@@ -142,17 +148,19 @@ class LockstepHost:
     # zenoh thread: decode and hand over
     def _on_down(self, sample: zenoh.Sample) -> None:
         try:
-            msg = cp.decode(sample.payload.to_bytes())
+            msg = cp.decode(self._seal.down(sample.payload.to_bytes()))
         except cp.ProtocolError as exc:
             self.bad_messages += 1
-            log.warning("host %s: dropped a bad control message: %s", self.opts.host_id, exc)
+            if self.bad_messages & (self.bad_messages - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+                log.warning("host %s: dropped a bad control message (%d so far): %s", self.opts.host_id,
+                            self.bad_messages, exc)
             return
         self._inbox.put(msg)
         with contextlib.suppress(BlockingIOError):
             self._wake_w.send(b"\0")
 
     def send(self, msg: cp.Message) -> None:
-        self._up.put(msg.encode())
+        self._up.put(self._seal.up(msg.encode()))
 
     def _parent_gone(self) -> bool:
         return self._bridge_gone or (bool(self.opts.parent_pid) and os.getppid() != self.opts.parent_pid)

@@ -57,7 +57,8 @@ for ``Released`` (the host closes the station's buses and log and is free for th
 then, without ``recycle_hosts``, ``Shutdown`` (the host exits).
 
 All messages are msgpack arrays ``[PROTOCOL_VERSION, kind, *fields]``; ``decode`` validates the
-shape and types and raises ``ProtocolError`` on anything else.
+shape and types and raises ``ProtocolError`` on anything else. On the control keys each one
+travels sealed with the run's control key (``obu/cosim/control_seal.py``: nonce, seq, body, tag).
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ import msgpack
 
 from obu.wire.keyspace import IvcKeyMemo, ProtocolError, parse_ivc_key
 
-PROTOCOL_VERSION = 2  # 2: CloseAck.dropped
+PROTOCOL_VERSION = 3  # 2: CloseAck.dropped; 3: every message sealed (obu/cosim/control_seal.py)
 
 # ---------------------------------------------------------------------------------------------
 # control messages

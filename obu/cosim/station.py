@@ -48,6 +48,8 @@ class HostOptions:
     # a joined host's X25519 key (obu.cosim.credbox.HostKey): the credentials of its assignments
     # come sealed to it in the Assign
     box_key: Any = None
+    # the run's control key (obu/cosim/control_seal.py): every control message is sealed with it
+    control_key: bytes = b""
 
 
 log = logging.getLogger(__name__)

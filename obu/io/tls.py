@@ -173,15 +173,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_tls(args: argparse.Namespace) -> int:
-    """``obu tls``: a certificate of the run's CA for one router or host (copy the directory's
-    ca.pem, NAME.pem and NAME-key.pem to that machine; never ca-key.pem)."""
+    """``obu tls``: a certificate of the run's CA for one router or host, and the run's control key
+    beside it if absent (copy the directory's ca.pem, control.key, NAME.pem and NAME-key.pem to
+    that machine; never ca-key.pem)."""
+    from obu.io import control_key
+
     try:
         files = issue(args.dir, args.name, args.host or ["127.0.0.1"])
-    except TlsError as exc:
+        key_path = Path(args.dir) / control_key.FILE_NAME
+        control_key.ensure_key(key_path)
+    except (TlsError, control_key.ControlKeyError) as exc:
         log.error("%s", exc)
         return 2
     except OSError as exc:  # the directory cannot be made or written (a file in the way, no room)
         log.error("--dir %s: cannot write the certificates there (%s)", args.dir, exc.strerror or exc)
         return 2
-    print(f"{files.ca}\n{files.cert}\n{files.key}")
+    print(f"{files.ca}\n{files.cert}\n{files.key}\n{key_path}")
     return 0

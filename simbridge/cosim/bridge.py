@@ -39,7 +39,7 @@ from obu.io.tls import ensure_issued
 from simbridge.attack import AttackDriver
 from simbridge.canbus import VehicleBusBank
 from simbridge.cosim.barrier import LockstepBarrier, publishers
-from simbridge.cosim.control import ControlChannel
+from simbridge.cosim.control import ControlChannel, run_control_key
 from simbridge.cosim.held import HeldFrames, holds_frames
 from simbridge.cosim.hosts import CosimError, Host, HostPool
 from simbridge.cosim.pacing import RateKeeper
@@ -299,6 +299,7 @@ class Bridge(StationTurnover):
     # ------------------------------------------------------------------ the run
     def _open(self) -> None:
         s = self.settings
+        key = run_control_key(s, self.out)  # (before the folder is touched: a bad key file is a ConfigError)
         events_dir = self.out / "events"
         events_dir.mkdir(parents=True, exist_ok=True)
         for old in events_dir.glob("obu-*.jsonl"):
@@ -306,7 +307,7 @@ class Bridge(StationTurnover):
         frames_path = self.out / "obu_frames.jsonl"
         frames_path.unlink(missing_ok=True)  # a fresh run, as for the event logs
         (self.out / "obu_exits.jsonl").unlink(missing_ok=True)  # (obu/cosim/station.py EXITS_FILE)
-        tls_dir = self._tls_dir()
+        tls_dir = s.tls_path(self.out)  # with allow_remote (its CA made if absent)
         obu_config = ObuConfig.from_tree(self.obu_tree, base_dir=DEFAULT_OBU_CONFIG_PATH.parent)
         if s.acks == "barrier":  # the steps acked: the cycle steps of the OBUs' grid and the step before
             self.barrier = LockstepBarrier(self.step_ms, round(obu_config.cycle_s * 1000.0))
@@ -320,7 +321,8 @@ class Bridge(StationTurnover):
             connect=tuple(endpoints(s.router_connect)), allow_remote=s.allow_remote,
             tls=ensure_issued(tls_dir, "router", router_hosts(s.router_listen)) if tls_dir else None,
             info={"road": s.road, "margin_m": s.margin_m, "close_timeout_s": s.close_timeout_s,
-                  "idle_timeout_s": s.idle_timeout_s, "mode": self.mode, "start_utc": obu_config.start_utc})
+                  "idle_timeout_s": s.idle_timeout_s, "mode": self.mode, "start_utc": obu_config.start_utc},
+            key=key)
         self.pool = HostPool(s, self.control, self.out, fleet=self.fleet, counters=self.counters,
                              fault=self._fault_now, wait=self._wait)
         self.pool.zygote_warm = self._zygote_warm()
@@ -345,7 +347,8 @@ class Bridge(StationTurnover):
     def live_counters(self) -> dict[str, Any]:
         """The counters so far (read by an observer's thread: plain ints, copied)."""
         return {**self.counters, **self.bank.counters, "frames_sent": self.bank.frames_sent,
-                "bad_messages": self.control.bad_messages, "faults": len(self.faults)}
+                "bad_messages": self.control.bad_messages, "control_refused": self.control.refused,
+                "faults": len(self.faults)}
 
     def _zygote_warm(self) -> dict[str, Any]:
         """What a process-mode zygote builds before its forks: the run's OBU config and, signed,
@@ -356,11 +359,6 @@ class Bridge(StationTurnover):
             warm.update(root=pki.root.encoded.hex(), aa=pki.aa.encoded.hex(), crl=pki.crl.hex())
         return warm
 
-    def _tls_dir(self) -> Path | None:
-        """With ``allow_remote``: the run's certificate directory (its CA made if absent)."""
-        if not self.settings.allow_remote:
-            return None
-        return Path(self.settings.tls_dir) if self.settings.tls_dir else self.out / "tls"
 
     def _close(self) -> None:
         if self.held is not None:  # an abort or an error: what was held goes before the Shutdown

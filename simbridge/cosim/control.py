@@ -3,8 +3,9 @@
 simbridge opens a zenoh session in router mode listening on one loopback port (there is no zenohd
 to install); every OBU host is a client of it. The hosts' messages come in on one up subscriber
 (``ks.up_selector(run_id)``), pulled from a FIFO channel in the bridge's thread: no Python callback
-in a zenoh thread, no GIL hand-off per ack. Each host has its down publisher. A message that does
-not decode is dropped and counted (``bad_messages``).
+in a zenoh thread, no GIL hand-off per ack. Each host has its down publisher. Every message is
+sealed with the run's control key (obu/cosim/control_seal.py); one without a valid seal is
+dropped and counted (``control_refused``), as is one that does not decode (``bad_messages``).
 """
 
 from __future__ import annotations
@@ -12,14 +13,18 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import secrets
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from obu.cosim import mesh
 from obu.cosim import protocol as cp
+from obu.cosim.control_seal import KEY_BYTES, BridgeSeal, SealError
+from obu.io import control_key
 from obu.io.radio import Router
 from obu.wire import keyspace as ks
 
@@ -28,6 +33,18 @@ log = logging.getLogger(__name__)
 PROBE_EVERY_S = 1.0    # every router of the mesh is asked this often whether it is there
 PROBE_TIMEOUT_S = 1.0  # ... and lost when it does not answer within this
 WAKE_HOST = "_wake"  # host id of the waker's samples on the up key space (hosts are h1, h2, ...)
+
+
+def run_control_key(settings: Any, out: Path) -> bytes:
+    """The run's control key, from ``settings.control_key_path(out)`` (made there if absent);
+    ConfigError for a file that holds none or cannot be made."""
+    from obu.core.config import ConfigError
+
+    path = settings.control_key_path(out)
+    try:
+        return control_key.ensure_key(path)
+    except control_key.ControlKeyError as exc:
+        raise ConfigError(f"[cosim] control_key_file: {exc}") from exc
 
 
 class Waker:
@@ -71,8 +88,11 @@ class ControlChannel:
 
     def __init__(self, run_id: str, router_port: int = 0, *, listen: tuple[str, ...] = (),
                  connect: tuple[str, ...] = (), tls: Any = None, allow_remote: bool = False,
-                 info: dict[str, Any] | None = None) -> None:
+                 info: dict[str, Any] | None = None, key: bytes = b"") -> None:
         self.run_id = run_id
+        self.key = key or secrets.token_bytes(KEY_BYTES)  # (the hosts get it from HostPool)
+        self._seal = BridgeSeal(self.key, run_id)
+        self.refused = 0  # messages without a valid seal
         if listen or tls is not None:  # the local endpoint first: it is where our own hosts connect
             from obu.io.radio import LOOPBACK_HOST, free_loopback_port
 
@@ -163,7 +183,7 @@ class ControlChannel:
             ks.down_key(self.run_id, host_id), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def send(self, host_id: str, msg: cp.Message) -> None:
-        self._pubs[host_id].put(msg.encode())
+        self._pubs[host_id].put(self._seal.down(host_id, msg.encode()))
 
     def recv(self, timeout_s: float) -> cp.Message | None:
         """One message from the hosts, waiting up to ``timeout_s``; None if none came (or it was
@@ -185,12 +205,26 @@ class ControlChannel:
         return self.decode(sample)
 
     def decode(self, sample: zenoh.Sample) -> cp.Message | None:
+        key = str(sample.key_expr)
+        host = key.rsplit("/", 1)[1]
         try:
-            return cp.decode(sample.payload.to_bytes())
+            nonce, seq, body = self._seal.open(host, sample.payload.to_bytes())
+            msg = cp.decode(body)
+            self._seal.take(host, nonce, seq, hello=isinstance(msg, cp.Hello))
+        except SealError as exc:
+            self.refused += 1
+            if self.refused & (self.refused - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+                log.warning("refused a control message on %s (%d so far): %s", key, self.refused, exc)
+            return None
         except cp.ProtocolError as exc:
             self.bad_messages += 1
-            log.warning("dropped a bad message on %s: %s", sample.key_expr, exc)
+            log.warning("dropped a bad message on %s: %s", key, exc)
             return None
+        if getattr(msg, "host", host) != host:  # (a host's messages name the host of their key)
+            self.refused += 1
+            log.warning("refused a control message on %s: it names host %r", key, msg.host)
+            return None
+        return msg
 
     def close(self) -> None:
         for pub in self._pubs.values():

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from obu.io import control_key
 from simbridge.cosim.control import ControlChannel
 from simbridge.cosim.remote import RemoteProc
 from simbridge.cosim.sched import set_host_sched
@@ -112,7 +113,7 @@ class HostPool:
         if proc is None:
             proc = subprocess.Popen([self.python, "-m", "obu", *argv], stdout=log_file,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=_child_env(), cwd=ROOT)
+                                    env=_child_env(self.control.key), cwd=ROOT)
             set_host_sched(proc.pid, "normal" if self.fleet else self.settings.host_sched)
         self.control.add_host(host_id)
         host = Host(host_id, proc, 100_000 if self.fleet else 1, log_file, time.monotonic(),
@@ -139,7 +140,7 @@ class HostPool:
             self._zygote_log.close()
         self.logs.mkdir(parents=True, exist_ok=True)
         self._zygote_log = (self.logs / "zygote.log").open("ab")
-        self._zygote = Zygote(self.python, ROOT, _child_env(), self._zygote_log)
+        self._zygote = Zygote(self.python, ROOT, _child_env(self.control.key), self._zygote_log)
         set_host_sched(self._zygote.pid, self.settings.host_sched)  # (its forks inherit it)
         if self.zygote_warm is not None:
             self._zygote.warm(self.zygote_warm)
@@ -188,8 +189,10 @@ class HostPool:
         deadline = time.monotonic() + timeout_s
         while self.joined_count < n and not stop():
             if time.monotonic() > deadline:
+                refused = self.control.refused
+                hint = f"; {refused} control messages refused: another control key?" if refused else ""
                 raise CosimError(f"{self.joined_count} of {n} joining hosts said Hello within {timeout_s} s "
-                                 f"(router {self.control.endpoint}, run {self.control.run_id})")
+                                 f"(router {self.control.endpoint}, run {self.control.run_id}{hint})")
             self._wait(0.05)
 
     def bye(self, host_id: str) -> None:
@@ -308,5 +311,7 @@ class HostPool:
             self._zygote_log.close()
 
 
-def _child_env() -> dict[str, str]:
-    return {"PYTHONUNBUFFERED": "1", **os.environ}
+def _child_env(key: bytes) -> dict[str, str]:
+    """A host's environment: the run's control key in it (obu/io/control_key.py), not on its
+    command line, which every user of the machine can read."""
+    return {"PYTHONUNBUFFERED": "1", **os.environ, control_key.ENV_VAR: key.hex()}

@@ -15,6 +15,7 @@ log = logging.getLogger(__name__)
 def write_report(bridge: Any, engine: Any, wall: float, keeper: RateKeeper | None) -> dict[str, int]:
     """The run's counters; ``cosim.json`` written (the run's settings, ports, hosts, faults, rtf)."""
     counters = {**bridge.counters, "bad_messages": bridge.control.bad_messages,
+                "control_refused": bridge.control.refused,
                 "frames_sent": bridge.bank.frames_sent, "frame_send_errors": bridge.bank.send_errors,
                 **bridge.bank.counters}
     if bridge.capture is not None:

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any
 
 from obu.core.config import ConfigError
 from obu.cosim import protocol as cp
+from obu.io import control_key
 from obu.io.radio import RadioError, check_endpoint
 from obu.wire import keyspace as ks
 from simbridge.cosim.sched import HOST_SCHED
@@ -63,6 +65,7 @@ class CosimSettings:
     joined_hosts: int = 0           # fleet: wait for this many hosts that join (obu fleet --connect)
     join_timeout_s: float = 60.0    # ... for at most this long before the first step
     can_transport: str = "udp_multicast"  # udp_multicast | zenoh (joined hosts always get zenoh)
+    control_key_file: str = ""      # the control channel's key ("" = tls_dir's with allow_remote, else DIR's)
 
     @classmethod
     def from_tree(cls, tree: dict[str, Any] | None) -> CosimSettings:
@@ -129,6 +132,19 @@ class CosimSettings:
         except cp.ProtocolError as exc:
             raise ConfigError(f"[cosim] road: {exc}") from exc
         return s
+
+    def tls_path(self, out: Path) -> Path | None:
+        """With ``allow_remote``: the run's certificate directory; None without."""
+        if not self.allow_remote:
+            return None
+        return Path(self.tls_dir) if self.tls_dir else out / "tls"
+
+    def control_key_path(self, out: Path) -> Path:
+        """Where the run's control key is (obu/io/control_key.py): ``control_key_file``, else
+        ``control.key`` in the certificate directory (``allow_remote``) or in the run folder."""
+        if self.control_key_file:
+            return Path(self.control_key_file)
+        return (self.tls_path(out) or out) / control_key.FILE_NAME
 
 
 def full_obu_tree(scenario: Any) -> dict[str, Any]:

@@ -39,6 +39,8 @@ from tests.fuzz.targets_bus import (
     _pcap_check,
     _pcap_decode,
     _pcap_seeds,
+    _sealed_decode,
+    _sealed_seeds,
 )
 from tests.fuzz.targets_config import (
     _OVERRIDE_TOKENS,
@@ -109,6 +111,7 @@ def targets() -> list[Target]:
         Target("candump_log", _candump_decode, (), _candump_seeds, _candump_check,
                (b" (", b") vcan0 ", b"#", b"##", b"R", b"\n", b"0" * 20, b"1.5e400", b"FFFFFFFF")),
         Target("cosim_control", _cosim_decode, e["protocol"], _cosim_seeds, _cosim_check),
+        Target("cosim_sealed", _sealed_decode, e["protocol"], _sealed_seeds, _cosim_check),
         Target("ivc_key", _ivc_key_decode, e["protocol"],
                lambda: [b"ivc/road/0/12/7", b"ivc/A1/1/-3/4294967295", b"ivc/r/0/0/0"], _ivc_key_check,
                (b"/", b"-", b"+", b"_", b" ", b"0", b"*", b"\xd9\xa3", b"99999999999999999999")),

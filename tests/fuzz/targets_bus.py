@@ -234,6 +234,29 @@ def _cosim_check(_data: bytes, msg: Any) -> None:
     assert type(again) is type(msg) and again.encode() == msg.encode()
 
 
+_SEAL_KEY = bytes(range(32))
+
+
+def _sealed_seeds() -> list[bytes]:
+    from obu.cosim.control_seal import HostSeal
+
+    host = HostSeal(_SEAL_KEY, "run1", "h1", bytes(8))
+    return [host.up(body) for body in _cosim_seeds()]
+
+
+def _sealed_decode(data: bytes) -> Any:
+    """simbridge's end of the control channel: open, decode, take (simbridge/cosim/control.py)."""
+    from obu.cosim import protocol as cp
+    from obu.cosim.control_seal import BridgeSeal
+
+    seal = BridgeSeal(_SEAL_KEY, "run1")
+    seal.take("h1", bytes(8), 0, hello=True)  # the seeds' process said Hello
+    nonce, seq, body = seal.open("h1", data)
+    msg = cp.decode(body)
+    seal.take("h1", nonce, seq, hello=isinstance(msg, cp.Hello))
+    return msg
+
+
 def _ivc_key_decode(data: bytes) -> Any:
     from obu.wire.keyspace import parse_ivc_key
 

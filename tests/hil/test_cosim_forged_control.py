@@ -1,9 +1,9 @@
-"""A forged control message from another client of the router, in a live co-simulation.
+"""Forged control messages and a hung OBU, in a live co-simulation.
 
-The control keys are not authenticated (docs/cosim.md, "Credentials": any client of the router may
-publish on ``cosim/<run>/**``). A ``Release`` that simbridge did not send makes a host close a
-running station; the run must count that and go on at its pace, not wait at every barrier step
-for a station that is gone."""
+Any client of the router may publish on ``cosim/<run>/**``; every control message is sealed with
+the run's control key (obu/cosim/control_seal.py), so what a client without it forges or plays
+again is refused and counted, and the run goes on at its pace. An OBU that hangs is given up
+after one timeout rather than waited for at every later barrier step."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import contextlib
 import json
 import os
 import random
+import secrets
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from obu.cosim import protocol as cp
+from obu.cosim.control_seal import HEADER_BYTES, KEY_BYTES, NONCE_BYTES, TAG_BYTES, seal
 from obu.io import radio
 from obu.wire import keyspace as ks
 
@@ -47,38 +49,52 @@ def _start_run(out: Path, port: int, *, step_timeout_s: float) -> subprocess.Pop
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
-def test_a_forged_release_is_counted_and_the_run_goes_on(tmp_path):
+def test_forged_and_replayed_control_messages_are_refused_and_the_run_goes_on(tmp_path):
+    # a client of the router without the run's control key: what it forges or plays again is
+    # refused and counted on both ends; before the seal, its Release closed a running station
     port = random.randint(30000, 39999)
     out = tmp_path / "run"
     sim = _start_run(out, port, step_timeout_s=3.0)
-    assigns: list[tuple[float, str, str, int]] = []  # (when, run, host, station) in the order assigned
+    assigns: list[tuple[float, str, str, int, bytes]] = []  # (when, run, host, station, the sample)
+    nonces: dict[str, bytes] = {}  # host -> its process's nonce (the clear head of its messages)
     seen = threading.Event()
 
-    def on_down(sample) -> None:
-        _, run, _, host = str(sample.key_expr).split("/")
-        msg = cp.decode(sample.payload.to_bytes())
+    def on_sample(sample) -> None:
+        _, run, way, host = str(sample.key_expr).split("/")
+        data = sample.payload.to_bytes()
+        if way == "up":
+            nonces.setdefault(host, data[:NONCE_BYTES])
+            return
+        msg = cp.decode(data[HEADER_BYTES:-TAG_BYTES])  # sealed, not encrypted: anyone can read it
         if isinstance(msg, cp.Assign):
-            assigns.append((time.monotonic(), run, host, msg.station))
+            assigns.append((time.monotonic(), run, host, msg.station, data))
             seen.set()
 
     session = None
     try:
         session = _open_client(f"tcp/127.0.0.1:{port}", time.monotonic() + 60)
-        sub = session.declare_subscriber(f"{ks.COSIM_PREFIX}/*/down/*", on_down)
+        sub = session.declare_subscriber(f"{ks.COSIM_PREFIX}/**", on_sample)
         assert seen.wait(60), "no Assign seen"
         time.sleep(2.0)
-        # the vehicle that entered last but not just now (its station is running): the road is
-        # pre-filled, and one of the first may be about to leave
-        _, run, host, station = [a for a in assigns if a[0] < time.monotonic() - 0.5][-1]
-        session.put(ks.down_key(run, host), cp.Release(station, -1).encode())
+        _, run, host, station, assign = [a for a in assigns if a[0] < time.monotonic() - 0.5][-1]
+        wrong_key = secrets.token_bytes(KEY_BYTES)
+        release = cp.Release(station, -1).encode()
+        down = seal(wrong_key, "down", run, host, nonces[host], 1 << 40, release)
+        for forged in (release, down, assign):  # unsealed, another key, played again
+            session.put(ks.down_key(run, host), forged)
+        released = cp.Released(host, station, -1).encode()
+        up = seal(wrong_key, "up", run, host, nonces[host], 1 << 40, released)
+        for forged in (released, up):
+            session.put(ks.up_key(run, host), forged)
         _, err = sim.communicate(timeout=240)
         sub.undeclare()
         assert sim.returncode == 0, err
         report = json.loads((out / "cosim.json").read_text())
-        forged = [f for f in report["faults"] if f["kind"] == "released_unasked"]
-        assert [(f["vid"], f["host"]) for f in forged] == [(station, host)]
-        assert report["counters"]["step_ack_timeouts"] == 0  # no barrier waited for the closed station
-        assert report["counters"]["obus_killed"] == 1
+        assert report["faults"] == [] and report["counters"]["obus_killed"] == 0
+        assert report["counters"]["step_ack_timeouts"] == 0
+        assert report["counters"]["control_refused"] == 2
+        host_log = (out / "logs" / f"host-{host}.log").read_text()
+        assert "dropped a bad control message (2 so far)" in host_log, host_log[-2000:]
     finally:
         if session is not None:
             session.close()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from obu.io import tls
+from obu.io import control_key, tls
 from simbridge import cosim
 from simbridge.cosim.bridge import Bridge
 from simbridge.scenario import SCENARIO_DIR, load_scenario
@@ -138,6 +138,7 @@ def test_three_routers_over_tls_give_the_event_logs_of_one_router(tmp_path, one_
     certs = tmp_path / "tls"
     for name in ("r2", "node2", "node3"):
         tls.issue(certs, name)
+    control_key.ensure_key(certs / control_key.FILE_NAME)  # as `obu tls` makes it, for the nodes
     p1, p2, p3 = _free_port(), _free_port(), _free_port()
     remote = ["--allow-remote", "--tls-dir", str(certs)]
     procs = Procs(tmp_path)
@@ -183,11 +184,16 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
         link = CutLink(p2)
         procs.start("r3", "router", "--listen", f"tcp/127.0.0.1:{p3}", "--connect",
                     f"tcp/127.0.0.1:{link.port}", "--name", "r3")
-        node2 = procs.start("node2", "fleet", "--connect", f"tcp/127.0.0.1:{p2}", "--host-id", "node2")
-        procs.start("node3", "fleet", "--connect", f"tcp/127.0.0.1:{p3}", "--host-id", "node3")
+        key = tmp_path / "control.key"
+        control_key.ensure_key(key)
+        node2 = procs.start("node2", "fleet", "--connect", f"tcp/127.0.0.1:{p2}", "--host-id", "node2",
+                            "--control-key", str(key))
+        procs.start("node3", "fleet", "--connect", f"tcp/127.0.0.1:{p3}", "--host-id", "node3",
+                    "--control-key", str(key))
         out = tmp_path / "run"
         # long enough that the run is still going when the cut is noticed (the cut ends it, not the clock)
-        sc = _scenario(f"cosim.router_port={p1}", "cosim.joined_hosts=2", "traffic.duration_s=600")
+        sc = _scenario(f"cosim.router_port={p1}", "cosim.joined_hosts=2", "traffic.duration_s=600",
+                       f'cosim.control_key_file="{key}"')
         bridge = Bridge(sc, out, fleet=True, progress=False)
 
         def run() -> None:

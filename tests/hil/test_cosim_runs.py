@@ -223,7 +223,8 @@ def test_garbage_on_an_ivc_key_is_rejected_and_the_obus_keep_running(tmp_path, f
         later = [e for e in events[vid] if e["kind"] == "sent" and e["t_s"] > t_garbage + 4.0]
         assert later, f"OBU {vid} stopped after the garbage packet"
     assert _faults(tmp_path) == []
-    assert box["result"].counters["bad_messages"] == 1
+    counters = box["result"].counters
+    assert (counters["control_refused"], counters["bad_messages"]) == (1, 0)  # no seal: refused
 
 
 @pytest.mark.paced

@@ -55,7 +55,8 @@ def test_a_release_that_overtakes_the_frames_waits_for_them(tmp_path):
     events = tmp_path / "events" / f"obu-{STATION}.jsonl"
     host = subprocess.Popen([sys.executable, "-m", "obu", "run", "--cosim-run", run, "--host-id", "h1",
                              "--zenoh-endpoint", ch.endpoint, "--close-timeout-s", "5",
-                             "--parent-pid", str(os.getpid())])
+                             "--parent-pid", str(os.getpid())],
+                            env={**os.environ, "OBU_CONTROL_KEY": ch.key.hex()})  # as simbridge gives it
     try:
         _wait_for(ch, cp.Hello)
         with VehicleBusBank("udp_multicast") as bank:

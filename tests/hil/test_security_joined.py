@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 
 from obu.cosim import protocol as cp
+from obu.cosim.control_seal import HEADER_BYTES, TAG_BYTES
 from obu.cosim.credbox import CredentialBoxError, HostKey
+from obu.io import control_key
 from obu.io.radio import open_client
 from simbridge import cosim
 from simbridge.inprocess import run_inprocess
@@ -70,27 +72,37 @@ class Snooper:
         self._thread.join(timeout=10)
 
 
+def _node(tmp_path: Path, name: str, port: int, key: Path) -> subprocess.Popen:
+    log = (tmp_path / f"{name}.log").open("wb")
+    return subprocess.Popen([sys.executable, "-m", "obu", "--log-level", "INFO", "fleet", "--connect",
+                             f"tcp/127.0.0.1:{port}", "--host-id", name, "--control-key", str(key)],
+                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT)
+
+
 def test_a_joined_host_in_a_signed_run_gets_sealed_credentials(tmp_path):
     p1 = _free_port()
+    key, wrong = tmp_path / "control.key", tmp_path / "other.key"
     sets = [*SHORT, "cosim.can_base_port=0", f"cosim.router_port={p1}",
-            "cosim.joined_hosts=1", "cosim.fleet_hosts=0"]
+            "cosim.joined_hosts=1", "cosim.fleet_hosts=0", f'cosim.control_key_file="{key}"']
     scenario = load_scenario(SCENARIO_DIR / "paper.toml", sets)
     assert scenario.obu_config().secured
     inproc = run_inprocess(scenario, tmp_path / "inprocess", progress=False)
-    log = (tmp_path / "node.log").open("wb")
-    node = subprocess.Popen([sys.executable, "-m", "obu", "--log-level", "INFO", "fleet", "--connect",
-                             f"tcp/127.0.0.1:{p1}", "--host-id", "node2"], stdout=log,
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT)
+    control_key.ensure_key(key)
+    control_key.ensure_key(wrong)
+    # beside the node: one with another key, which must get no station (and so no credentials)
+    nodes = [_node(tmp_path, "node2", p1, key), _node(tmp_path, "rogue", p1, wrong)]
     snoop = Snooper(f"tcp/127.0.0.1:{p1}")
     try:
         cosim.run_fleet(scenario, tmp_path / "joined", progress=False)
     finally:
         snoop.stop()
-        if node.poll() is None:
-            node.terminate()
-        node.wait(timeout=10)
+        for node in nodes:
+            if node.poll() is None:
+                node.terminate()
+            node.wait(timeout=10)
     info = json.loads((tmp_path / "joined" / "cosim.json").read_text())
     assert info["faults"] == [] and [h for h, v in info["hosts"].items() if v["joined"]] == ["node2"]
+    assert info["counters"]["control_refused"] >= 1  # the rogue's Hello
     assert info["hosts"]["node2"]["assigned"] >= 10
     logs = _logs(tmp_path / "joined")
     assert len(logs) >= 10 and logs == _logs(tmp_path / "inprocess")
@@ -99,7 +111,7 @@ def test_a_joined_host_in_a_signed_run_gets_sealed_credentials(tmp_path):
     assigns = []
     for key, payload in snoop.samples:
         try:
-            msg = cp.decode(payload)
+            msg = cp.decode(payload[HEADER_BYTES:-TAG_BYTES])  # sealed, not encrypted
         except cp.ProtocolError:
             continue
         if isinstance(msg, cp.Assign):

@@ -1,0 +1,77 @@
+"""The co-simulation's control key on disk and in a host's environment (shell).
+
+The key (``obu/cosim/control_seal.py``) is 32 random bytes, kept as 64 hex digits and a newline in
+a file of mode 0600: ``[cosim] control_key_file``, by default ``<tls_dir>/control.key`` with
+``allow_remote`` (made beside the run's CA; ``obu tls`` makes it too, to copy to other machines
+with the certificates) and ``<run folder>/control.key`` otherwise. simbridge makes the file when
+it is absent and keeps it from run to run; a node that joins reads it (``obu fleet
+--control-key FILE``, by default ``<--tls-dir>/control.key``); the hosts simbridge starts get it
+in their environment (``OBU_CONTROL_KEY``), never on a command line, which every user can read.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+from pathlib import Path
+
+from obu.cosim.control_seal import KEY_BYTES
+
+log = logging.getLogger(__name__)
+
+ENV_VAR = "OBU_CONTROL_KEY"
+FILE_NAME = "control.key"
+
+
+class ControlKeyError(ValueError):
+    """A control key file that cannot be made or read, or that holds no key."""
+
+
+def parse_key(text: str, where: str) -> bytes:
+    try:
+        key = bytes.fromhex(text.strip())
+    except ValueError:
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise ControlKeyError(f"{where}: no control key ({2 * KEY_BYTES} hex digits)")
+    return key
+
+
+def read_key(path: str | Path) -> bytes:
+    """The key in ``path``; ControlKeyError if it is missing or holds none."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="ascii")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ControlKeyError(f"{p}: cannot read the control key: {exc}") from exc
+    if p.stat().st_mode & 0o077:
+        log.warning("%s: the control key can be read by other users (chmod 600 it)", p)
+    return parse_key(text, str(p))
+
+
+def ensure_key(path: str | Path) -> bytes:
+    """The key in ``path``, made there (mode 0600) if the file is absent."""
+    p = Path(path)
+    if not p.exists():
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            pass  # made by another process meanwhile: read it
+        except OSError as exc:
+            raise ControlKeyError(f"{p}: cannot make the control key: {exc}") from exc
+        else:
+            with os.fdopen(fd, "w", encoding="ascii") as f:
+                f.write(secrets.token_bytes(KEY_BYTES).hex() + "\n")
+            log.info("made the co-simulation's control key %s", p)
+    return read_key(p)
+
+
+def key_from_env() -> bytes:
+    """The key simbridge gave this host process (b"": none)."""
+    text = os.environ.get(ENV_VAR, "")
+    return parse_key(text, f"${ENV_VAR}") if text else b""
+
+
+__all__ = ["ENV_VAR", "FILE_NAME", "ControlKeyError", "ensure_key", "key_from_env", "parse_key", "read_key"]

@@ -1,0 +1,157 @@
+"""The control channel's seal and key (obu/cosim/control_seal.py, obu/io/control_key.py).
+
+The expected tags are made here with ``hmac.new`` from the layout the module's docstring gives,
+not with the module's own helpers."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import stat
+
+import pytest
+
+from obu.__main__ import main as obu_main
+from obu.cosim import protocol as cp
+from obu.cosim.control_seal import BridgeSeal, HostSeal, SealError, unseal
+from obu.io import control_key
+from simbridge.cosim.settings import CosimSettings
+from simbridge.scenario import SCENARIO_DIR
+
+KEY = bytes(range(32))
+NONCE = b"\x01\x02\x03\x04\x05\x06\x07\x08"
+
+
+def _by_hand(key: bytes, direction: bytes, run: bytes, host: bytes, nonce: bytes, seq: int,
+             body: bytes) -> bytes:
+    header = nonce + seq.to_bytes(8, "big")
+    mac = hmac.new(key, b"jamfront-control/v1\0" + direction + b"\0" + run + b"\0" + host + b"\0"
+                   + header + body, hashlib.sha256).digest()
+    return header + body + mac[:16]
+
+
+def test_a_hosts_messages_are_sealed_as_the_layout_says():
+    host = HostSeal(KEY, "run1", "h1", NONCE)
+    body = cp.Hello("h1", 42, 1).encode()
+    assert host.up(body) == _by_hand(KEY, b"up", b"run1", b"h1", NONCE, 1, body)
+    assert host.up(body) == _by_hand(KEY, b"up", b"run1", b"h1", NONCE, 2, body)
+    bridge = BridgeSeal(KEY, "run1")
+    bridge.take("h1", NONCE, 1, hello=True)
+    down = cp.Shutdown("done").encode()
+    assert bridge.down("h1", down) == _by_hand(KEY, b"down", b"run1", b"h1", NONCE, 1, down)
+
+
+def _pair() -> tuple[HostSeal, BridgeSeal]:
+    return HostSeal(KEY, "run1", "h1", NONCE), BridgeSeal(KEY, "run1")
+
+
+def _take(bridge: BridgeSeal, host: str, data: bytes, *, hello: bool = False) -> bytes:
+    nonce, seq, body = bridge.open(host, data)
+    bridge.take(host, nonce, seq, hello=hello)
+    return body
+
+
+def test_up_messages_in_order_are_taken_and_a_replay_is_refused():
+    host, bridge = _pair()
+    hello, ack = host.up(b"hello"), host.up(b"ack")
+    assert _take(bridge, "h1", hello, hello=True) == b"hello"
+    assert _take(bridge, "h1", ack) == b"ack"
+    for again in (ack, hello):
+        with pytest.raises(SealError, match="played again"):
+            _take(bridge, "h1", again, hello=again is hello)
+
+
+def test_a_message_moved_altered_cut_or_of_another_key_does_not_open():
+    host, bridge = _pair()
+    data = host.up(b"x" * 20)
+    for other_host, blob in [("h2", data), ("h1", data[:-1] + bytes([data[-1] ^ 1])),
+                             ("h1", data[:20] + b"y" + data[21:]), ("h1", data[:31]), ("h1", b"")]:
+        with pytest.raises(SealError):
+            bridge.open(other_host, blob)
+    with pytest.raises(SealError):
+        BridgeSeal(KEY, "run2").open("h1", data)
+    with pytest.raises(SealError):
+        BridgeSeal(bytes(32), "run1").open("h1", data)
+    with pytest.raises(SealError):  # an up message put on a down key
+        unseal(KEY, "down", "run1", "h1", data)
+    assert isinstance(SealError("x"), cp.ProtocolError)  # counted where bad messages are
+
+
+def test_only_a_hello_starts_a_new_process_of_a_host_id():
+    old, bridge = _pair()
+    _take(bridge, "h1", old.up(b"hello"), hello=True)
+    new = HostSeal(KEY, "run1", "h1", b"\x09" * 8)  # the host id's next process
+    with pytest.raises(SealError, match="did not say Hello"):
+        _take(bridge, "h1", new.up(b"ack"))
+    _take(bridge, "h1", new.up(b"hello"), hello=True)
+    with pytest.raises(SealError, match="did not say Hello"):  # the old process (or its replay)
+        _take(bridge, "h1", old.up(b"late"), hello=True)
+
+
+def test_down_messages_open_for_their_process_once():
+    host, bridge = _pair()
+    before = bridge.down("h1", b"too early")  # no Hello yet: no process can open it
+    with pytest.raises(SealError, match="earlier process"):
+        host.down(before)
+    _take(bridge, "h1", host.up(b"hello"), hello=True)
+    first, second = bridge.down("h1", b"assign"), bridge.down("h1", b"close")
+    assert host.down(first) == b"assign" and host.down(second) == b"close"
+    with pytest.raises(SealError, match="played again"):
+        host.down(first)
+    later = HostSeal(KEY, "run1", "h1", b"\x0a" * 8)
+    with pytest.raises(SealError, match="earlier process"):  # what went to the earlier process
+        later.down(bridge.down("h1", b"shutdown"))
+
+
+def test_a_key_file_is_made_private_once_and_read_back(tmp_path):
+    path = tmp_path / "sub" / "control.key"
+    key = control_key.ensure_key(path)
+    assert len(key) == 32 and stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert path.read_text() == key.hex() + "\n"
+    assert control_key.ensure_key(path) == key == control_key.read_key(path)
+
+
+@pytest.mark.parametrize("text", ["", "zz" * 32, "ab" * 31, "ab" * 33])
+def test_a_key_file_without_a_key_is_refused(tmp_path, text):
+    path = tmp_path / "control.key"
+    path.write_text(text)
+    with pytest.raises(control_key.ControlKeyError, match="no control key"):
+        control_key.read_key(path)
+
+
+def test_a_missing_key_file_is_refused_by_a_reader(tmp_path):
+    with pytest.raises(control_key.ControlKeyError, match="cannot read"):
+        control_key.read_key(tmp_path / "none.key")
+
+
+def test_the_key_path_follows_the_settings(tmp_path):
+    assert CosimSettings().control_key_path(tmp_path) == tmp_path / "control.key"
+    remote = CosimSettings.from_tree({"allow_remote": True})
+    assert remote.control_key_path(tmp_path) == tmp_path / "tls" / "control.key"
+    named = CosimSettings.from_tree({"allow_remote": True, "control_key_file": "/k/ck"})
+    assert str(named.control_key_path(tmp_path)) == "/k/ck"
+
+
+def test_a_node_without_the_key_cannot_join(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv(control_key.ENV_VAR, raising=False)
+    assert obu_main(["fleet", "--connect", "tcp/127.0.0.1:9"]) == 2
+    assert "no control key" in capsys.readouterr().err
+    assert obu_main(["fleet", "--connect", "tcp/127.0.0.1:9", "--control-key", str(tmp_path / "x")]) == 2
+    assert "cannot read the control key" in capsys.readouterr().err
+    monkeypatch.setenv(control_key.ENV_VAR, "not hex")
+    argv = ["run", "--cosim-run", "r", "--host-id", "h1", "--zenoh-endpoint", "tcp/127.0.0.1:9"]
+    assert obu_main(argv) == 2
+    assert "OBU_CONTROL_KEY: no control key" in capsys.readouterr().err
+
+
+def test_a_run_with_a_broken_key_file_is_refused_before_its_folder_is_touched(tmp_path, capsys):
+    from simbridge.__main__ import main as simbridge_main
+
+    out, bad = tmp_path / "run", tmp_path / "bad.key"
+    (out / "events").mkdir(parents=True)
+    (out / "events" / "obu-1.jsonl").write_text("earlier\n")
+    bad.write_text("not a key\n")
+    code = simbridge_main(["run", str(SCENARIO_DIR / "paper.toml"), "--out", str(out), "--mode", "process",
+                           "--no-progress", "--set", f'cosim.control_key_file="{bad}"'])
+    assert code == 2 and "control_key_file" in capsys.readouterr().err
+    assert (out / "events" / "obu-1.jsonl").read_text() == "earlier\n"
