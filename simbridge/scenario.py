@@ -421,6 +421,16 @@ def scenario_from_tree(tree: dict[str, Any], path: str | None = None) -> Scenari
     return scenario
 
 
+def _anchor_dbc(tree: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """A scenario's own relative ``[obu.can] dbc`` is relative to the scenario's folder (as
+    config/obu.toml's is to config/): made absolute before the trees are merged."""
+    obu = tree.get("obu")
+    can = obu.get("can") if isinstance(obu, dict) else None
+    if isinstance(can, dict) and isinstance(can.get("dbc"), str) and not Path(can["dbc"]).is_absolute():
+        can["dbc"] = str(folder.resolve() / can["dbc"])
+    return tree
+
+
 def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     """Read a scenario TOML file, apply dotted ``section.key=value`` overrides, validate.
 
@@ -430,7 +440,7 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scena
     p = Path(path)
     if not p.exists() and p.suffix == "" and (SCENARIO_DIR / f"{p.name}.toml").exists():
         p = SCENARIO_DIR / f"{p.name}.toml"
-    tree = apply_overrides(read_toml(p), overrides)
+    tree = apply_overrides(_anchor_dbc(read_toml(p), p.parent), overrides)
     try:
         return scenario_from_tree(tree, path=str(p))
     except ConfigError as exc:

@@ -97,3 +97,13 @@ def test_periodic_blockage_comes_back_every_period() -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no such file"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_a_scenarios_own_relative_dbc_is_found_beside_it(tmp_path: Path) -> None:
+    folder = tmp_path / "scenarios"
+    folder.mkdir()
+    (folder / "my.dbc").write_bytes((SCENARIO_DIR.parent / "vehicle.dbc").read_bytes())
+    (folder / "s.toml").write_text(PAPER.read_text() + '\n[obu.can]\ndbc = "my.dbc"\n')
+    assert load_scenario(folder / "s.toml").obu_config().dbc_path == str((folder / "my.dbc").resolve())
+    # an absolute one and config/obu.toml's own are kept as they are
+    assert load_scenario(PAPER).obu_config().dbc_path == str(SCENARIO_DIR.parent / "vehicle.dbc")
