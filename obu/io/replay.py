@@ -17,6 +17,7 @@ records: the consecutive frames of one station at one time (``broadcasts_of_capt
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import re
@@ -202,17 +203,19 @@ def main_replay(args: argparse.Namespace) -> int:
         node = replay_log(args.log, config, station_id=station, seed=args.seed, events=out,
                           extra_dbc=tuple(args.car_dbc), speed_checksum=args.speed_checksum,
                           ivc=args.ivc, credentials=args.credentials)
-    except (OSError, CanLayoutError, ConfigError, ValueError) as exc:
-        log.error("%s", exc)
+        if out is not sys.stdout:
+            out.close()  # (a full disk may only show here)
+    except (OSError, CanLayoutError, ConfigError, ValueError, KeyboardInterrupt) as exc:
+        if out is not sys.stdout:
+            with contextlib.suppress(OSError):
+                out.close()
+        log.error("%s", "interrupted" if isinstance(exc, KeyboardInterrupt) else exc)
         if partial is not None and partial.exists():
             if partial.stat().st_size == 0:
                 partial.unlink()
             else:
                 log.error("the events so far are in %s; %s is unchanged", partial, args.events)
-        return 2
-    finally:
-        if partial is not None and out is not sys.stdout:
-            out.close()
+        return 130 if isinstance(exc, KeyboardInterrupt) else 2
     if partial is not None:
         try:
             os.replace(partial, args.events)

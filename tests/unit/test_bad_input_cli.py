@@ -4,6 +4,8 @@ traceback, and never a file of an earlier run changed by a run that was refused.
 from __future__ import annotations
 
 import argparse
+import io
+import os
 from pathlib import Path
 
 import can
@@ -15,6 +17,7 @@ from obu.core.config import ConfigError
 from obu.io.canlog import LogFrames
 from obu.io.configfile import load_obu_config
 from obu.io.radio import RadioError, Router
+from obu.io.replay import replay_log as real_replay_log
 from simbridge.__main__ import main as simbridge_main
 from simbridge.analysis.runfolder import make_run_folder
 from tests.replay.jam_profile import EVENTS_PATH, STATION_ID
@@ -127,6 +130,43 @@ def test_a_refused_replay_leaves_the_events_file_as_it_was(tmp_path, capsys):
     assert events.read_text() == EVENTS_PATH.read_text()  # the recorded events of that log
     assert _replay(tmp_path, PROFILE_LOG, tmp_path) == 2  # a folder as --events
     assert "is a folder" in capsys.readouterr().err
+
+
+def _replay_that(monkeypatch, then) -> None:
+    """``obu replay`` whose replay writes one event line, then ``then(events)``."""
+    from obu.io import replay
+
+    real = real_replay_log
+
+    def fake(*_a, events, **_k):
+        events.write("one line\n")
+        then(events)
+        return real(PROFILE_LOG, load_obu_config(None, ['ivc.wire="jf1"']), station_id=STATION_ID,
+                    events=io.StringIO())
+
+    monkeypatch.setattr(replay, "replay_log", fake)
+
+
+def test_a_replay_stopped_by_ctrl_c_or_a_full_disk_leaves_the_events_file_as_it_was(tmp_path, capsys,
+                                                                                    monkeypatch):
+    events, partial = tmp_path / "events.jsonl", tmp_path / "events.jsonl.partial"
+    events.write_text("recorded before\n")
+
+    def ctrl_c(_events) -> None:
+        raise KeyboardInterrupt
+
+    _replay_that(monkeypatch, ctrl_c)
+    assert _replay(tmp_path, PROFILE_LOG, events) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert events.read_text() == "recorded before\n" and partial.read_text() == "one line\n"
+
+    def disk_full(out) -> None:  # what is still buffered fails at the close
+        os.dup2(os.open("/dev/full", os.O_WRONLY), out.fileno())
+
+    _replay_that(monkeypatch, disk_full)
+    assert _replay(tmp_path, PROFILE_LOG, events) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert events.read_text() == "recorded before\n"
 
 
 def test_replay_inputs_that_are_folders_are_clear_errors(tmp_path, capsys):
