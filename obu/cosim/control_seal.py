@@ -3,7 +3,7 @@
 Any client of the run's zenoh router may publish on ``cosim/<run>/**`` (TLS, with
 ``allow_remote``, only protects each link, and a router of the mesh relays in the clear). So
 every control message carries a MAC made with the run's control key (32 random bytes, shared
-by simbridge, the hosts it starts and the nodes that join; simbridge/cosim/control_key.py):
+by simbridge, the hosts it starts and the nodes that join; obu/io/control_key.py):
 
     sealed = nonce (8) | seq (8, big-endian) | body (the protocol's msgpack) | tag (16)
     tag    = HMAC-SHA256(key, CONTEXT | direction | 0 | run | 0 | host | 0 | nonce | seq | body)[:16]

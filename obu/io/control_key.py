@@ -11,6 +11,7 @@ in their environment (``OBU_CONTROL_KEY``), never on a command line, which every
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import secrets
@@ -51,20 +52,25 @@ def read_key(path: str | Path) -> bytes:
 
 
 def ensure_key(path: str | Path) -> bytes:
-    """The key in ``path``, made there (mode 0600) if the file is absent."""
+    """The key in ``path``, made there (mode 0600) if the file is absent: written whole to a
+    temporary file first and linked into place, so no reader ever sees half a key."""
     p = Path(path)
     if not p.exists():
+        tmp = p.with_name(f".{p.name}.{os.getpid()}.{secrets.token_hex(4)}")
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w", encoding="ascii") as f:
+                f.write(secrets.token_bytes(KEY_BYTES).hex() + "\n")
+            os.link(tmp, p)
+            log.info("made the co-simulation's control key %s", p)
         except FileExistsError:
             pass  # made by another process meanwhile: read it
         except OSError as exc:
             raise ControlKeyError(f"{p}: cannot make the control key: {exc}") from exc
-        else:
-            with os.fdopen(fd, "w", encoding="ascii") as f:
-                f.write(secrets.token_bytes(KEY_BYTES).hex() + "\n")
-            log.info("made the co-simulation's control key %s", p)
+        finally:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
     return read_key(p)
 
 

@@ -297,9 +297,8 @@ class Bridge(StationTurnover):
         self.bank.drain(self.t_s)
 
     # ------------------------------------------------------------------ the run
-    def _open(self) -> None:
+    def _open(self, key: bytes) -> None:
         s = self.settings
-        key = run_control_key(s, self.out)  # (before the folder is touched: a bad key file is a ConfigError)
         events_dir = self.out / "events"
         events_dir.mkdir(parents=True, exist_ok=True)
         for old in events_dir.glob("obu-*.jsonl"):
@@ -415,6 +414,7 @@ class Bridge(StationTurnover):
         from simbridge.trafficsource import open_traffic
 
         s = self.settings
+        key = run_control_key(s, self.out)  # before the folder is touched: a bad key file is a ConfigError
         wall0 = time.perf_counter()
         engine = open_traffic(self.scenario)
         n_steps = round(float(self.scenario.traffic.duration_s) / engine.dt_s)
@@ -423,7 +423,7 @@ class Bridge(StationTurnover):
         traj = TrajectoryRecorder(self.out, self.scenario.record_interval_s)
         try:
             with stop_on_signals(self._stop):
-                self._open()
+                self._open(key)
                 log.info("co-simulation %s (%s): run %s, router %s, %d steps", self.mode, s.mode,
                          self.run_id, self.control.endpoint, n_steps)
                 self._loop(engine, traj, n_steps, keeper)

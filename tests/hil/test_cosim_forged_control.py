@@ -56,16 +56,14 @@ def test_forged_and_replayed_control_messages_are_refused_and_the_run_goes_on(tm
     out = tmp_path / "run"
     sim = _start_run(out, port, step_timeout_s=3.0)
     assigns: list[tuple[float, str, str, int, bytes]] = []  # (when, run, host, station, the sample)
-    nonces: dict[str, bytes] = {}  # host -> its process's nonce (the clear head of its messages)
+    heard: dict[tuple[str, str, type], bytes] = {}  # (host, way, kind) -> the last such sample
     seen = threading.Event()
 
     def on_sample(sample) -> None:
         _, run, way, host = str(sample.key_expr).split("/")
         data = sample.payload.to_bytes()
-        if way == "up":
-            nonces.setdefault(host, data[:NONCE_BYTES])
-            return
         msg = cp.decode(data[HEADER_BYTES:-TAG_BYTES])  # sealed, not encrypted: anyone can read it
+        heard[host, way, type(msg)] = data
         if isinstance(msg, cp.Assign):
             assigns.append((time.monotonic(), run, host, msg.station, data))
             seen.set()
@@ -78,13 +76,15 @@ def test_forged_and_replayed_control_messages_are_refused_and_the_run_goes_on(tm
         time.sleep(2.0)
         _, run, host, station, assign = [a for a in assigns if a[0] < time.monotonic() - 0.5][-1]
         wrong_key = secrets.token_bytes(KEY_BYTES)
+        nonce = next(d for (h, way, _), d in list(heard.items()) if (h, way) == (host, "up"))[:NONCE_BYTES]
         release = cp.Release(station, -1).encode()
-        down = seal(wrong_key, "down", run, host, nonces[host], 1 << 40, release)
-        for forged in (release, down, assign):  # unsealed, another key, played again
+        down = seal(wrong_key, "down", run, host, nonce, 1 << 40, release)
+        close = heard[host, "down", cp.CycleClose]
+        for forged in (release, down, assign, close):  # unsealed, another key, two played again
             session.put(ks.down_key(run, host), forged)
         released = cp.Released(host, station, -1).encode()
-        up = seal(wrong_key, "up", run, host, nonces[host], 1 << 40, released)
-        for forged in (released, up):
+        up = seal(wrong_key, "up", run, host, nonce, 1 << 40, released)
+        for forged in (released, up, heard[host, "up", cp.StepAck]):
             session.put(ks.up_key(run, host), forged)
         _, err = sim.communicate(timeout=240)
         sub.undeclare()
@@ -92,9 +92,9 @@ def test_forged_and_replayed_control_messages_are_refused_and_the_run_goes_on(tm
         report = json.loads((out / "cosim.json").read_text())
         assert report["faults"] == [] and report["counters"]["obus_killed"] == 0
         assert report["counters"]["step_ack_timeouts"] == 0
-        assert report["counters"]["control_refused"] == 2
+        assert report["counters"]["control_refused"] == 3
         host_log = (out / "logs" / f"host-{host}.log").read_text()
-        assert "dropped a bad control message (2 so far)" in host_log, host_log[-2000:]
+        assert "dropped a bad control message (4 so far)" in host_log, host_log[-2000:]
     finally:
         if session is not None:
             session.close()

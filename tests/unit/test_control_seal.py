@@ -144,14 +144,19 @@ def test_a_node_without_the_key_cannot_join(tmp_path, monkeypatch, capsys):
     assert "OBU_CONTROL_KEY: no control key" in capsys.readouterr().err
 
 
-def test_a_run_with_a_broken_key_file_is_refused_before_its_folder_is_touched(tmp_path, capsys):
+@pytest.mark.parametrize("named", [True, False])
+def test_a_run_with_a_broken_key_file_is_refused_before_its_folder_is_touched(tmp_path, capsys, named):
     from simbridge.__main__ import main as simbridge_main
 
-    out, bad = tmp_path / "run", tmp_path / "bad.key"
+    out = tmp_path / "run"
+    bad = tmp_path / "bad.key" if named else out / "control.key"  # [cosim] control_key_file, the default
     (out / "events").mkdir(parents=True)
-    (out / "events" / "obu-1.jsonl").write_text("earlier\n")
+    before = {out / "events" / "obu-1.jsonl": "earlier\n", out / "trajectories.parquet": "earlier"}
+    for path, text in before.items():
+        path.write_text(text)
     bad.write_text("not a key\n")
+    sets = ["--set", f'cosim.control_key_file="{bad}"'] if named else []
     code = simbridge_main(["run", str(SCENARIO_DIR / "paper.toml"), "--out", str(out), "--mode", "process",
-                           "--no-progress", "--set", f'cosim.control_key_file="{bad}"'])
+                           "--no-progress", *sets])
     assert code == 2 and "control_key_file" in capsys.readouterr().err
-    assert (out / "events" / "obu-1.jsonl").read_text() == "earlier\n"
+    assert {path: path.read_text() for path in before} == before
