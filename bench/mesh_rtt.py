@@ -66,7 +66,7 @@ def _port() -> int:
 
 def _setup(proto: str, procs: list[subprocess.Popen], tls_dir: str) -> tuple[object, dict[str, str]]:
     """simbridge's router R1, the chain R2 <- R3 and two echo hosts: on R1 and on R3."""
-    from obu.io import tls
+    from obu.io import control_key, tls
     from obu.io.radio import Router
 
     files = tls.ensure_issued(tls_dir, "router") if proto == "tls" else None
@@ -75,7 +75,9 @@ def _setup(proto: str, procs: list[subprocess.Popen], tls_dir: str) -> tuple[obj
             tls.ensure_issued(tls_dir, n)
     r1 = Router(_port(), tls=files, allow_remote=proto == "tls")
     p2, p3 = _port(), _port()
-    remote = ["--allow-remote", "--tls-dir", tls_dir] if proto == "tls" else []
+    key = Path(tls_dir) / control_key.FILE_NAME  # the routers' proofs to simbridge's probes
+    control_key.ensure_key(key)
+    remote = ["--allow-remote", "--tls-dir", tls_dir] if proto == "tls" else ["--control-key", str(key)]
     for name, listen, up in (("r2", p2, r1.port), ("r3", p3, p2)):
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "obu", "--log-level", "WARNING", "router", "--listen",

@@ -16,6 +16,7 @@ import uuid
 
 from obu.cosim.host import run_host
 from obu.cosim.station import HostOptions
+from obu.io.control_key import find_key
 
 log = logging.getLogger(__name__)
 
@@ -36,27 +37,9 @@ def add_cosim_arguments(p: argparse.ArgumentParser, *, host: bool = False) -> No
     p.add_argument("--idle-timeout-s", type=float, default=60.0,
                    help="lockstep: exit after this long without a message from simbridge")
     p.add_argument("--parent-pid", type=int, default=0, help="lockstep: exit when this parent is gone")
-    p.add_argument("--control-key", default="", metavar="FILE",
-                   help="the run's control key (default: $OBU_CONTROL_KEY, as simbridge gives it to the "
-                        "hosts it starts, else --tls-dir's control.key); a joining node needs it")
     from obu.cosim.mesh import add_remote_arguments
 
     add_remote_arguments(p)
-
-
-def control_key_of(args: argparse.Namespace) -> bytes:
-    """The run's control key: ``--control-key FILE``, ``$OBU_CONTROL_KEY``, ``--tls-dir``'s file;
-    ControlKeyError if a named file holds none, b"" if there is none at all."""
-    from pathlib import Path
-
-    from obu.io import control_key
-
-    if args.control_key:
-        return control_key.read_key(args.control_key)
-    key = control_key.key_from_env()
-    if not key and args.tls_dir and (path := Path(args.tls_dir) / control_key.FILE_NAME).is_file():
-        key = control_key.read_key(path)
-    return key
 
 
 def options_from_args(args: argparse.Namespace, *, fleet: bool, capacity: int) -> HostOptions:
@@ -66,7 +49,8 @@ def options_from_args(args: argparse.Namespace, *, fleet: bool, capacity: int) -
                        close_timeout_s=args.close_timeout_s, idle_timeout_s=args.idle_timeout_s,
                        parent_pid=args.parent_pid, allow_remote=args.allow_remote, tls_dir=args.tls_dir,
                        tls_name=args.tls_name, router=getattr(args, "router", False),
-                       listen=tuple(getattr(args, "listen", None) or ()), control_key=control_key_of(args))
+                       listen=tuple(getattr(args, "listen", None) or ()),
+                       control_key=find_key(args.control_key, args.tls_dir))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -91,7 +75,7 @@ def join_options(opts: HostOptions, wait_s: float) -> HostOptions:
         probe = dataclasses.replace(probe, tls_name=opts.tls_name or opts.host_id or "client")
     session, _, _ = mesh.open_host_session(probe)
     try:
-        info = mesh.discover_run(session, wait_s, opts.run)
+        info = mesh.discover_run(session, wait_s, opts.run, control_key=opts.control_key)
     finally:
         session.close()
     return dataclasses.replace(

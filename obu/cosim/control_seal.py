@@ -67,6 +67,18 @@ def unseal(key: bytes, direction: str, run: str, host: str, data: bytes) -> tupl
     return header[:NONCE_BYTES], int.from_bytes(header[NONCE_BYTES:], "big"), body
 
 
+CHALLENGE_BYTES = 16
+
+
+def proof(key: bytes, what: str, challenge: bytes, *parts: bytes) -> bytes:
+    """The answer to a challenge that only a holder of the key can give: a mesh router's to
+    simbridge's probe (``what`` = router, parts: its name), simbridge's run info to a joining
+    node (info, parts: the info). HMAC-SHA256 over ``jamfront-<what>/v1``, the challenge and the
+    parts, truncated like a seal's tag."""
+    data = b"\0".join((f"jamfront-{what}/v1".encode(), challenge, *parts))
+    return hmac.digest(check_key(key), data, hashlib.sha256)[:TAG_BYTES]
+
+
 def check_key(key: bytes) -> bytes:
     if not isinstance(key, bytes) or len(key) != KEY_BYTES:
         raise ValueError(f"a control key is {KEY_BYTES} bytes")
@@ -142,4 +154,5 @@ class BridgeSeal:
         return seal(self.key, "down", self.run, host, peer.nonce or bytes(NONCE_BYTES), peer.down_seq, body)
 
 
-__all__ = ["KEY_BYTES", "NONCE_BYTES", "BridgeSeal", "HostSeal", "SealError", "seal", "tag_of", "unseal"]
+__all__ = ["CHALLENGE_BYTES", "KEY_BYTES", "NONCE_BYTES", "BridgeSeal", "HostSeal", "SealError", "proof",
+           "seal", "tag_of", "unseal"]

@@ -8,23 +8,27 @@ there (zenoh removes a token when its session or the link to it goes):
 
 ``cosim/_routers/<name>``
     every router of the mesh but simbridge's: a token and a queryable. simbridge asks every router
-    it has seen every second (and at once when its token goes) and ends the run with a
-    fault when one does not answer (the mesh is cut: the hosts behind it cannot be reached).
+    every second (and at once when its token goes) with a fresh challenge; a router that answered
+    with the ``proof`` of the run's control key is there, and when it later does not answer the
+    run ends with a fault (the mesh is cut: the hosts behind it cannot be reached).
 ``cosim/<run>/alive/<host>``
     every host; a host that joined (not started by simbridge) is dead for simbridge when it goes.
 ``cosim/<run>/bridge``
     simbridge; a joined host exits when it goes.
 
 ``cosim/<run>/info`` is simbridge's queryable: a node started with ``obu fleet --connect
-tcp/HOST:PORT`` and no run id asks ``cosim/*/info`` and joins the one run that answers.
+tcp/HOST:PORT`` and no run id asks ``cosim/*/info`` with a challenge and joins the one run that
+answers with the proof of it.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import hmac
 import json
 import logging
+import secrets
 import signal
 import threading
 import time
@@ -33,6 +37,8 @@ from typing import Any
 
 import zenoh
 
+from obu.cosim.control_seal import CHALLENGE_BYTES, TAG_BYTES, check_key, proof
+from obu.io.control_key import find_key
 from obu.io.radio import RadioError, Router, open_client
 from obu.wire import keyspace as ks
 
@@ -77,12 +83,19 @@ def tls_files(tls_dir: str, tls_name: str) -> Any:
 class Presence:
     """A mesh router's liveliness token and its queryable on the same key (simbridge asks it
     whether the router is still reachable: a token alone is not enough, zenoh may re-announce a
-    token of a router behind a cut link)."""
+    token of a router behind a cut link). It answers simbridge's challenge with a ``proof`` made
+    with the run's control key: a token and queryable of someone without the key never count."""
 
-    def __init__(self, session: zenoh.Session, name: str) -> None:
+    def __init__(self, session: zenoh.Session, name: str, control_key: bytes) -> None:
         key = router_token_key(name)
+        check_key(control_key)
+
+        def answer(q: zenoh.Query) -> None:
+            challenge = q.payload.to_bytes() if q.payload is not None else b""
+            q.reply(q.key_expr, proof(control_key, "router", challenge, name.encode()))
+
         self.token = session.liveliness().declare_token(key)
-        self.queryable = session.declare_queryable(key, lambda q: q.reply(q.key_expr, b"here"))
+        self.queryable = session.declare_queryable(key, answer)
 
     def undeclare(self) -> None:
         for ent in (self.queryable, self.token):
@@ -90,24 +103,36 @@ class Presence:
                 ent.undeclare()
 
 
-def open_mesh_router(listen: list[str], connect: list[str], *, name: str = "", tls: Any = None,
-                     allow_remote: bool = False) -> tuple[Router, Presence]:
+def open_mesh_router(listen: list[str], connect: list[str], *, control_key: bytes, name: str = "",
+                     tls: Any = None, allow_remote: bool = False) -> tuple[Router, Presence]:
     """A router of the mesh and its presence (``cosim/_routers/<name>``: token and queryable)."""
     router = Router(listen=listen, connect=connect, tls=tls, allow_remote=allow_remote)
-    return router, Presence(router.session, name or f"r{uuid.uuid4().hex[:8]}")
+    return router, Presence(router.session, name or f"r{uuid.uuid4().hex[:8]}", control_key)
 
 
-def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None) -> dict[str, Any]:
-    """The info of the run to join (``run`` or the only one answering), asked until ``wait_s``."""
+def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None, *,
+                 control_key: bytes = b"") -> dict[str, Any]:
+    """The info of the run to join (``run`` or the only one answering), asked until ``wait_s``.
+    Each query carries a fresh challenge; with ``control_key`` a reply counts only with
+    simbridge's ``proof`` of it, so a client without the key can neither lure nor block a node
+    (a joining node always has the key; a passive capture may go without, unverified)."""
     deadline = time.monotonic() + wait_s
+    refused = 0
     while True:
         runs: dict[str, dict[str, Any]] = {}
-        for reply in session.get(info_key(run) if run else INFO_SELECTOR, timeout=1.0):
+        challenge = secrets.token_bytes(CHALLENGE_BYTES)
+        for reply in session.get(info_key(run) if run else INFO_SELECTOR, payload=challenge, timeout=1.0):
             ok = reply.ok
             if ok is None:
                 continue
+            data = ok.payload.to_bytes()
+            info_bytes, tag = data[:-TAG_BYTES], data[-TAG_BYTES:]
+            if control_key and not hmac.compare_digest(tag, proof(control_key, "info", challenge,
+                                                                  info_bytes)):
+                refused += 1
+                continue
             try:
-                info = json.loads(ok.payload.to_bytes())
+                info = json.loads(info_bytes)
                 runs[str(info["run"])] = info
             except (ValueError, KeyError, TypeError):
                 log.warning("unreadable run info on %s", ok.key_expr)
@@ -116,8 +141,18 @@ def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None) 
         if len(runs) > 1:
             raise RadioError(f"several co-simulations answer ({', '.join(sorted(runs))}): give --cosim-run")
         if time.monotonic() > deadline:
-            raise RadioError(f"no co-simulation answered within {wait_s:.0f} s")
+            hint = f" ({refused} answers without the run's control key refused)" if refused else ""
+            raise RadioError(f"no co-simulation answered within {wait_s:.0f} s{hint}")
         time.sleep(0.2)
+
+
+def info_answer(info_bytes: bytes, control_key: bytes) -> Any:
+    """simbridge's queryable for its run info: the info and the proof of the query's challenge."""
+    def answer(q: zenoh.Query) -> None:
+        challenge = q.payload.to_bytes() if q.payload is not None else b""
+        q.reply(q.key_expr, info_bytes + proof(control_key, "info", challenge, info_bytes))
+
+    return answer
 
 
 # ------------------------------------------------------------------ obu router
@@ -135,15 +170,22 @@ def add_remote_arguments(p: argparse.ArgumentParser) -> None:
                    help="allow endpoints off 127.0.0.1 (logged; every link then tls/)")
     p.add_argument("--tls-dir", default="", help="the run's certificate directory (obu tls)")
     p.add_argument("--tls-name", default="", help="this process's certificate name in --tls-dir")
+    p.add_argument("--control-key", default="", metavar="FILE",
+                   help="the run's control key (default: $OBU_CONTROL_KEY, as simbridge gives it to the "
+                        "hosts it starts, else --tls-dir's control.key); a joining node or router needs it")
 
 
 def main_router(args: argparse.Namespace) -> int:
     """``obu router``: one router of the mesh, until SIGTERM/SIGINT."""
     try:
-        router, presence = open_mesh_router(args.listen, args.connect, name=args.name,
-                                         tls=tls_files(args.tls_dir, args.tls_name or args.name),
-                                         allow_remote=args.allow_remote)
-    except RadioError as exc:
+        key = find_key(args.control_key, args.tls_dir)
+        if not key:
+            raise RadioError("obu router: no control key: give the run's with --control-key FILE (or "
+                             "--tls-dir DIR with its control.key)")
+        router, presence = open_mesh_router(args.listen, args.connect, name=args.name, control_key=key,
+                                            tls=tls_files(args.tls_dir, args.tls_name or args.name),
+                                            allow_remote=args.allow_remote)
+    except (RadioError, ValueError) as exc:  # (ControlKeyError)
         log.error("%s", exc)
         return 2
     stop = threading.Event()
@@ -164,6 +206,6 @@ def open_host_session(opts: Any) -> tuple[zenoh.Session, Router | None, Any]:
     files = tls_files(opts.tls_dir, opts.tls_name)
     if opts.router:
         router, presence = open_mesh_router(list(opts.listen), [opts.endpoint], name=opts.host_id, tls=files,
-                                            allow_remote=opts.allow_remote)
+                                            allow_remote=opts.allow_remote, control_key=opts.control_key)
         return router.session, router, presence
     return open_client(opts.endpoint, tls=files, allow_remote=opts.allow_remote), None, None

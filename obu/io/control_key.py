@@ -80,4 +80,16 @@ def key_from_env() -> bytes:
     return parse_key(text, f"${ENV_VAR}") if text else b""
 
 
-__all__ = ["ENV_VAR", "FILE_NAME", "ControlKeyError", "ensure_key", "key_from_env", "parse_key", "read_key"]
+def find_key(path: str = "", tls_dir: str = "") -> bytes:
+    """A process's key: the file ``path`` (``--control-key``), else ``$OBU_CONTROL_KEY``, else
+    ``tls_dir``'s ``control.key`` if there is one; b"" if none; ControlKeyError if a file holds none."""
+    if path:
+        return read_key(path)
+    key = key_from_env()
+    if not key and tls_dir and (p := Path(tls_dir) / FILE_NAME).is_file():
+        key = read_key(p)
+    return key
+
+
+__all__ = ["ENV_VAR", "FILE_NAME", "ControlKeyError", "ensure_key", "find_key", "key_from_env", "parse_key",
+           "read_key"]

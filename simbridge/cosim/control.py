@@ -11,6 +11,7 @@ dropped and counted (``control_refused``), as is one that does not decode (``bad
 from __future__ import annotations
 
 import contextlib
+import hmac
 import json
 import logging
 import secrets
@@ -23,7 +24,7 @@ import zenoh
 
 from obu.cosim import mesh
 from obu.cosim import protocol as cp
-from obu.cosim.control_seal import KEY_BYTES, BridgeSeal, SealError
+from obu.cosim.control_seal import CHALLENGE_BYTES, KEY_BYTES, BridgeSeal, SealError, proof
 from obu.io import control_key
 from obu.io.radio import Router
 from obu.wire import keyspace as ks
@@ -121,22 +122,25 @@ class ControlChannel:
                                               zenoh.handlers.FifoChannel(1 << 12), history=True)
         self._routers = live.declare_subscriber(mesh.ROUTERS_SELECTOR, zenoh.handlers.FifoChannel(1 << 10),
                                                 history=True)
-        self.routers_seen: set[str] = set()
+        self.routers_seen: set[str] = set()  # routers that answered with the key's proof
         self.routers_lost: set[str] = set()
-        self._probes: dict[str, tuple[Any, float]] = {}  # router -> (its replies, asked at)
+        self._routers_asked: set[str] = set()  # tokens whose router has not proved itself yet
+        self._probes: dict[str, tuple[Any, float, bytes]] = {}  # router -> (its replies, asked at, proof)
         self._last_probe = time.monotonic()
         info_bytes = json.dumps({"run": run_id, **(info or {})}, sort_keys=True).encode()
         self._info = self.session.declare_queryable(mesh.info_key(run_id),
-                                                    lambda q: q.reply(q.key_expr, info_bytes))
+                                                    mesh.info_answer(info_bytes, self.key))
 
     def liveliness(self) -> tuple[set[str], set[str]]:
         """What went since the last call: (hosts whose token went, routers that did not answer).
 
-        A host's token going is its end. A router is asked (``cosim/_routers/<name>``, a query)
-        every ``PROBE_EVERY_S`` and at once when its token goes; it is lost when it does not answer
-        within ``PROBE_TIMEOUT_S``. Tokens alone are not enough: after a cut link zenoh 1.x may
-        announce the token of a router behind it again, and may drop one for a moment while links
-        are set up."""
+        A host's token going is its end. A router is asked (``cosim/_routers/<name>``, a query
+        with a fresh challenge) every ``PROBE_EVERY_S`` and at once when its token goes; it counts
+        as there once it answered with the ``proof`` of the run's control key (mesh.Presence), and
+        is lost when, after that, it does not answer within ``PROBE_TIMEOUT_S``: a token of a
+        client without the key is asked, never counted, and cannot end the run. Tokens alone are
+        not enough: after a cut link zenoh 1.x may announce the token of a router behind it again,
+        and may drop one for a moment while links are set up."""
         now = time.monotonic()
         hosts: set[str] = set()
         while (sample := self._alive.try_recv()) is not None:
@@ -144,35 +148,43 @@ class ControlChannel:
                 hosts.add(str(sample.key_expr).rsplit("/", 1)[1])
         while (sample := self._routers.try_recv()) is not None:
             name = str(sample.key_expr).rsplit("/", 1)[1]
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.routers_seen.add(name)
-            elif name in self.routers_seen:
-                self._probe(name, now)
+            if sample.kind == zenoh.SampleKind.PUT and name not in self.routers_seen:
+                self._routers_asked.add(name)
+            self._probe(name, now)
         if now - self._last_probe >= PROBE_EVERY_S:
             self._last_probe = now
-            for name in sorted(self.routers_seen - self.routers_lost):
+            for name in sorted((self.routers_seen | self._routers_asked) - self.routers_lost):
                 self._probe(name, now)
+        return hosts, self._probe_results(now)
+
+    def _probe_results(self, now: float) -> set[str]:
         lost: set[str] = set()
-        for name, (replies, t0) in list(self._probes.items()):
+        for name, (replies, t0, expected) in list(self._probes.items()):
             answered = done = False
             try:
                 while (reply := replies.try_recv()) is not None:
-                    answered = answered or reply.ok is not None
+                    ok = reply.ok
+                    if ok is not None and hmac.compare_digest(ok.payload.to_bytes(), expected):
+                        answered = True
             except zenoh.ZError:  # the query is over (its channel closed): no more replies
                 done = True
             if answered:
                 del self._probes[name]
+                self._routers_asked.discard(name)
+                self.routers_seen.add(name)
             elif done or now - t0 > PROBE_TIMEOUT_S + 0.5:
                 del self._probes[name]
-                self.routers_lost.add(name)
-                lost.add(name)
-        return hosts, lost
+                if name in self.routers_seen:
+                    self.routers_lost.add(name)
+                    lost.add(name)
+        return lost
 
     def _probe(self, name: str, now: float) -> None:
         if name not in self._probes and name not in self.routers_lost:
+            challenge = secrets.token_bytes(CHALLENGE_BYTES)
             replies = self.session.get(mesh.router_token_key(name), zenoh.handlers.FifoChannel(4),
-                                       timeout=PROBE_TIMEOUT_S)
-            self._probes[name] = (replies, now)
+                                       payload=challenge, timeout=PROBE_TIMEOUT_S)
+            self._probes[name] = (replies, now, proof(self.key, "router", challenge, name.encode()))
 
     @property
     def endpoint(self) -> str:

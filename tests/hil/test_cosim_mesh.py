@@ -179,13 +179,13 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
     procs = Procs(tmp_path)
     errors: list[BaseException] = []
     try:
-        procs.start("r2", "router", "--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tcp/127.0.0.1:{p1}",
-                    "--name", "r2")
-        link = CutLink(p2)
-        procs.start("r3", "router", "--listen", f"tcp/127.0.0.1:{p3}", "--connect",
-                    f"tcp/127.0.0.1:{link.port}", "--name", "r3")
         key = tmp_path / "control.key"
         control_key.ensure_key(key)
+        procs.start("r2", "router", "--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tcp/127.0.0.1:{p1}",
+                    "--name", "r2", "--control-key", str(key))
+        link = CutLink(p2)
+        procs.start("r3", "router", "--listen", f"tcp/127.0.0.1:{p3}", "--connect",
+                    f"tcp/127.0.0.1:{link.port}", "--name", "r3", "--control-key", str(key))
         node2 = procs.start("node2", "fleet", "--connect", f"tcp/127.0.0.1:{p2}", "--host-id", "node2",
                             "--control-key", str(key))
         procs.start("node3", "fleet", "--connect", f"tcp/127.0.0.1:{p3}", "--host-id", "node3",

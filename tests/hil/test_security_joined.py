@@ -43,7 +43,10 @@ def _logs(run_dir: Path) -> dict[str, bytes]:
 
 
 class Snooper:
-    """Another client of the router: subscribes to every control key, keeps what it hears."""
+    """Another client of the router, without the control key: subscribes to every control key,
+    keeps what it hears, and plays a mesh router that never answers (a token alone: before the
+    routers' proofs simbridge ended the run when it did not answer), one that answers without the
+    key, and a second run's info (before the info's proof a node refused to join: several runs)."""
 
     def __init__(self, endpoint: str) -> None:
         self.samples: list[tuple[str, bytes]] = []
@@ -63,8 +66,16 @@ class Snooper:
             return
         sub = session.declare_subscriber(
             "cosim/**", lambda s: self.samples.append((str(s.key_expr), s.payload.to_bytes())))
+        fake_info = json.dumps({"run": "f00d", "road": "other", "margin_m": 1.0, "close_timeout_s": 1.0,
+                                "idle_timeout_s": 1.0}).encode()
+        fakes = [session.liveliness().declare_token("cosim/_routers/silent"),
+                 session.liveliness().declare_token("cosim/_routers/keyless"),
+                 session.declare_queryable("cosim/_routers/keyless",
+                                           lambda q: q.reply(q.key_expr, bytes(16))),
+                 session.declare_queryable("cosim/f00d/info", lambda q: q.reply(q.key_expr, fake_info))]
         self._stop.wait()
-        sub.undeclare()
+        for ent in (sub, *fakes):
+            ent.undeclare()
         session.close()
 
     def stop(self) -> None:
@@ -102,7 +113,9 @@ def test_a_joined_host_in_a_signed_run_gets_sealed_credentials(tmp_path):
             node.wait(timeout=10)
     info = json.loads((tmp_path / "joined" / "cosim.json").read_text())
     assert info["faults"] == [] and [h for h, v in info["hosts"].items() if v["joined"]] == ["node2"]
-    assert info["counters"]["control_refused"] >= 1  # the rogue's Hello
+    # the node with another key found no run: the run's info did not prove itself to it
+    assert "joining co-simulation" not in (tmp_path / "rogue.log").read_text()
+    assert "joining co-simulation" in (tmp_path / "node2.log").read_text()
     assert info["hosts"]["node2"]["assigned"] >= 10
     logs = _logs(tmp_path / "joined")
     assert len(logs) >= 10 and logs == _logs(tmp_path / "inprocess")

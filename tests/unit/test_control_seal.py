@@ -160,3 +160,13 @@ def test_a_run_with_a_broken_key_file_is_refused_before_its_folder_is_touched(tm
                            "--no-progress", *sets])
     assert code == 2 and "control_key_file" in capsys.readouterr().err
     assert {path: path.read_text() for path in before} == before
+
+
+def test_a_proof_answers_its_challenge_with_the_key():
+    from obu.cosim.control_seal import proof
+
+    challenge = bytes(range(16))
+    want = hmac.new(KEY, b"jamfront-router/v1\0" + challenge + b"\0r2", hashlib.sha256).digest()[:16]
+    assert proof(KEY, "router", challenge, b"r2") == want
+    assert proof(KEY, "info", challenge, b"r2") != want
+    assert proof(bytes(32), "router", challenge, b"r2") != want
