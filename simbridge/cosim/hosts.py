@@ -190,7 +190,8 @@ class HostPool:
         while self.joined_count < n and not stop():
             if time.monotonic() > deadline:
                 refused = self.control.refused
-                hint = f"; {refused} control messages refused: another control key?" if refused else ""
+                hint = (f"; {refused} control messages refused: another control key, or an older obu?"
+                        if refused else "")
                 raise CosimError(f"{self.joined_count} of {n} joining hosts said Hello within {timeout_s} s "
                                  f"(router {self.control.endpoint}, run {self.control.run_id}{hint})")
             self._wait(0.05)
