@@ -38,6 +38,7 @@ from obu.cosim import protocol as cp
 from obu.cosim.control_seal import NONCE_BYTES, HostSeal
 from obu.cosim.host import HARD_EXIT_AFTER_S, set_parent_death_signal
 from obu.io.radio import RadioError, open_client
+from obu.io.reception import MAX_AHEAD_MS, MAX_KEPT_AHEAD
 from obu.wire import keyspace as ks
 from simbridge.attack_plan import ATTACKER_HOST, KEY_STATION_BASE, AttackPlan, AttackSettings, Heard
 
@@ -53,6 +54,7 @@ class RoadEar:
         self._base = key_base
         self.samples: list[tuple[ks.IvcKey, int | None, bytes]] = []
         self.bad_keys = 0
+        self.early = 0  # samples tagged far ahead (or too many ahead): dropped
 
     def _pull(self) -> None:
         while (s := self._sub.try_recv()) is not None:
@@ -78,7 +80,10 @@ class RoadEar:
                 break
             time.sleep(0.0005)
         now = [(k, p) for k, c, p in self.samples if c == t_ms]
-        self.samples = [x for x in self.samples if x[1] is not None and x[1] > t_ms]
+        later = [x for x in self.samples if x[1] is not None and x[1] > t_ms]
+        # only the next cycles are kept (the receive buffer's bound, obu/io/reception.py)
+        self.samples = [x for x in later if x[1] <= t_ms + MAX_AHEAD_MS][:MAX_KEPT_AHEAD]
+        self.early += len(later) - len(self.samples)
         return now
 
     def close(self) -> None:
@@ -169,6 +174,7 @@ class Attacker:
         summary = {"injected": dict(self.plan.injected), "total": sum(self.plan.injected.values()),
                    "cycles": self.cycles, "failed": self.plan.failed, "bad_messages": self.bad_messages,
                    "heard_undecodable": self.plan.undecodable_heard, "bad_keys": self.ear.bad_keys,
+                   "heard_early": self.ear.early,
                    "settings": self.plan.s.as_dict(), "exit": reason}
         (self.out / "attack.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
         try:

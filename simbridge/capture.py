@@ -31,7 +31,7 @@ import zenoh
 from obu.cosim import mesh
 from obu.io.control_key import find_key
 from obu.io.radio import RadioError, check_endpoint, open_client
-from obu.io.reception import Heard
+from obu.io.reception import MAX_AHEAD_MS, MAX_BUFFERED, Heard
 from obu.wire import keyspace as ks
 from simbridge.ivcpcap import TAP_CHANNEL_SAMPLES, BroadcastCapture
 
@@ -50,7 +50,10 @@ class CycleSorter:
     released_ms: int | None = None  # the newest cycle released
     late: int = 0
     untagged: int = 0
+    early: int = 0  # tagged beyond MAX_AHEAD_MS after the newest cycle released: dropped
+    overflow: int = 0  # heard while MAX_BUFFERED waited: dropped
     _n: int = 0
+    _held: int = 0  # samples in ``pending``
 
     def add(self, t_ms: int | None, sender: int, sample: bytes) -> list[tuple[int, list[Heard]]]:
         """One broadcast; returns the cycles it makes ready (a late one: itself, at once)."""
@@ -61,6 +64,13 @@ class CycleSorter:
         if self.released_ms is not None and t_ms <= self.released_ms:
             self.late += 1
             return [(t_ms, [(sender, None, sample)])]
+        if self.released_ms is not None and t_ms > self.released_ms + MAX_AHEAD_MS:
+            self.early += 1  # (the receive buffer's bound, obu/io/reception.py)
+            return []
+        if self._held >= MAX_BUFFERED:
+            self.overflow += 1
+            return []
+        self._held += 1
         self.pending.setdefault(t_ms, []).append((sender, self._n, sample))
         return self.ready()
 
@@ -75,8 +85,14 @@ class CycleSorter:
         out = []
         for t_ms in cycles:
             items = sorted(self.pending.pop(t_ms), key=lambda p: (p[0], p[1]))
+            self._held -= len(items)
             out.append((t_ms, [(s, None, b) for s, _, b in items]))
             self.released_ms = t_ms
+        if self.released_ms is not None:  # what was kept before a cycle was known, far ahead of it
+            for t_ms in [t for t in self.pending if t > self.released_ms + MAX_AHEAD_MS]:
+                n = len(self.pending.pop(t_ms))
+                self._held -= n
+                self.early += n
         return out
 
 
@@ -124,7 +140,8 @@ def capture_run(session: zenoh.Session, out: str | Path, *, run: str | None = No
         watch.undeclare()
         sub.undeclare()
         cap.close()
-    return {**cap.counters(), "late": sorter.late, "untagged": sorter.untagged, "bad_keys": bad_keys}
+    return {**cap.counters(), "late": sorter.late, "untagged": sorter.untagged, "early": sorter.early,
+            "overflow": sorter.overflow, "bad_keys": bad_keys}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -221,3 +221,44 @@ def test_the_in_process_mode_refuses_an_attack(tmp_path):
     with pytest.raises(ConfigError, match="process or fleet mode"):
         run_inprocess(SCENARIO, tmp_path)
     assert not (tmp_path / "events").exists()  # refused before anything was written
+
+
+class _Sample:
+    def __init__(self, key: str, t_ms: int, payload: bytes) -> None:
+        from obu.wire import keyspace as ks
+
+        self.key_expr, self._payload = key, payload
+        self.attachment = _Bytes(ks.cycle_tag(t_ms))
+
+    @property
+    def payload(self) -> _Bytes:
+        return _Bytes(self._payload)
+
+
+class _Bytes:
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+class _Sub:
+    def __init__(self, samples: list[_Sample]) -> None:
+        self._samples = samples
+
+    def try_recv(self) -> _Sample | None:
+        return self._samples.pop(0) if self._samples else None
+
+
+def test_the_attackers_ear_keeps_only_the_next_cycles():
+    from simbridge.attacker import RoadEar
+
+    ear = RoadEar.__new__(RoadEar)  # (its zenoh subscriber replaced by a list)
+    ear._base, ear.samples, ear.bad_keys, ear.early = 1000, [], 0, 0
+    ear._sub = _Sub([_Sample("ivc/road/0/1/7", 2000, b"now"), _Sample("ivc/road/0/1/8", 4000, b"next"),
+                     _Sample("ivc/road/0/1/9", 2000 + 10_001, b"far"),
+                     _Sample("ivc/road/0/1/9", 10**12, b"x")])
+    got = ear.wait({7}, 2000, 0.0)
+    assert [(k.station, p) for k, p in got] == [(7, b"now")]
+    assert [(k.station, c) for k, c, _ in ear.samples] == [(8, 4000)] and ear.early == 2

@@ -200,6 +200,21 @@ def test_live_sorter_releases_cycles_in_order_after_the_lag():
     assert s.pending == {}
 
 
+def test_live_sorter_drops_what_is_tagged_far_ahead_and_bounds_what_waits(monkeypatch):
+    from simbridge import capture
+
+    s = capture.CycleSorter(lag=1)
+    assert s.add(10**12, 7, b"forged before any cycle") == []  # kept: nothing is known yet
+    assert s.add(2000, 4, b"a") == [(2000, [(4, None, b"a")])]  # (the forged one is a newer cycle)
+    assert s.early == 1 and s.pending == {}  # 2000 released: the forged one was far ahead of it
+    assert s.add(4000, 4, b"b") == []
+    assert s.add(2000 + 10_001, 7, b"forged") == [] and s.early == 2  # beyond MAX_AHEAD_MS (10 s)
+    assert s.add(2000 + 10_000, 5, b"c") == [(4000, [(4, None, b"b")])]  # just within: kept
+    monkeypatch.setattr(capture, "MAX_BUFFERED", 1)
+    assert s.add(12_000, 6, b"d") == [] and s.overflow == 1
+    assert s.rest() == [(12_000, [(5, None, b"c")])]
+
+
 def test_bad_input_is_a_counted_omission_or_a_clear_error(tmp_path: Path, run_dir: Path):
     from obu.__main__ import main
     from simbridge.ivcpcap import BroadcastCapture
