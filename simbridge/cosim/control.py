@@ -191,6 +191,8 @@ class ControlChannel:
         return self.router.endpoint
 
     def add_host(self, host_id: str) -> None:
+        if host_id in self._pubs:  # a joined host's new process: the same key
+            return
         self._pubs[host_id] = self.session.declare_publisher(
             ks.down_key(self.run_id, host_id), congestion_control=zenoh.CongestionControl.BLOCK)
 

@@ -82,6 +82,7 @@ class HostPool:
         self.tls_dir = ""  # the run's certificates (allow_remote): the hosts' "client" certificate
         self.zygote_warm: dict[str, Any] | None = None  # what a new zygote builds first (Zygote.warm)
         self.joined_count = 0
+        self._rejoin: dict[str, tuple[int, int, bytes]] = {}  # joined host id -> its new process's Hello
 
     # ------------------------------------------------------------------ processes
     def _argv(self, host_id: str, parent_pid: int) -> list[str]:
@@ -156,6 +157,13 @@ class HostPool:
         host = self.hosts.get(host_id)
         if host is None:
             self._join(host_id, pid, capacity, box_key)
+            return
+        if host.joined:  # a new process of a joined host id (the seal took its new nonce): restarted
+            log.info("host %s joined again (pid %d on its machine)", host_id, pid)
+            host.proc.lost()  # the earlier process is gone: its stations are reaped first
+            self._rejoin[host_id] = (pid, capacity, box_key)
+            if host.dead:  # reaped already
+                self._rejoined(host_id)
             return
         host.hello = True
         log.debug("host %s up (pid %d) after %.2f s", host_id, pid, time.monotonic() - host.started_mono)
@@ -268,7 +276,15 @@ class HostPool:
                 self.station_host.pop(station, None)
             host.stations.clear()
             died.append((host, stations))
+        for host_id in [h for h in self._rejoin if self.hosts[h].dead]:  # (hello)
+            self._rejoined(host_id)
         return died
+
+    def _rejoined(self, host_id: str) -> None:
+        """A joined host's new process takes the place of its reaped predecessor."""
+        del self.hosts[host_id]
+        self.joined_count -= 1
+        self._join(host_id, *self._rejoin.pop(host_id))
 
     def release(self, station: int) -> Host | None:
         """The station's vehicle left: the host that ran it (None if none did)."""

@@ -207,6 +207,12 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
         _wait_t(bridge, 30.0, thread, errors)
         node2.kill()  # one node's host dies
         _wait_t(bridge, 50.0, thread, errors)  # ... and the run goes on
+        procs.start("node2-again", "fleet", "--connect", f"tcp/127.0.0.1:{p2}", "--host-id", "node2",
+                    "--control-key", str(key))  # ... and it comes back under its name
+        deadline = time.monotonic() + 60
+        while not ((again := bridge.hosts.get("node2")) is not None and again.stations and not again.dead):
+            assert thread.is_alive() and time.monotonic() < deadline, f"node2 got no vehicle again: {errors}"
+            time.sleep(0.05)
         cut_at = time.monotonic()
         link.cut()
         thread.join(timeout=30)
@@ -219,6 +225,7 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
     kinds = [f["kind"] for f in info["faults"]]
     died = [f for f in info["faults"] if f["kind"] == "host_died"]
     assert died and died[0]["host"] == "node2" and 30.0 <= died[0]["t_s"] < 50.0, info["faults"]
+    assert info["hosts"]["node2"]["assigned"] > 0  # its second process's vehicles
     assert "router_lost" in kinds and info["ended_early"], kinds
     # the loss is noticed on the wall clock (zenoh's link lease), while the lockstep run goes on at
     # tens of times real time: bound the wall time after the cut, and check the run ended before its end

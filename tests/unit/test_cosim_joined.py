@@ -65,6 +65,25 @@ def test_a_joined_host_whose_token_goes_is_reaped_with_its_stations():
     assert pool.hosts["jA"].proc.poll() == -1
 
 
+def test_a_joined_host_that_comes_back_takes_its_place_after_its_stations_are_reaped():
+    pool, control = _pool()
+    pool.hello("jA", 11, 10, b"old key")
+    pool.hosts["jA"].stations.add(5)
+    pool.station_host[5] = "jA"
+    pool.hello("jA", 12, 4, b"new key")  # its new process (before its token went)
+    assert pool.hosts["jA"].box_key == b"old key"  # the old one's station is not yet reaped
+    died = pool.reap()
+    assert [(h.host_id, s) for h, s in died] == [("jA", [5])] and pool.station_host == {}
+    new = pool.hosts["jA"]
+    assert (new.box_key, new.capacity, new.dead, new.stations, pool.joined_count) == (b"new key", 4, False,
+                                                                                    set(), 1)
+    assert pool.acquire() is new and control.added == ["jA", "jA"]
+    pool.lost({"jA"})  # and again after it was reaped: at once
+    pool.reap()
+    pool.hello("jA", 13, 2, b"third key")
+    assert pool.hosts["jA"].box_key == b"third key" and not pool.hosts["jA"].dead
+
+
 def test_process_mode_ignores_a_hello_it_did_not_ask_for():
     pool, control = _pool(fleet=False)
     pool.hello("jA", 11, 10)
