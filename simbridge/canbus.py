@@ -137,6 +137,7 @@ class VehicleBusBank:
         self._record_dir = Path(record_dir) if record_dir is not None else None
         self._prefix = channel_prefix
         self._zenoh = zenoh_session  # ``open(vid, transport="zenoh")``: buses on this session
+        self.zenoh_key = b""  # ... their frames authenticated with it (the run's control key; zenoh_can.py)
         self._zenoh_run = zenoh_run
         self._ports: PortBlocks | None = None
         self._base_port = base_port
@@ -277,9 +278,8 @@ class VehicleBusBank:
         return Endpoint(ZENOH, can_key(run, vid, "in"), None, can_key(run, vid, "out"), None)
 
     def open(self, vid: int, transport: str | None = None) -> Endpoint:
-        """The vehicle's endpoints, opening both buses the first time (slots are never reused
-        within a bank, so a late frame of a finished OBU cannot reach a new vehicle).
-        ``transport="zenoh"``: its buses are zenoh keys (``can/<run>/<vid>/in|out``)."""
+        """The vehicle's endpoints, opening both buses the first time (slots are never reused in a
+        bank: a late frame of a finished OBU cannot reach a new vehicle). ``transport="zenoh"``: keys."""
         ch = self._open.get(vid)
         if ch is not None:
             return ch.endpoint
@@ -289,10 +289,11 @@ class VehicleBusBank:
             ep = self._endpoint(vid, self._next_slot)
             self._next_slot += 1
         session = self._zenoh if ep.interface == ZENOH else None
+        zk = {"session": session, "mac_key": self.zenoh_key}
         bus = (self._inputs.bus_for(ep.channel, ep.port) if ep.interface == "udp_multicast"
-               else open_bus(ep.interface, ep.channel, port=ep.port, session=session, receive=False))
+               else open_bus(ep.interface, ep.channel, port=ep.port, receive=False, **zk))
         try:
-            out_bus = open_bus(ep.interface, ep.out_channel, port=ep.out_port, session=session)
+            out_bus = open_bus(ep.interface, ep.out_channel, port=ep.out_port, **zk)
             rec = open_recorder(self._record_dir / f"obu-{vid}.log") if self._record_dir is not None else None
         except Exception:
             bus.shutdown()

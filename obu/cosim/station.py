@@ -114,12 +114,14 @@ class Station:
         self.out_bus = None
         try:
             # zenoh CAN (a host on another machine): the buses are keys on the host's session
+            # (authenticated with the run's control key: obu/io/zenoh_can.py)
             self.bus = canio.open_bus(assign.can_interface, assign.can_channel, port=assign.can_port,
-                                      session=session)
+                                      session=session, mac_key=opts.control_key)
             if assign.can_out_channel:  # a separate output bus (simbridge reads the OBU's frames there)
                 try:
                     self.out_bus = canio.open_out_bus(assign.can_interface, assign.can_out_channel,
-                                                      port=assign.can_out_port, session=session)
+                                                      port=assign.can_out_port, session=session,
+                                                      mac_key=opts.control_key)
                 except Exception:
                     self.bus.shutdown()
                     raise

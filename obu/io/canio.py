@@ -82,7 +82,7 @@ def _enlarge_receive_buffer(bus: can.BusABC) -> None:
 
 
 def open_bus(interface: str, channel: str, *, port: int | None = None, session: object = None,
-             receive: bool = True) -> can.BusABC:
+             receive: bool = True, mac_key: bytes = b"") -> can.BusABC:
     """Open a python-can bus: ``virtual`` (one process), ``udp_multicast`` (IPv4, hop_limit=0),
     ``socketcan`` (a real interface such as can0) or ``zenoh`` (frames over zenoh between machines,
     ``obu/io/zenoh_can.py``: on the zenoh ``session`` given; ``receive=False``: send only).
@@ -111,7 +111,7 @@ def open_bus(interface: str, channel: str, *, port: int | None = None, session: 
             if session is None:
                 raise BusOpenError(f"zenoh CAN bus {channel!r} needs a zenoh session")
             return can.Bus(interface="zenoh", channel=channel, session=session, receive=receive,
-                           ignore_config=True)
+                           mac_key=mac_key, ignore_config=True)
         return can.Bus(interface="socketcan", channel=channel)
     except BusOpenError:
         raise
@@ -156,11 +156,11 @@ def hear_only_own_group(bus: can.BusABC) -> bool:
 
 
 def open_out_bus(interface: str, channel: str, *, port: int | None = None,
-                 session: object = None) -> can.BusABC:
+                 session: object = None, mac_key: bytes = b"") -> can.BusABC:
     """A bus only written to (an OBU's separate output bus): ``open_bus``, then, for
     ``udp_multicast``, ``stop_receiving`` so that our own looped-back frames are not queued
     (``zenoh``: no subscriber)."""
-    bus = open_bus(interface, channel, port=port, session=session, receive=False)
+    bus = open_bus(interface, channel, port=port, session=session, receive=False, mac_key=mac_key)
     if interface == "udp_multicast":
         stop_receiving(bus)
     return bus

@@ -14,12 +14,19 @@ simbridge, ``can_key``). Every frame is one sample in python-can's own wire form
   sample carries the sending bus's id in its attachment.
 - ``_recv_internal`` never blocks the zenoh thread: frames go from the subscriber callback into a
   queue, and a socket pair makes the bus selectable (``fileno``), as the hosts' event loops need.
+- ``mac_key`` (the co-simulation's control key, obu/io/control_key.py): every frame is
+  authenticated, as SecOC does on a vehicle bus: the attachment is ``bus id (8) | seq (8) | tag
+  (16)``, the tag the ``proof`` (obu/cosim/control_seal.py) of the id and seq with the key and the
+  frame's bytes, the seq rising per sending bus; a frame without a right tag, or with a seq not
+  above the last one of its sender, is counted (``bad_frames``) and dropped. Without a key the
+  attachment is the bus id alone (any client of the router could then write on the bus).
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import hmac
 import logging
 import os
 import select
@@ -31,6 +38,7 @@ import can
 import zenoh
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
+from obu.cosim.control_seal import TAG_BYTES, proof
 from obu.wire.keyspace import ProtocolError, _check_chunk
 
 log = logging.getLogger(__name__)
@@ -63,7 +71,7 @@ class ZenohCanBus(can.BusABC):
 
     def __init__(self, channel: Any, can_filters: Any = None, *, session: zenoh.Session | None = None,
                  endpoint: str | None = None, receive: bool = True, receive_own_messages: bool = False,
-                 **kwargs: Any) -> None:
+                 mac_key: bytes = b"", **kwargs: Any) -> None:
         try:
             key = check_can_channel(channel)
         except ProtocolError as exc:
@@ -84,7 +92,10 @@ class ZenohCanBus(can.BusABC):
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
-        self.bad_frames = 0  # samples that are not python-can frames (dropped)
+        self.bad_frames = 0  # samples that are not python-can frames, or not authenticated (dropped)
+        self._mac_key = mac_key
+        self._seq = 0
+        self._last_seq: dict[bytes, int] = {}  # sending bus id -> the last seq taken
         self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                               reliability=zenoh.Reliability.RELIABLE)
         self._sub = session.declare_subscriber(key, self._on_sample) if receive else None
@@ -94,13 +105,18 @@ class ZenohCanBus(can.BusABC):
     # zenoh thread: unpack, queue, wake the reader
     def _on_sample(self, sample: zenoh.Sample) -> None:
         att = sample.attachment
-        if not self._receive_own and att is not None and att.to_bytes() == self._id:
+        att_bytes = att.to_bytes() if att is not None else b""
+        if not self._receive_own and att_bytes[:8] == self._id:
             return
+        data = sample.payload.to_bytes()
         try:
-            msg = unpack_message(sample.payload.to_bytes(), check=True)
-        except Exception as exc:  # not python-can's wire format: counted, never a crash
+            if self._mac_key:
+                self._check(att_bytes, data)
+            msg = unpack_message(data, check=True)
+        except Exception as exc:  # not python-can's wire format, or not ours: counted, never a crash
             self.bad_frames += 1
-            log.warning("%s: dropped a sample that is not a CAN frame: %s", self.channel_info, exc)
+            if self.bad_frames & (self.bad_frames - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+                log.warning("%s: dropped a sample (%d so far): %s", self.channel_info, self.bad_frames, exc)
             return
         msg.channel = self._key
         msg.is_rx = True
@@ -108,9 +124,27 @@ class ZenohCanBus(can.BusABC):
         with contextlib.suppress(BlockingIOError):
             self._wake_w.send(b"\0")
 
+    def _check(self, att: bytes, data: bytes) -> None:
+        sender, seq_bytes, tag = att[:8], att[8:16], att[16:]
+        if len(att) != 8 + 8 + TAG_BYTES or not hmac.compare_digest(
+                tag, proof(self._mac_key, "can", sender + seq_bytes, self._key.encode(), data)):
+            raise ValueError("a frame without a valid tag (forged, altered, or another key)")
+        seq = int.from_bytes(seq_bytes, "big")
+        if seq <= self._last_seq.get(sender, 0):
+            raise ValueError(f"a frame played again (seq {seq})")
+        self._last_seq[sender] = seq
+
+    def _attachment(self, data: bytes) -> bytes:
+        if not self._mac_key:
+            return self._id
+        self._seq += 1
+        head = self._id + self._seq.to_bytes(8, "big")
+        return head + proof(self._mac_key, "can", head, self._key.encode(), data)
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        data = pack_message(msg)
         try:
-            self._pub.put(pack_message(msg), attachment=self._id)
+            self._pub.put(data, attachment=self._attachment(data))
         except zenoh.ZError as exc:
             raise can.CanOperationError(f"{self.channel_info}: send failed: {exc}") from exc
 

@@ -174,3 +174,42 @@ def test_can_over_zenoh_is_a_python_can_interface():
                 bus.shutdown()
             a.close()
             b.close()
+
+
+def test_can_over_zenoh_with_the_runs_key_takes_only_its_frames():
+    key_a, key_b = bytes(range(32)), bytes(32)
+    with radio.Router(_port()) as r:
+        a, b, c = (radio.open_client(r.endpoint) for _ in range(3))
+        key = can_key("run1", 4, "in")
+        raw: list[tuple[bytes, bytes]] = []  # what another client hears: payload and attachment
+        tap = c.declare_subscriber(key, lambda s: raw.append((s.payload.to_bytes(), s.attachment.to_bytes())))
+        tx = canio.open_out_bus("zenoh", key, session=a, mac_key=key_a)
+        rx = canio.open_bus("zenoh", key, session=b, mac_key=key_a)
+        other = canio.open_bus("zenoh", key, session=b, mac_key=key_b)  # another run's key
+        try:
+            time.sleep(0.2)
+            frames = [can.Message(arbitration_id=0x100 + i, data=bytes([i]), is_extended_id=False)
+                      for i in range(3)]
+            for m in frames:
+                tx.send(m)
+            assert [rx.recv(timeout=2.0).arbitration_id for _ in frames] == [0x100, 0x101, 0x102]
+            deadline = time.monotonic() + 5.0
+            while len(raw) < 3 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            payload, att = raw[0]
+            c.put(key, payload, attachment=att)  # played again
+            c.put(key, payload, attachment=att[:8])  # without a tag
+            c.put(key, payload, attachment=att[:-1] + bytes([att[-1] ^ 1]))  # another tag
+            tx.send(frames[0])
+            assert rx.recv(timeout=2.0).arbitration_id == 0x100 and rx.recv(timeout=0.2) is None
+            deadline = time.monotonic() + 5.0
+            while rx.bad_frames < 3 and time.monotonic() < deadline:  # (zenoh's threads, under load)
+                time.sleep(0.02)
+            assert rx.bad_frames == 3 and rx.recv(timeout=0) is None
+            assert canio.drain(other) == [] and other.bad_frames >= 4  # none opened with its key
+        finally:
+            for bus in (tx, rx, other):
+                bus.shutdown()
+            tap.undeclare()
+            for s in (a, b, c):
+                s.close()
