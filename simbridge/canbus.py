@@ -124,7 +124,7 @@ class VehicleBusBank:
                  dbc_path: str | Path | None = None, record_dir: str | Path | None = None,
                  frames_path: str | Path | None = None, channel_prefix: str = "veh",
                  db: Any = None, geometry: RoadGeometry | None = None, zenoh_session: Any = None,
-                 zenoh_run: str = "") -> None:
+                 zenoh_run: str = "", zenoh_key: bytes = b"") -> None:
         """``geometry``: the road on the earth the GNSS fixes are placed on (the OBUs' ``[map]``,
         ``geo.geometry_of(scenario.obu_config())``); default: the default config's road."""
         if interface not in INTERFACES:
@@ -137,8 +137,7 @@ class VehicleBusBank:
         self._record_dir = Path(record_dir) if record_dir is not None else None
         self._prefix = channel_prefix
         self._zenoh = zenoh_session  # ``open(vid, transport="zenoh")``: buses on this session
-        self.zenoh_key = b""  # ... their frames authenticated with it (the run's control key; zenoh_can.py)
-        self._zenoh_run = zenoh_run
+        self.zenoh_key, self._zenoh_run = zenoh_key, zenoh_run  # (frames authenticated: zenoh_can.py)
         self._ports: PortBlocks | None = None
         self._base_port = base_port
         self._next_slot = 0
