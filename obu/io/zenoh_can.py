@@ -16,16 +16,19 @@ simbridge, ``can_key``). Every frame is one sample in python-can's own wire form
   queue, and a socket pair makes the bus selectable (``fileno``), as the hosts' event loops need.
 - ``mac_key`` (the co-simulation's control key, obu/io/control_key.py): every frame is
   authenticated, as SecOC does on a vehicle bus: the attachment is ``bus id (8) | seq (8) | tag
-  (16)``, the tag the ``proof`` (obu/cosim/control_seal.py) of the id and seq with the key and the
-  frame's bytes, the seq rising per sending bus; a frame without a right tag, or with a seq not
-  above the last one of its sender, is counted (``bad_frames``) and dropped. Without a key the
-  attachment is the bus id alone (any client of the router could then write on the bus).
+  (16)``, the tag keyed BLAKE2s-128 (RFC 7693's MAC mode; a third of HMAC-SHA256's cost, and this
+  runs per frame) over id, seq, the bus's key expression, 0 and the frame's bytes, keyed with
+  ``can_mac_key(mac_key)`` (HMAC-SHA256 of the label ``jamfront-can/v1``: a key of its own); the
+  seq rises per sending bus. A frame without a right tag, or with a seq not above the last one of
+  its sender, is counted (``bad_frames``) and dropped. Without a key the attachment is the bus
+  id alone (any client of the router could then write on the bus).
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import hashlib
 import hmac
 import logging
 import os
@@ -38,7 +41,7 @@ import can
 import zenoh
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
-from obu.cosim.control_seal import TAG_BYTES, proof
+from obu.cosim.control_seal import TAG_BYTES, check_key
 from obu.wire.keyspace import ProtocolError, _check_chunk
 
 log = logging.getLogger(__name__)
@@ -54,6 +57,11 @@ def can_key(run: str, vid: int, direction: str) -> str:
     if isinstance(vid, bool) or not isinstance(vid, int) or vid < 0:
         raise ProtocolError(f"vehicle id {vid!r} is not an integer >= 0")
     return f"{CAN_PREFIX}/{_check_chunk('run', run)}/{vid}/{direction}"
+
+
+def can_mac_key(key: bytes) -> bytes:
+    """The frames' own MAC key, derived from the run's control key (module docstring)."""
+    return hmac.digest(check_key(key), b"jamfront-can/v1", hashlib.sha256)
 
 
 def check_can_channel(channel: str) -> str:
@@ -93,7 +101,8 @@ class ZenohCanBus(can.BusABC):
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self.bad_frames = 0  # samples that are not python-can frames, or not authenticated (dropped)
-        self._mac_key = mac_key
+        self._mac = can_mac_key(mac_key) if mac_key else b""
+        self._key_z = key.encode() + b"\0"
         self._seq = 0
         self._last_seq: dict[bytes, int] = {}  # sending bus id -> the last seq taken
         self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -110,7 +119,7 @@ class ZenohCanBus(can.BusABC):
             return
         data = sample.payload.to_bytes()
         try:
-            if self._mac_key:
+            if self._mac:
                 self._check(att_bytes, data)
             msg = unpack_message(data, check=True)
         except Exception as exc:  # not python-can's wire format, or not ours: counted, never a crash
@@ -124,22 +133,23 @@ class ZenohCanBus(can.BusABC):
         with contextlib.suppress(BlockingIOError):
             self._wake_w.send(b"\0")
 
+    def _tag(self, head: bytes, data: bytes) -> bytes:
+        return hashlib.blake2s(head + self._key_z + data, key=self._mac, digest_size=TAG_BYTES).digest()
+
     def _check(self, att: bytes, data: bytes) -> None:
-        sender, seq_bytes, tag = att[:8], att[8:16], att[16:]
-        if len(att) != 8 + 8 + TAG_BYTES or not hmac.compare_digest(
-                tag, proof(self._mac_key, "can", sender + seq_bytes, self._key.encode(), data)):
+        if len(att) != 16 + TAG_BYTES or not hmac.compare_digest(att[16:], self._tag(att[:16], data)):
             raise ValueError("a frame without a valid tag (forged, altered, or another key)")
-        seq = int.from_bytes(seq_bytes, "big")
+        sender, seq = att[:8], int.from_bytes(att[8:16], "big")
         if seq <= self._last_seq.get(sender, 0):
             raise ValueError(f"a frame played again (seq {seq})")
         self._last_seq[sender] = seq
 
     def _attachment(self, data: bytes) -> bytes:
-        if not self._mac_key:
+        if not self._mac:
             return self._id
         self._seq += 1
         head = self._id + self._seq.to_bytes(8, "big")
-        return head + proof(self._mac_key, "can", head, self._key.encode(), data)
+        return head + self._tag(head, data)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         data = pack_message(msg)

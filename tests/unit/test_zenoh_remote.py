@@ -4,6 +4,8 @@ run's CA), checked on loopback; the python-can interface for CAN frames over zen
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
+import hmac
 import json
 import logging
 import random
@@ -197,6 +199,10 @@ def test_can_over_zenoh_with_the_runs_key_takes_only_its_frames():
             while len(raw) < 3 and time.monotonic() < deadline:
                 time.sleep(0.02)
             payload, att = raw[0]
+            # the tag by hand (obu/io/zenoh_can.py): keyed BLAKE2s-128 over id, seq, key, 0, frame
+            mac_key = hmac.new(key_a, b"jamfront-can/v1", hashlib.sha256).digest()
+            want = hashlib.blake2s(att[:16] + key.encode() + b"\0" + payload, key=mac_key, digest_size=16)
+            assert att[16:] == want.digest() and int.from_bytes(att[8:16], "big") == 1
             c.put(key, payload, attachment=att)  # played again
             c.put(key, payload, attachment=att[:8])  # without a tag
             c.put(key, payload, attachment=att[:-1] + bytes([att[-1] ^ 1]))  # another tag
