@@ -40,6 +40,11 @@ class SealError(ProtocolError):
     """A control message without a valid seal: forged, altered, for another host or run, replayed."""
 
 
+class SupersededError(SealError):
+    """A right seal for another process of this host id after this one was the host: a later
+    process said Hello (simbridge seals to the last Hello's nonce), so this one is not the host."""
+
+
 @functools.lru_cache(maxsize=4096)
 def _context(direction: str, run: str, host: str) -> bytes:
     return b"".join((CONTEXT, direction.encode(), b"\0", run.encode(), b"\0", host.encode(), b"\0"))
@@ -73,9 +78,14 @@ CHALLENGE_BYTES = 16
 def proof(key: bytes, what: str, challenge: bytes, *parts: bytes) -> bytes:
     """The answer to a challenge that only a holder of the key can give: a mesh router's to
     simbridge's probe (``what`` = router, parts: its name), simbridge's run info to a joining
-    node (info, parts: the info). HMAC-SHA256 over ``jamfront-<what>/v1``, the challenge and the
-    parts, truncated like a seal's tag."""
-    data = b"\0".join((f"jamfront-{what}/v1".encode(), challenge, *parts))
+    node (info, parts: the info). HMAC-SHA256 over ``jamfront-<what>/v1``, then the challenge and
+    each part with its length before it (4 bytes, big-endian: no two inputs share a text),
+    truncated like a seal's tag. ValueError for a challenge that is not CHALLENGE_BYTES long (an
+    answerer proves only a challenge of the asker's size, never text an attacker chose)."""
+    if len(challenge) != CHALLENGE_BYTES:
+        raise ValueError(f"a challenge is {CHALLENGE_BYTES} bytes")
+    fields = (challenge, *parts)
+    data = b"".join((f"jamfront-{what}/v1".encode(), *(len(x).to_bytes(4, "big") + x for x in fields)))
     return hmac.digest(check_key(key), data, hashlib.sha256)[:TAG_BYTES]
 
 
@@ -103,7 +113,12 @@ class HostSeal:
     def down(self, data: bytes) -> bytes:
         nonce, seq, body = unseal(self.key, "down", self.run, self.host, data)
         if nonce != self.nonce:
-            raise SealError(f"a down control message for an earlier process of host {self.host!r}")
+            # once this process took a message of its own (a later one cannot have yet), a right
+            # seal to another nonce says a later process said Hello (zeros: sent before any Hello)
+            if self._down_seq >= 0 and nonce != bytes(NONCE_BYTES):
+                raise SupersededError(f"a later process of host {self.host!r} said Hello: "
+                                      "this one is not the host")
+            raise SealError(f"a down control message for another process of host {self.host!r}")
         if seq <= self._down_seq:
             raise SealError(f"a down control message played again (seq {seq}, last {self._down_seq})")
         self._down_seq = seq
@@ -154,5 +169,5 @@ class BridgeSeal:
         return seal(self.key, "down", self.run, host, peer.nonce or bytes(NONCE_BYTES), peer.down_seq, body)
 
 
-__all__ = ["CHALLENGE_BYTES", "KEY_BYTES", "NONCE_BYTES", "BridgeSeal", "HostSeal", "SealError", "proof",
-           "seal", "tag_of", "unseal"]
+__all__ = ["CHALLENGE_BYTES", "KEY_BYTES", "NONCE_BYTES", "BridgeSeal", "HostSeal", "SealError",
+           "SupersededError", "proof", "seal", "tag_of", "unseal"]

@@ -36,7 +36,7 @@ import zenoh
 
 from obu.cosim import mesh
 from obu.cosim import protocol as cp
-from obu.cosim.control_seal import NONCE_BYTES, HostSeal
+from obu.cosim.control_seal import NONCE_BYTES, HostSeal, SupersededError
 from obu.cosim.station import HostOptions, Station
 from obu.io import canio, memtrace
 from obu.io.gcpolicy import collecting_less
@@ -149,6 +149,9 @@ class LockstepHost:
     def _on_down(self, sample: zenoh.Sample) -> None:
         try:
             msg = cp.decode(self._seal.down(sample.payload.to_bytes()))
+        except SupersededError as exc:  # its stations run on in the later process: end this one
+            log.warning("host %s: %s", self.opts.host_id, exc)
+            msg = cp.Shutdown("superseded by a later process of this host id")
         except cp.ProtocolError as exc:
             self.bad_messages += 1
             if self.bad_messages & (self.bad_messages - 1) == 0:  # 1, 2, 4, 8, ...: no log flood

@@ -92,7 +92,8 @@ class Presence:
 
         def answer(q: zenoh.Query) -> None:
             challenge = q.payload.to_bytes() if q.payload is not None else b""
-            q.reply(q.key_expr, proof(control_key, "router", challenge, name.encode()))
+            if len(challenge) == CHALLENGE_BYTES:  # (a proof of nothing else)
+                q.reply(q.key_expr, proof(control_key, "router", challenge, name.encode()))
 
         self.token = session.liveliness().declare_token(key)
         self.queryable = session.declare_queryable(key, answer)
@@ -121,7 +122,9 @@ def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None, 
     while True:
         runs: dict[str, dict[str, Any]] = {}
         challenge = secrets.token_bytes(CHALLENGE_BYTES)
-        for reply in session.get(info_key(run) if run else INFO_SELECTOR, payload=challenge, timeout=1.0):
+        # every reply (no consolidation: another queryable's must not hide simbridge's)
+        for reply in session.get(info_key(run) if run else INFO_SELECTOR, payload=challenge, timeout=1.0,
+                                 consolidation=zenoh.ConsolidationMode.NONE):
             ok = reply.ok
             if ok is None:
                 continue
@@ -150,7 +153,8 @@ def info_answer(info_bytes: bytes, control_key: bytes) -> Any:
     """simbridge's queryable for its run info: the info and the proof of the query's challenge."""
     def answer(q: zenoh.Query) -> None:
         challenge = q.payload.to_bytes() if q.payload is not None else b""
-        q.reply(q.key_expr, info_bytes + proof(control_key, "info", challenge, info_bytes))
+        if len(challenge) == CHALLENGE_BYTES:  # (a proof of nothing else)
+            q.reply(q.key_expr, info_bytes + proof(control_key, "info", challenge, info_bytes))
 
     return answer
 

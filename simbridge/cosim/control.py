@@ -181,9 +181,15 @@ class ControlChannel:
 
     def _probe(self, name: str, now: float) -> None:
         if name not in self._probes and name not in self.routers_lost:
+            try:
+                key = mesh.router_token_key(name)
+            except cp.ProtocolError:  # a token no router of ours can have (obu router checks names)
+                self._routers_asked.discard(name)  # never counted, never asked: no fault
+                return
             challenge = secrets.token_bytes(CHALLENGE_BYTES)
-            replies = self.session.get(mesh.router_token_key(name), zenoh.handlers.FifoChannel(4),
-                                       payload=challenge, timeout=PROBE_TIMEOUT_S)
+            # every reply (no consolidation: another queryable's must not hide the router's)
+            replies = self.session.get(key, zenoh.handlers.FifoChannel(4), payload=challenge,
+                                       timeout=PROBE_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
             self._probes[name] = (replies, now, proof(self.key, "router", challenge, name.encode()))
 
     @property

@@ -158,9 +158,9 @@ class HostPool:
         if host is None:
             self._join(host_id, pid, capacity, box_key)
             return
-        if host.joined:  # a new process of a joined host id (the seal took its new nonce): restarted
+        if host.joined and capacity >= 1:  # a new process of a joined host id (the seal took its new nonce)
             log.info("host %s joined again (pid %d on its machine)", host_id, pid)
-            host.proc.lost()  # the earlier process is gone: its stations are reaped first
+            host.proc.lost()  # its stations are reaped first; it ends on a message for the later one
             self._rejoin[host_id] = (pid, capacity, box_key)
             if host.dead:  # reaped already
                 self._rejoined(host_id)

@@ -45,8 +45,9 @@ def _logs(run_dir: Path) -> dict[str, bytes]:
 class Snooper:
     """Another client of the router, without the control key: subscribes to every control key,
     keeps what it hears, and plays a mesh router that never answers (a token alone: before the
-    routers' proofs simbridge ended the run when it did not answer), one that answers without the
-    key, and a second run's info (before the info's proof a node refused to join: several runs)."""
+    routers' proofs simbridge ended the run when it did not answer), one whose name no router can
+    have (it ended the run with a ProtocolError), one that answers without the key, and a second
+    run's info (before the info's proof a node refused to join: several runs)."""
 
     def __init__(self, endpoint: str) -> None:
         self.samples: list[tuple[str, bytes]] = []
@@ -69,6 +70,7 @@ class Snooper:
         fake_info = json.dumps({"run": "f00d", "road": "other", "margin_m": 1.0, "close_timeout_s": 1.0,
                                 "idle_timeout_s": 1.0}).encode()
         fakes = [session.liveliness().declare_token("cosim/_routers/silent"),
+                 session.liveliness().declare_token("cosim/_routers/ spaced"),  # a name no router has
                  session.liveliness().declare_token("cosim/_routers/keyless"),
                  session.declare_queryable("cosim/_routers/keyless",
                                            lambda q: q.reply(q.key_expr, bytes(16))),

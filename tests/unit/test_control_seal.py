@@ -13,7 +13,7 @@ import pytest
 
 from obu.__main__ import main as obu_main
 from obu.cosim import protocol as cp
-from obu.cosim.control_seal import BridgeSeal, HostSeal, SealError, unseal
+from obu.cosim.control_seal import BridgeSeal, HostSeal, SealError, SupersededError, unseal
 from obu.io import control_key
 from simbridge.cosim.settings import CosimSettings
 from simbridge.scenario import SCENARIO_DIR
@@ -91,7 +91,7 @@ def test_only_a_hello_starts_a_new_process_of_a_host_id():
 def test_down_messages_open_for_their_process_once():
     host, bridge = _pair()
     before = bridge.down("h1", b"too early")  # no Hello yet: no process can open it
-    with pytest.raises(SealError, match="earlier process"):
+    with pytest.raises(SealError, match="another process"):
         host.down(before)
     _take(bridge, "h1", host.up(b"hello"), hello=True)
     first, second = bridge.down("h1", b"assign"), bridge.down("h1", b"close")
@@ -99,8 +99,13 @@ def test_down_messages_open_for_their_process_once():
     with pytest.raises(SealError, match="played again"):
         host.down(first)
     later = HostSeal(KEY, "run1", "h1", b"\x0a" * 8)
-    with pytest.raises(SealError, match="earlier process"):  # what went to the earlier process
+    with pytest.raises(SealError, match="another process") as caught:  # what went to the earlier one
         later.down(bridge.down("h1", b"shutdown"))
+    assert not isinstance(caught.value, SupersededError)  # (it took nothing yet: it may be the later)
+    _take(bridge, "h1", later.up(b"hello"), hello=True)
+    assert later.down(bridge.down("h1", b"assign")) == b"assign"
+    with pytest.raises(SupersededError):  # the earlier process hears one for the later: not the host
+        host.down(bridge.down("h1", b"close"))
 
 
 def test_a_key_file_is_made_private_once_and_read_back(tmp_path):
@@ -166,7 +171,12 @@ def test_a_proof_answers_its_challenge_with_the_key():
     from obu.cosim.control_seal import proof
 
     challenge = bytes(range(16))
-    want = hmac.new(KEY, b"jamfront-router/v1\0" + challenge + b"\0r2", hashlib.sha256).digest()[:16]
+    by_hand = b"jamfront-router/v1" + (16).to_bytes(4, "big") + challenge + (2).to_bytes(4, "big") + b"r2"
+    want = hmac.new(KEY, by_hand, hashlib.sha256).digest()[:16]
     assert proof(KEY, "router", challenge, b"r2") == want
     assert proof(KEY, "info", challenge, b"r2") != want
     assert proof(bytes(32), "router", challenge, b"r2") != want
+    # no text of an attacker's choosing is proved: only a challenge of the asker's size
+    for bad in (b"", challenge + b"\0", challenge[:15]):
+        with pytest.raises(ValueError):
+            proof(KEY, "router", bad, b"r2")
