@@ -16,7 +16,7 @@ import uuid
 
 from obu.cosim.host import run_host
 from obu.cosim.station import HostOptions
-from obu.io.control_key import find_key
+from obu.io.control_key import NO_KEY, find_key
 
 log = logging.getLogger(__name__)
 
@@ -98,8 +98,7 @@ def main_fleet(args: argparse.Namespace) -> int:
         log.error("obu fleet: %s", exc)
         return 2
     if not opts.control_key:
-        log.error("obu fleet: no control key: give the run's with --control-key FILE (simbridge makes it: "
-                  "[cosim] control_key_file, by default control.key in the run folder or its tls_dir)")
+        log.error("obu fleet: %s", NO_KEY)
         return 2
     if not (args.cosim_run and args.host_id and args.parent_pid):  # not started by simbridge: join
         try:

@@ -33,7 +33,6 @@ NONCE_BYTES = 8
 SEQ_BYTES = 8
 TAG_BYTES = 16
 HEADER_BYTES = NONCE_BYTES + SEQ_BYTES
-MAX_SEQ = 2**64 - 1
 
 
 class SealError(ProtocolError):

@@ -39,7 +39,9 @@ from obu.cosim import protocol as cp
 from obu.cosim.control_seal import NONCE_BYTES, HostSeal, SupersededError
 from obu.cosim.station import HostOptions, Station
 from obu.io import canio, memtrace
+from obu.io.control_key import NO_KEY
 from obu.io.gcpolicy import collecting_less
+from obu.io.logpace import worth_logging
 from obu.io.radio import RadioError
 from obu.io.reception import PREFILTER_MARGIN_M, Reception, route
 from obu.wire import keyspace as ks
@@ -103,8 +105,7 @@ class LockstepHost:
     def __init__(self, opts: HostOptions, session: zenoh.Session | None = None) -> None:
         self.opts = opts
         if not opts.control_key:
-            raise cp.ProtocolError("no control key: a host started by simbridge gets it in $OBU_CONTROL_KEY, "
-                                   "a joining node reads it with --control-key FILE (docs/cosim.md)")
+            raise cp.ProtocolError(NO_KEY)
         self._seal = HostSeal(opts.control_key, opts.run, opts.host_id, secrets.token_bytes(NONCE_BYTES))
         self._own_session = session is None
         self._router = self._presence = None
@@ -154,7 +155,7 @@ class LockstepHost:
             msg = cp.Shutdown("superseded by a later process of this host id")
         except cp.ProtocolError as exc:
             self.bad_messages += 1
-            if self.bad_messages & (self.bad_messages - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+            if worth_logging(self.bad_messages):
                 log.warning("host %s: dropped a bad control message (%d so far): %s", self.opts.host_id,
                             self.bad_messages, exc)
             return

@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 
 from obu.cosim.control_seal import CHALLENGE_BYTES, TAG_BYTES, check_key, proof
-from obu.io.control_key import find_key
+from obu.io.control_key import NO_KEY, find_key
 from obu.io.radio import RadioError, Router, open_client
 from obu.wire import keyspace as ks
 
@@ -184,8 +184,7 @@ def main_router(args: argparse.Namespace) -> int:
     try:
         key = find_key(args.control_key, args.tls_dir)
         if not key:
-            raise RadioError("obu router: no control key: give the run's with --control-key FILE (or "
-                             "--tls-dir DIR with its control.key)")
+            raise RadioError(f"obu router: {NO_KEY}")
         router, presence = open_mesh_router(args.listen, args.connect, name=args.name, control_key=key,
                                             tls=tls_files(args.tls_dir, args.tls_name or args.name),
                                             allow_remote=args.allow_remote)

@@ -21,6 +21,8 @@ from can.interfaces.udp_multicast import UdpMulticastBus
 from msgpack import packb as _packb
 from msgpack import unpackb as _unpackb
 
+from obu.io.logpace import worth_logging
+
 log = logging.getLogger(__name__)
 
 INTERFACES = ("virtual", "udp_multicast", "socketcan", "zenoh")
@@ -392,6 +394,5 @@ def _unreadable(rejected: Counter[str] | None, why: object) -> None:
     flood the log too)."""
     counts = rejected if rejected is not None else _UNREADABLE
     counts["unreadable"] += 1
-    n = counts["unreadable"]
-    if n & (n - 1) == 0:
+    if worth_logging(n := counts["unreadable"]):
         log.warning("dropped an unreadable frame (%d so far): %s", n, why)

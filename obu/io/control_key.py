@@ -25,6 +25,12 @@ ENV_VAR = "OBU_CONTROL_KEY"
 FILE_NAME = "control.key"
 
 
+# what a process that needs the key says without one (a joining node, a mesh router, a host)
+NO_KEY = ("no control key: a host started by simbridge gets it in $OBU_CONTROL_KEY; give a node or a "
+          "router the run's with --control-key FILE (or --tls-dir DIR with its control.key; simbridge "
+          "makes it: [cosim] control_key_file, by default control.key in the run folder or its tls_dir)")
+
+
 class ControlKeyError(ValueError):
     """A control key file that cannot be made or read, or that holds no key."""
 
@@ -91,5 +97,5 @@ def find_key(path: str = "", tls_dir: str = "") -> bytes:
     return key
 
 
-__all__ = ["ENV_VAR", "FILE_NAME", "ControlKeyError", "ensure_key", "find_key", "key_from_env", "parse_key",
-           "read_key"]
+__all__ = ["ENV_VAR", "FILE_NAME", "NO_KEY", "ControlKeyError", "ensure_key", "find_key", "key_from_env",
+           "parse_key", "read_key"]

@@ -42,6 +42,7 @@ import zenoh
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
 from obu.cosim.control_seal import TAG_BYTES, check_key
+from obu.io.logpace import worth_logging
 from obu.wire.keyspace import ProtocolError, _check_chunk
 
 log = logging.getLogger(__name__)
@@ -124,7 +125,7 @@ class ZenohCanBus(can.BusABC):
             msg = unpack_message(data, check=True)
         except Exception as exc:  # not python-can's wire format, or not ours: counted, never a crash
             self.bad_frames += 1
-            if self.bad_frames & (self.bad_frames - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+            if worth_logging(self.bad_frames):
                 log.warning("%s: dropped a sample (%d so far): %s", self.channel_info, self.bad_frames, exc)
             return
         msg.channel = self._key

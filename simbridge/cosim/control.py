@@ -26,6 +26,7 @@ from obu.cosim import mesh
 from obu.cosim import protocol as cp
 from obu.cosim.control_seal import CHALLENGE_BYTES, KEY_BYTES, BridgeSeal, SealError, proof
 from obu.io import control_key
+from obu.io.logpace import worth_logging
 from obu.io.radio import Router
 from obu.wire import keyspace as ks
 
@@ -233,7 +234,7 @@ class ControlChannel:
             self._seal.take(host, nonce, seq, hello=isinstance(msg, cp.Hello))
         except SealError as exc:
             self.refused += 1
-            if self.refused & (self.refused - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+            if worth_logging(self.refused):
                 log.warning("refused a control message on %s (%d so far): %s", key, self.refused, exc)
             return None
         except cp.ProtocolError as exc:

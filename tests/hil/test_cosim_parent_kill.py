@@ -56,6 +56,20 @@ def _kill_all(sim: subprocess.Popen, kids: list[int]) -> None:
             os.kill(k, signal.SIGKILL)
 
 
+def _obus_running(sim: subprocess.Popen, events: Path) -> list[int]:
+    """simbridge's processes once OBU hosts run and stations exist (two event logs appeared)."""
+    deadline = time.monotonic() + 60
+    kids: list[int] = []
+    while time.monotonic() < deadline:
+        kids = _descendants(sim.pid)
+        if kids and len(list(events.glob("obu-*.jsonl"))) >= 2:
+            break
+        assert sim.poll() is None, "simbridge ended early"
+        time.sleep(0.1)
+    assert kids, "no OBU host was started"
+    return kids
+
+
 @pytest.mark.parametrize("mode", ["process", "fleet"])
 def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
     script = textwrap.dedent(f"""
@@ -71,15 +85,7 @@ def test_obus_exit_when_simbridge_is_killed(tmp_path, mode):
                            stderr=subprocess.DEVNULL)
     kids: list[int] = []
     try:
-        deadline = time.monotonic() + 60
-        # wait until OBU hosts run and stations exist (event logs appear)
-        while time.monotonic() < deadline:
-            kids = _descendants(sim.pid)
-            if kids and len(list((tmp_path / "events").glob("obu-*.jsonl"))) >= 2:
-                break
-            assert sim.poll() is None, "simbridge ended early"
-            time.sleep(0.1)
-        assert kids, "no OBU host was started"
+        kids = _obus_running(sim, tmp_path / "events")
         os.kill(sim.pid, signal.SIGKILL)
         sim.wait(5)
         t0 = time.monotonic()
@@ -102,13 +108,7 @@ def test_simbridge_stopped_by_sigterm_writes_its_report(tmp_path):
     sim = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     kids: list[int] = []
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            kids = _descendants(sim.pid)
-            if kids and len(list((out / "events").glob("obu-*.jsonl"))) >= 2:
-                break
-            assert sim.poll() is None, "simbridge ended early"
-            time.sleep(0.1)
+        kids = _obus_running(sim, out / "events")
         os.kill(sim.pid, signal.SIGTERM)
         _, err = sim.communicate(timeout=60)
         assert sim.returncode == 1, err
