@@ -26,7 +26,6 @@ udp_multicast ports: two runs must not share one, so a run reserves its ports in
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import selectors
 from dataclasses import dataclass
@@ -49,13 +48,12 @@ from obu.io.canio import (
 )
 from obu.io.canlog import open_recorder
 from obu.wire.canframes import (
-    JamWarningFrame,
     ObuOutputDecoder,
-    ObuStatusFrame,
     VehicleFrameEncoder,
     load_dbc,
 )
 from simbridge.canports import PortBlocks, PortsInUseError
+from simbridge.obuoutput import ObuOutput, count_and_format
 from simbridge.udpframes import SharedInputSocket, StepFrames, Templates, datagram_socket, send_datagrams
 from simbridge.vehbatch import FRAME_BYTES, BatchFramePlan, CounterTable
 from simbridge.vehframes import FRAMES, StepFramePlan
@@ -64,12 +62,9 @@ log = logging.getLogger(__name__)
 
 __all__ = ["INTERFACES", "ZENOH", "Endpoint", "ObuOutput", "PortBlocks", "PortsInUseError", "VehicleBusBank"]
 
-_WARNING_COUNTER = ("jam_warnings_none", "jam_warnings", "jam_warnings_cleared")  # by JamWarning State
-
 INTERFACES = ("udp_multicast", "virtual")
 ZENOH = "zenoh"  # a vehicle whose host may be on another machine: CAN frames over zenoh
 BATCH_MIN = 8  # encode_steps: fewer vehicles go one by one (cheaper than the arrays' fixed cost)
-_json_line = json.JSONEncoder(sort_keys=True).encode  # json.dumps(.., sort_keys=True), one encoder
 
 
 def _items(column: Any) -> list[Any]:
@@ -95,15 +90,6 @@ class Endpoint:
         if self.out_port is not None:
             args += ["--can-out-port", str(self.out_port)]
         return args
-
-
-@dataclass(frozen=True, slots=True)
-class ObuOutput:
-    """One decoded frame the OBU of vehicle ``vid`` wrote, drained at simulated time ``t_s``."""
-
-    vid: int
-    t_s: float
-    frame: JamWarningFrame | ObuStatusFrame
 
 
 @dataclass
@@ -308,6 +294,10 @@ class VehicleBusBank:
             self._unpolled.add(vid)
         return ep
 
+    def in_writer(self, vid: int) -> bytes:
+        """The open vehicle's zenoh input bus as its one writer (``ZenohCanBus.writer``; b"": udp)."""
+        return getattr(self._open[vid].bus, "writer", b"")
+
     def send(self, vid: int, msgs: list[can.Message] | StepFrames) -> int:
         """Send a step's messages on the vehicle's input bus, in order; the number sent (a frame
         the socket refuses is counted in ``send_errors`` and lost, as on a full CAN bus)."""
@@ -381,24 +371,7 @@ class VehicleBusBank:
         return out
 
     def _log(self, outputs: list[ObuOutput]) -> None:
-        c = self.counters
-        lines = []
-        for o in outputs:
-            frame = o.frame
-            rec: dict[str, Any] = {"t_s": o.t_s, "vid": o.vid}
-            for name in frame.__slots__:  # not dataclasses.asdict: its deep copy is slow
-                rec[name] = getattr(frame, name)
-            if isinstance(frame, JamWarningFrame):
-                c["jam_warning_frames"] += 1
-                c[_WARNING_COUNTER[frame.state]] += 1  # the decoder range-checks State (0..2)
-                rec["frame"] = "JamWarning"
-            else:
-                c["obu_status"] += 1
-                rec["frame"] = "ObuStatus"
-                c["obu_status_speed_stale"] += frame.speed_stale
-                c["obu_status_position_stale"] += frame.position_stale
-                c["obu_status_time_stale"] += frame.time_stale
-            lines.append(_json_line(rec) + "\n")
+        lines = count_and_format(outputs, self.counters)
         if self._frames is not None:
             self._frames.write("".join(lines))
         if self.on_outputs is not None:
@@ -415,6 +388,8 @@ class VehicleBusBank:
         with contextlib.suppress(Exception):
             self.drain_vehicle(vid, t_s)
         ch = self._open.pop(vid)
+        if getattr(ch.out_bus, "bad_frames", 0):  # zenoh: forged, altered or replayed frames
+            self._reject("unauthenticated", ch.out_bus.bad_frames)
         self._unpolled.discard(vid)
         if self._sel is not None:
             with contextlib.suppress(Exception):

@@ -70,7 +70,8 @@ import msgpack
 
 from obu.wire.keyspace import IvcKeyMemo, ProtocolError, parse_ivc_key
 
-PROTOCOL_VERSION = 3  # 2: CloseAck.dropped; 3: every message sealed (obu/cosim/control_seal.py)
+# 2: CloseAck.dropped; 3: every message sealed (obu/cosim/control_seal.py); 4: Assign.can_in_writer
+PROTOCOL_VERSION = 4
 
 # ---------------------------------------------------------------------------------------------
 # control messages
@@ -177,7 +178,7 @@ class Assign(Message):
 
     KIND: ClassVar[str] = "assign"
     TYPES: ClassVar[tuple[str, ...]] = ("int", "str", "str", "int", "str", "int", "str", "dict", "int",
-                                        "float", "str", "bytes", "int")
+                                        "float", "str", "bytes", "int", "bytes")
     station: int
     can_interface: str
     can_channel: str
@@ -199,6 +200,9 @@ class Assign(Message):
     credentials_box: bytes = b""
     # the lockstep's step in ms: the station acks only the steps ``ack_due`` names (0: every step)
     step_ms: int = 0
+    # zenoh CAN: the vehicle's input bus as its one writer (``ZenohCanBus.writer``: its id and
+    # last seq): the OBU's bus takes only what simbridge sends from now on (b"": another bus)
+    can_in_writer: bytes = b""
 
 
 @dataclass(frozen=True, slots=True)

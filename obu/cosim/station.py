@@ -116,7 +116,8 @@ class Station:
             # zenoh CAN (a host on another machine): the buses are keys on the host's session
             # (authenticated with the run's control key: obu/io/zenoh_can.py)
             self.bus = canio.open_bus(assign.can_interface, assign.can_channel, port=assign.can_port,
-                                      session=session, mac_key=opts.control_key)
+                                      session=session, mac_key=opts.control_key,
+                                      writer=assign.can_in_writer)
             if assign.can_out_channel:  # a separate output bus (simbridge reads the OBU's frames there)
                 try:
                     self.out_bus = canio.open_out_bus(assign.can_interface, assign.can_out_channel,

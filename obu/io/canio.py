@@ -84,10 +84,11 @@ def _enlarge_receive_buffer(bus: can.BusABC) -> None:
 
 
 def open_bus(interface: str, channel: str, *, port: int | None = None, session: object = None,
-             receive: bool = True, mac_key: bytes = b"") -> can.BusABC:
+             receive: bool = True, mac_key: bytes = b"", writer: bytes = b"") -> can.BusABC:
     """Open a python-can bus: ``virtual`` (one process), ``udp_multicast`` (IPv4, hop_limit=0),
     ``socketcan`` (a real interface such as can0) or ``zenoh`` (frames over zenoh between machines,
-    ``obu/io/zenoh_can.py``: on the zenoh ``session`` given; ``receive=False``: send only).
+    ``obu/io/zenoh_can.py``: on the zenoh ``session`` given; ``receive=False``: send only; ``writer``:
+    the one bus whose frames it takes).
 
     The simulated buses take exactly the arguments given here (``ignore_config``): python-can would
     otherwise merge in ~/.canrc and the like, so that a user's file could change the rig (an echo of
@@ -113,7 +114,7 @@ def open_bus(interface: str, channel: str, *, port: int | None = None, session: 
             if session is None:
                 raise BusOpenError(f"zenoh CAN bus {channel!r} needs a zenoh session")
             return can.Bus(interface="zenoh", channel=channel, session=session, receive=receive,
-                           mac_key=mac_key, ignore_config=True)
+                           mac_key=mac_key, writer=writer, ignore_config=True)
         return can.Bus(interface="socketcan", channel=channel)
     except BusOpenError:
         raise
@@ -345,7 +346,8 @@ def drain(bus: can.BusABC, max_frames: int = 100_000, rejected: Counter[str] | N
           ) -> list[can.Message]:
     """Every frame already waiting on the bus, without blocking (``recv_nowait``: any fd number).
     A datagram that is no frame is dropped and counted in ``rejected["unreadable"]`` (the
-    decoder's counters: the OBU's status frame reports them), as ``obu run`` counts it."""
+    decoder's counters: the OBU's status frame reports them), as ``obu run`` counts it; a zenoh
+    bus's dropped samples in ``rejected["unauthenticated"]``."""
     mc = getattr(bus, "_multicast", None)
     sock = getattr(mc, "_socket", None)
     if sock is not None:
@@ -360,6 +362,11 @@ def drain(bus: can.BusABC, max_frames: int = 100_000, rejected: Counter[str] | N
         if msg is None:
             break
         out.append(msg)
+    take_bad = getattr(bus, "take_bad_frames", None)
+    if take_bad is not None and rejected is not None:
+        n = take_bad()
+        if n:
+            rejected["unauthenticated"] += n
     return out
 
 

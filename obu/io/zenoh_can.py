@@ -22,6 +22,10 @@ simbridge, ``can_key``). Every frame is one sample in python-can's own wire form
   seq rises per sending bus. A frame without a right tag, or with a seq not above the last one of
   its sender, is counted (``bad_frames``) and dropped. Without a key the attachment is the bus
   id alone (any client of the router could then write on the bus).
+- ``writer`` (with a key): the ``writer`` of the one bus that may send here, taken from it when
+  this bus is made (``Assign.can_in_writer``): frames of any other bus, and the writer's frames
+  up to that point, are dropped and counted. A new receiver (an OBU restarted on a joined host)
+  would otherwise take every earlier frame of the vehicle played to it again, in order.
 """
 
 from __future__ import annotations
@@ -80,7 +84,7 @@ class ZenohCanBus(can.BusABC):
 
     def __init__(self, channel: Any, can_filters: Any = None, *, session: zenoh.Session | None = None,
                  endpoint: str | None = None, receive: bool = True, receive_own_messages: bool = False,
-                 mac_key: bytes = b"", **kwargs: Any) -> None:
+                 mac_key: bytes = b"", writer: bytes = b"", **kwargs: Any) -> None:
         try:
             key = check_can_channel(channel)
         except ProtocolError as exc:
@@ -102,10 +106,17 @@ class ZenohCanBus(can.BusABC):
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self.bad_frames = 0  # samples that are not python-can frames, or not authenticated (dropped)
+        self._bad_taken = 0
         self._mac = can_mac_key(mac_key) if mac_key else b""
         self._key_z = key.encode() + b"\0"
         self._seq = 0
         self._last_seq: dict[bytes, int] = {}  # sending bus id -> the last seq taken
+        self._only = b""  # with ``writer``: the one sending bus id taken
+        if writer and self._mac:
+            if not isinstance(writer, bytes) or len(writer) != 16:
+                raise can.CanInitializationError(f"zenoh CAN bus {key}: a writer is 16 bytes, got {writer!r}")
+            self._only = writer[:8]
+            self._last_seq[self._only] = int.from_bytes(writer[8:], "big")
         self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                               reliability=zenoh.Reliability.RELIABLE)
         self._sub = session.declare_subscriber(key, self._on_sample) if receive else None
@@ -141,9 +152,23 @@ class ZenohCanBus(can.BusABC):
         if len(att) != 16 + TAG_BYTES or not hmac.compare_digest(att[16:], self._tag(att[:16], data)):
             raise ValueError("a frame without a valid tag (forged, altered, or another key)")
         sender, seq = att[:8], int.from_bytes(att[8:16], "big")
+        if self._only and sender != self._only:
+            raise ValueError("a frame of another bus than this one's writer")
         if seq <= self._last_seq.get(sender, 0):
             raise ValueError(f"a frame played again (seq {seq})")
         self._last_seq[sender] = seq
+
+    def take_bad_frames(self) -> int:
+        """The samples dropped since the last call (a host counts them with its CAN input's)."""
+        bad = self.bad_frames
+        n, self._bad_taken = bad - self._bad_taken, bad
+        return n
+
+    @property
+    def writer(self) -> bytes:
+        """This bus as a writer: its id and its last seq (a receiver made with it takes only the
+        frames this bus sends from now on)."""
+        return self._id + self._seq.to_bytes(8, "big")
 
     def _attachment(self, data: bytes) -> bytes:
         if not self._mac:

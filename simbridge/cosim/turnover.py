@@ -51,7 +51,8 @@ class StationTurnover:
                 path = self.keys.credentials_file(vid)
         self.control.send(host.host_id, cp.Assign(
             vid, ep.interface, ep.channel, int(ep.port or 0), ep.out_channel, int(ep.out_port or 0),
-            str(events), self.obu_tree, self.seed, float(x_m), path, box, self.barrier.step_ms))
+            str(events), self.obu_tree, self.seed, float(x_m), path, box, self.barrier.step_ms,
+            self.bank.in_writer(vid)))
         self.barrier.expect_ready(vid, host.host_id)
         host.stations.add(vid)
         host.assigned += 1

@@ -89,6 +89,8 @@ def test_messages_roundtrip():
         cp.Release(7, 1750),
         cp.Released("h1", 7, 1750),
         cp.Assign(9, "virtual", "v9", 0, "", 0, "/tmp/x/obu-9.jsonl", {}, 0, 5.0, "", b"", 250),
+        cp.Assign(10, "zenoh", "can/r/10/in", 0, "can/r/10/out", 0, "/tmp/x/obu-10.jsonl", {}, 0, 5.0,
+                  "", b"", 250, bytes(range(16))),
         cp.StepAck("h1", 2000, ((7, "ivc/paper/0/3/7"), (9, ""))),
         cp.CycleClose(2000, ((7, "ivc/paper/0/3/7"),)),
         cp.CloseAck("h1", 2000, ((9, 7),), 2),

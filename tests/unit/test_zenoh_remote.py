@@ -3,6 +3,7 @@ run's CA), checked on loopback; the python-can interface for CAN frames over zen
 
 from __future__ import annotations
 
+import collections
 import datetime as dt
 import hashlib
 import hmac
@@ -215,6 +216,63 @@ def test_can_over_zenoh_with_the_runs_key_takes_only_its_frames():
             assert canio.drain(other) == [] and other.bad_frames >= 4  # none opened with its key
         finally:
             for bus in (tx, rx, other):
+                bus.shutdown()
+            tap.undeclare()
+            for s in (a, b, c):
+                s.close()
+
+
+def test_a_bus_made_with_its_writer_takes_only_that_writers_later_frames():
+    """An OBU restarted on a joined host gets a new input bus: told its writer (Assign.can_in_writer)
+    it must not take the vehicle's earlier frames played to it again, nor another key holder's."""
+    key_a = bytes(range(32))
+    with radio.Router(_port()) as r:
+        a, b, c = (radio.open_client(r.endpoint) for _ in range(3))
+        key = can_key("run1", 5, "in")
+        raw: list[tuple[bytes, bytes]] = []
+        tap = c.declare_subscriber(key, lambda s: raw.append((s.payload.to_bytes(), s.attachment.to_bytes())))
+        tx = canio.open_out_bus("zenoh", key, session=a, mac_key=key_a)
+        forger = canio.open_out_bus("zenoh", key, session=c, mac_key=key_a)  # holds the key too
+        buses = [tx, forger]
+        try:
+            time.sleep(0.2)
+            for i in range(3):
+                tx.send(can.Message(arbitration_id=0x100 + i, data=bytes([i]), is_extended_id=False))
+            deadline = time.monotonic() + 5.0
+            while len(raw) < 3 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert len(raw) == 3
+            # the writer: the sending bus's id (as its frames carry it) and its last seq, 3
+            assert tx.writer == raw[0][1][:8] + (3).to_bytes(8, "big")
+            with pytest.raises(canio.BusOpenError):
+                canio.open_bus("zenoh", key, session=b, mac_key=key_a, writer=b"short")
+            fresh = canio.open_bus("zenoh", key, session=b, mac_key=key_a, writer=tx.writer)
+            anyone = canio.open_bus("zenoh", key, session=b, mac_key=key_a)  # no writer given
+            buses += [fresh, anyone]
+            time.sleep(0.2)
+            for payload, att in raw:  # the vehicle's earlier frames, in order
+                c.put(key, payload, attachment=att)
+            forger.send(can.Message(arbitration_id=0x1EE, data=b"\x01", is_extended_id=False))
+            tx.send(can.Message(arbitration_id=0x1FF, data=b"\x02", is_extended_id=False))
+            deadline = time.monotonic() + 5.0
+            got: list[can.Message] = []
+            rejected: collections.Counter[str] = collections.Counter()
+            while (len(got) < 1 or fresh.bad_frames < 4) and time.monotonic() < deadline:
+                got += canio.drain(fresh, rejected=rejected)
+                time.sleep(0.02)
+            got += canio.drain(fresh, rejected=rejected)
+            assert [m.arbitration_id for m in got] == [0x1FF]
+            assert fresh.bad_frames == 4 and rejected == {"unauthenticated": 4}
+            assert canio.drain(fresh, rejected=rejected) == [] and rejected == {"unauthenticated": 4}
+            # without a writer the played-again frames and the other key holder's get through
+            heard: list[can.Message] = []
+            deadline = time.monotonic() + 5.0
+            while len(heard) < 5 and time.monotonic() < deadline:
+                heard += canio.drain(anyone)
+                time.sleep(0.02)
+            assert sorted(m.arbitration_id for m in heard) == [0x100, 0x101, 0x102, 0x1EE, 0x1FF]
+        finally:
+            for bus in buses:
                 bus.shutdown()
             tap.undeclare()
             for s in (a, b, c):
