@@ -51,7 +51,8 @@ class Host:
     leaving: bool = False  # told to shut down
     joined: bool = False   # said Hello without being started by simbridge
     order: int = 0         # started or joined as the order-th host of the run
-    assigned: int = 0      # stations assigned to it over the run
+    assigned: int = 0      # stations assigned to it over the run (a joined host id: all its processes)
+    rejoins: int = 0       # a joined host id: its later processes (obu fleet restarted with --host-id)
     box_key: bytes = b""   # a joined host's X25519 key for its sealed credentials (obu/cosim/credbox.py)
 
 
@@ -281,10 +282,13 @@ class HostPool:
         return died
 
     def _rejoined(self, host_id: str) -> None:
-        """A joined host's new process takes the place of its reaped predecessor."""
-        del self.hosts[host_id]
+        """A joined host's new process takes the place of its reaped predecessor (and keeps its count
+        of stations and its place in the order of the hosts)."""
+        old = self.hosts.pop(host_id)
         self.joined_count -= 1
         self._join(host_id, *self._rejoin.pop(host_id))
+        new = self.hosts[host_id]
+        new.assigned, new.order, new.rejoins = old.assigned, old.order, old.rejoins + 1
 
     def release(self, station: int) -> Host | None:
         """The station's vehicle left: the host that ran it (None if none did)."""

@@ -25,8 +25,8 @@ def write_report(bridge: Any, engine: Any, wall: float, keeper: RateKeeper | Non
             "can_base_port": bridge.settings.can_base_port or (blocks[0] if blocks else None),
             "can_port_blocks": blocks, "router_endpoint": bridge.control.endpoint,
             "counters": counters, "faults": bridge.faults, "ended_early": bridge.abort or None,
-            "hosts": {h.host_id: {"joined": h.joined, "capacity": h.capacity, "assigned": h.assigned}
-                      for h in bridge.pool.hosts.values()},
+            "hosts": {h.host_id: {"joined": h.joined, "capacity": h.capacity, "assigned": h.assigned,
+                                  "rejoins": h.rejoins} for h in bridge.pool.hosts.values()},
             "obu_frames_rejected_by_reason": dict(sorted(bridge.bank.rejected.items())),
             "acks_ignored": dict(sorted(bridge.barrier.ignored.items())),
             "wall_s": wall, "sim_s": engine.t_s, "rtf": engine.t_s / wall if wall > 0 else None,

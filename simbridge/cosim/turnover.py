@@ -12,6 +12,7 @@ import time
 from typing import Any
 
 from obu.cosim import protocol as cp
+from simbridge.cosim.barrier import HOST_DIED
 
 
 class StationTurnover:
@@ -68,6 +69,8 @@ class StationTurnover:
             for vid, hid, ok, error in self.barrier.take_ready():
                 if ok:
                     self.pool.station_host[vid] = hid
+                elif error == HOST_DIED:  # the host's death took it: killed, maybe restarted (_reap)
+                    continue
                 else:
                     self.counters["ready_failures"] += 1
                     self._station_failed(vid, hid, "station_failed", error=error)

@@ -205,6 +205,7 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
         thread = threading.Thread(target=run, daemon=True)  # a hang must not keep pytest
         thread.start()
         _wait_t(bridge, 30.0, thread, errors)
+        first_assigned = bridge.hosts["node2"].assigned
         node2.kill()  # one node's host dies
         _wait_t(bridge, 50.0, thread, errors)  # ... and the run goes on
         procs.start("node2-again", "fleet", "--connect", f"tcp/127.0.0.1:{p2}", "--host-id", "node2",
@@ -225,7 +226,9 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
     kinds = [f["kind"] for f in info["faults"]]
     died = [f for f in info["faults"] if f["kind"] == "host_died"]
     assert died and died[0]["host"] == "node2" and 30.0 <= died[0]["t_s"] < 50.0, info["faults"]
-    assert info["hosts"]["node2"]["assigned"] > 0  # its second process's vehicles
+    # both processes' vehicles, the second one counted as a rejoin
+    assert 0 < first_assigned < info["hosts"]["node2"]["assigned"], (first_assigned, info["hosts"])
+    assert info["hosts"]["node2"]["rejoins"] == 1 and info["hosts"]["node3"]["rejoins"] == 0
     assert "router_lost" in kinds and info["ended_early"], kinds
     # the loss is noticed on the wall clock (zenoh's link lease), while the lockstep run goes on at
     # tens of times real time: bound the wall time after the cut, and check the run ended before its end
