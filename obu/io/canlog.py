@@ -1,18 +1,25 @@
 """Recorded CAN logs (shell): the candump ``.log`` writer of a recording and the frames of any log
 python-can reads, for ``obu replay``. Outside bytes: an unreadable line or record is counted in
-``LogFrames.bad_lines``, a file that is no log is a ValueError; never a crash."""
+``LogFrames.bad_lines``, a file that is no log is a ValueError; never a crash. In a text log
+(candump ``.log``, ``.asc``, ``.trc``, ``.csv``) the frames after a bad line are read too; in a
+binary one (``.blf``, ``.mf4``) the replay ends at a bad record."""
 
 from __future__ import annotations
 
 import io
+import itertools
 import logging
 import re
 from collections.abc import Iterator
 from pathlib import Path
 
 import can
+from can.io.player import MESSAGE_READERS
 
 log = logging.getLogger(__name__)
+
+TEXT_LOGS = (".asc", ".trc", ".csv")  # python-can's line-based formats besides candump's
+MAX_HEADER_LINES = 1000  # a header given again to each reader after a bad line is at most this long
 
 
 def open_recorder(path: str | Path) -> can.Listener:
@@ -35,6 +42,9 @@ class LogFrames:
         self.bad_lines = 0
 
     def __iter__(self) -> Iterator[can.Message]:
+        if self.path.suffix in TEXT_LOGS:
+            yield from self._text_records(MESSAGE_READERS[self.path.suffix])
+            return
         if self.path.suffix != ".log":
             yield from self._records()
             return
@@ -69,6 +79,71 @@ class LogFrames:
                         self.path, type(exc).__name__, exc)
         finally:
             reader.stop()
+
+
+    def _text_records(self, reader_class: type) -> Iterator[can.Message]:
+        """The frames of a text log python-can reads (asc, trc, csv): its reader stops at a line it
+        cannot read (its generator ends with the error), so a new reader goes on after that line,
+        given the lines before the first frame again (the format's header: base, start time,
+        columns)."""
+        with self.path.open("r", encoding="utf-8", errors="replace") as f:
+            feed = _LineFeed(f)
+            header: list[str] | None = None
+            while True:
+                feed.restart(header or [])
+                try:
+                    for msg in reader_class(feed):
+                        if header is None:
+                            header = feed.taken[:-1]
+                        yield msg
+                    return
+                except Exception as exc:  # any reader's failure on a line of outside bytes
+                    if not feed.took_new:  # the header given again fails by itself: counted before
+                        return
+                    self.bad_lines += 1
+                    log.warning("%s:%d: unreadable line skipped (%s: %s)", self.path, feed.lineno,
+                                type(exc).__name__, exc)
+                    if header is None:
+                        header = feed.taken[:-1]
+
+
+class _LineFeed:
+    """A text log's lines as a file for python-can's readers, from the header given and then the
+    file's lines not yet taken; ``taken`` (the lines taken since the restart until a frame came),
+    ``lineno`` (the file's last line taken) and ``took_new`` (any since the restart)."""
+
+    def __init__(self, f: io.TextIOBase) -> None:
+        self._file = f
+        self._lines: Iterator[str] = iter(())
+        self.lineno = 0
+        self.taken: list[str] = []
+        self.took_new = False
+
+    def restart(self, header: list[str]) -> None:
+        self._lines = itertools.chain([(None, line) for line in header], self._from_file())
+        self.taken, self.took_new = [], False
+
+    def _from_file(self) -> Iterator[tuple[int | None, str]]:
+        for line in self._file:
+            self.lineno += 1
+            yield self.lineno, line
+
+    def __iter__(self) -> Iterator[str]:
+        return self
+
+    def __next__(self) -> str:
+        n, line = next(self._lines)
+        if n is not None:
+            self.took_new = True
+        if len(self.taken) < MAX_HEADER_LINES:
+            self.taken.append(line)
+        return line
+
+    def readline(self) -> str:
+        return next(self, "")
+
+    def close(self) -> None:
+        """(python-can's reader closes its file at the end; the log's own ``with`` does.)"""
 
 
 _CANDUMP_ID = re.compile(r"\s*\(\S*\)\s+\S+\s+([0-9A-Fa-f]*)#")

@@ -17,6 +17,8 @@ from __future__ import annotations
 from obu.core.config import ConfigError
 from tests.fuzz.target import Target, _denm_broadcast_seeds
 from tests.fuzz.targets_bus import (
+    _asc_decode,
+    _asc_seeds,
     _can_in_check,
     _can_in_decode,
     _can_in_seeds,
@@ -110,6 +112,8 @@ def targets() -> list[Target]:
         Target("can_udp_datagram", _datagram_decode, e["can"], _datagram_seeds, _datagram_check),
         Target("candump_log", _candump_decode, (), _candump_seeds, _candump_check,
                (b" (", b") vcan0 ", b"#", b"##", b"R", b"\n", b"0" * 20, b"1.5e400", b"FFFFFFFF")),
+        Target("asc_log", _asc_decode, (), _asc_seeds, _candump_check,
+               (b" Rx ", b" d ", b"base dec", b"CANFD", b"\n", b" 8 ", b"1.5e400", b"FFFFFFFFx")),
         Target("cosim_control", _cosim_decode, e["protocol"], _cosim_seeds, _cosim_check),
         Target("cosim_sealed", _sealed_decode, e["protocol"], _sealed_seeds, _cosim_check),
         Target("ivc_key", _ivc_key_decode, e["protocol"],

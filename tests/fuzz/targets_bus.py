@@ -9,7 +9,7 @@ import contextlib
 import functools
 import io
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from obu.core.config import ConfigError, ObuConfig
@@ -177,19 +177,38 @@ def _candump_seeds() -> list[bytes]:
     return [b"".join(lines[:8]), b"".join(lines[400:405])]
 
 
-def _candump_decode(data: bytes) -> Any:
-    import logging
+def _log_decoder(name: str) -> Callable[[bytes], Any]:
+    """What ``obu replay`` does with a log file named ``name``: its frames, into the vehicle decoder."""
+    def decode(data: bytes) -> Any:
+        import logging
 
-    from obu.io.canlog import LogFrames
+        from obu.io.canlog import LogFrames
 
-    logging.getLogger("obu.io.canio").setLevel(logging.ERROR)  # a warning per bad line otherwise
-    frames = LogFrames(_read_file(data, "replay.log"))
-    dec = _datagram_decoder()  # what obu replay does with them: the vehicle input decoder
-    msgs = list(frames)
-    for m in msgs:
-        dec.feed(m.arbitration_id, m.data, m.is_extended_id, is_remote=m.is_remote_frame,
-                 is_error=m.is_error_frame)
-    return msgs, frames.bad_lines
+        logging.getLogger("obu.io.canlog").setLevel(logging.ERROR)  # a warning per bad line otherwise
+        frames = LogFrames(_read_file(data, name))
+        dec = _datagram_decoder()
+        msgs = list(frames)
+        for m in msgs:
+            dec.feed(m.arbitration_id, m.data, m.is_extended_id, is_remote=m.is_remote_frame,
+                     is_error=m.is_error_frame)
+        return msgs, frames.bad_lines
+    return decode
+
+
+_candump_decode = _log_decoder("replay.log")
+_asc_decode = _log_decoder("replay.asc")
+
+
+def _asc_seeds() -> list[bytes]:
+    import can
+
+    path = _read_file(b"", "seed.asc")
+    w = can.ASCWriter(str(path))
+    for i in range(6):
+        w.on_message_received(can.Message(timestamp=10.0 + 0.25 * i, arbitration_id=0x101 + i % 4,
+                                          data=bytes([i, 0x5A] * 4), is_extended_id=i == 3))
+    w.stop()
+    return [path.read_bytes()]
 
 
 def _candump_check(data: bytes, result: Any) -> None:

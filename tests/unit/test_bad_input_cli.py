@@ -112,6 +112,41 @@ def test_a_blf_with_a_broken_block_is_counted_and_keeps_the_frames_before(tmp_pa
     assert frames.bad_lines == 1 and len(got) < 200
 
 
+# python-can's text formats: the line of frame 0x105 broken in each (a data byte that is no hex
+# number, an id that is none), as a damaged file or a hand edit leaves it
+_TEXT_LOGS = {".asc": (can.ASCWriter, " 105 ", "ZZ AA"), ".trc": (can.TRCWriter, " 0105 ", "ZZ AA"),
+              ".csv": (can.CSVWriter, ",0x105,", None)}
+
+
+@pytest.mark.parametrize("suffix", sorted(_TEXT_LOGS))
+def test_a_text_log_with_a_broken_line_keeps_the_frames_before_and_after_it(tmp_path, suffix):
+    writer, marker, new_data = _TEXT_LOGS[suffix]
+    path = tmp_path / f"drive{suffix}"
+    w = writer(str(path))
+    for i in range(10):
+        w.on_message_received(can.Message(timestamp=100.0 + 0.5 * i, arbitration_id=0x100 + i,
+                                          data=bytes([i, 0xAA]), is_extended_id=False))
+    w.stop()
+    lines = path.read_text().splitlines(True)
+    k = next(n for n, line in enumerate(lines) if marker in line)
+    lines[k] = (lines[k].replace("05 AA", new_data) if new_data else lines[k].replace("0x105", "0x1G5"))
+    path.write_text("".join(lines))
+    frames = LogFrames(path)
+    got = list(frames)
+    assert frames.bad_lines == 1
+    want = [i for i in range(10) if i != 5]
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(0x100 + i, bytes([i, 0xAA])) for i in want]
+    # the header was given again: the frames after the bad line keep the file's time base
+    assert [round(m.timestamp - got[0].timestamp, 6) for m in got] == [0.5 * i for i in want]
+
+
+def test_a_text_log_that_breaks_on_every_line_ends(tmp_path):
+    path = tmp_path / "noise.csv"
+    path.write_text("timestamp,arbitration_id,extended,remote,error,dlc,data\n" + "x,y\n" * 50)
+    frames = LogFrames(path)
+    assert list(frames) == [] and frames.bad_lines == 50
+
+
 def _replay(tmp_path: Path, log_path: Path, events: Path) -> int:
     return obu_main(["replay", str(log_path), "--events", str(events), "--station-id", str(STATION_ID),
                      "--set", 'ivc.wire="jf1"'])
