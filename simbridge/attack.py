@@ -60,7 +60,7 @@ class AttackDriver:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # only this user reads it
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump({**cfg, "run": control.run_id, "endpoint": control.endpoint, "out_dir": str(out),
-                       "control_key": control.key.hex(),
+                       "control_key": control.host_key(ATTACKER_HOST).hex(),  # its own, as a node has
                        "parent_pid": os.getpid(), "attack": settings.as_dict()}, f, sort_keys=True)
         self._config_path = path
         control.add_host(ATTACKER_HOST)

@@ -101,6 +101,7 @@ class _Channel:
     recorder: can.Listener | None
     sock: Any = None         # udp_multicast: the input bus's socket and destination (datagrams)
     dest: Any = None
+    mac_key: bytes = b""     # zenoh: the key of the host the vehicle's OBU is on
 
 
 class VehicleBusBank:
@@ -110,7 +111,7 @@ class VehicleBusBank:
                  dbc_path: str | Path | None = None, record_dir: str | Path | None = None,
                  frames_path: str | Path | None = None, channel_prefix: str = "veh",
                  db: Any = None, geometry: RoadGeometry | None = None, zenoh_session: Any = None,
-                 zenoh_run: str = "", zenoh_key: bytes = b"") -> None:
+                 zenoh_run: str = "") -> None:
         """``geometry``: the road on the earth the GNSS fixes are placed on (the OBUs' ``[map]``,
         ``geo.geometry_of(scenario.obu_config())``); default: the default config's road."""
         if interface not in INTERFACES:
@@ -123,7 +124,7 @@ class VehicleBusBank:
         self._record_dir = Path(record_dir) if record_dir is not None else None
         self._prefix = channel_prefix
         self._zenoh = zenoh_session  # ``open(vid, transport="zenoh")``: buses on this session
-        self.zenoh_key, self._zenoh_run = zenoh_key, zenoh_run  # (frames authenticated: zenoh_can.py)
+        self._zenoh_run = zenoh_run
         self._ports: PortBlocks | None = None
         self._base_port = base_port
         self._next_slot = 0
@@ -262,28 +263,40 @@ class VehicleBusBank:
         run = self._zenoh_run
         return Endpoint(ZENOH, can_key(run, vid, "in"), None, can_key(run, vid, "out"), None)
 
-    def open(self, vid: int, transport: str | None = None) -> Endpoint:
+    def open(self, vid: int, transport: str | None = None, mac_key: bytes = b"",
+             t_s: float = 0.0) -> Endpoint:
         """The vehicle's endpoints, opening both buses the first time (slots are never reused in a
-        bank: a late frame of a finished OBU cannot reach a new vehicle). ``transport="zenoh"``: keys."""
+        bank: a late frame of a finished OBU cannot reach a new vehicle). ``transport="zenoh"``: keys,
+        the frames tagged with ``mac_key`` (its host's key: obu/io/zenoh_can.py). A vehicle whose OBU
+        comes to a host of another transport or key gets new buses (what its last OBU wrote is read
+        first, at ``t_s``; its recording goes on)."""
         ch = self._open.get(vid)
+        rec = None
         if ch is not None:
-            return ch.endpoint
+            if (ch.endpoint.interface == ZENOH) == (transport == ZENOH) and ch.mac_key == mac_key:
+                return ch.endpoint
+            self.close_buses(vid, ch, t_s)
+            del self._open[vid]
+            self._unpolled.discard(vid)
+            rec = ch.recorder
         if transport == ZENOH:
             ep = self._zenoh_endpoint(vid)
         else:
             ep = self._endpoint(vid, self._next_slot)
             self._next_slot += 1
         session = self._zenoh if ep.interface == ZENOH else None
-        zk = {"session": session, "mac_key": self.zenoh_key}
+        zk = {"session": session, "mac_key": mac_key}
         bus = (self._inputs.bus_for(ep.channel, ep.port) if ep.interface == "udp_multicast"
                else open_bus(ep.interface, ep.channel, port=ep.port, receive=False, **zk))
         try:
             out_bus = open_bus(ep.interface, ep.out_channel, port=ep.out_port, **zk)
-            rec = open_recorder(self._record_dir / f"obu-{vid}.log") if self._record_dir is not None else None
+            if rec is None and self._record_dir is not None:
+                rec = open_recorder(self._record_dir / f"obu-{vid}.log")
         except Exception:
             bus.shutdown()
             raise
-        self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec, *datagram_socket(bus))
+        self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec, *datagram_socket(bus),
+                                   mac_key=mac_key)
         if ep.interface in ("udp_multicast", ZENOH):
             if ep.interface == "udp_multicast":
                 hear_only_own_group(out_bus)  # not the input group on the same port
@@ -385,20 +398,25 @@ class VehicleBusBank:
         """Close the vehicle's buses; what its OBU wrote up to now is drained first."""
         if vid not in self._open:
             return
+        ch = self._open[vid]
+        self.close_buses(vid, ch, t_s)
+        del self._open[vid]
+        self._unpolled.discard(vid)
+        if ch.recorder is not None:
+            ch.recorder.stop()
+
+    def close_buses(self, vid: int, ch: _Channel, t_s: float = 0.0) -> None:
+        """Drain the vehicle's output bus and shut both buses (zenoh: count the dropped samples)."""
         with contextlib.suppress(Exception):
             self.drain_vehicle(vid, t_s)
-        ch = self._open.pop(vid)
         if getattr(ch.out_bus, "bad_frames", 0):  # zenoh: forged, altered or replayed frames
             self._reject("unauthenticated", ch.out_bus.bad_frames)
-        self._unpolled.discard(vid)
         if self._sel is not None:
             with contextlib.suppress(Exception):
                 self._sel.unregister(ch.out_bus.fileno())
         for bus in (ch.bus, ch.out_bus):
             with contextlib.suppress(Exception):
                 bus.shutdown()
-        if ch.recorder is not None:
-            ch.recorder.stop()
 
     def close_all(self, t_s: float = 0.0) -> None:
         for vid in sorted(self._open):

@@ -98,10 +98,12 @@ class CycleSorter:
 
 def capture_run(session: zenoh.Session, out: str | Path, *, run: str | None = None,
                 stop: Callable[[], bool] = lambda: False, wait_s: float = 30.0,
-                on_ready: Callable[[str], None] | None = None, control_key: bytes = b"") -> dict[str, int]:
+                on_ready: Callable[[str], None] | None = None, control_key: bytes = b"",
+                member: str = "") -> dict[str, int]:
     """Capture the broadcasts of ``run`` (or the only run answering) into ``out`` until it ends;
-    with the run's ``control_key`` its info is checked (``mesh.discover_run``), else taken as is."""
-    info = mesh.discover_run(session, wait_s, run, control_key=control_key)
+    with a ``control_key`` (the run's, or ``member``'s, ``host/NAME``) its info is checked
+    (``mesh.discover_run``), else taken as is."""
+    info = mesh.discover_run(session, wait_s, run, control_key=control_key, member=member)
     run_id, road, start_utc = str(info["run"]), str(info["road"]), str(info["start_utc"])
     sub = session.declare_subscriber(ks.ivc_road_selector(road),
                                      zenoh.handlers.FifoChannel(TAP_CHANNEL_SAMPLES))
@@ -110,7 +112,7 @@ def capture_run(session: zenoh.Session, out: str | Path, *, run: str | None = No
         mesh.bridge_key(run_id), lambda s: gone.set() if s.kind == zenoh.SampleKind.DELETE else None)
     # the reply to a query sent after the declaration comes back over the same link: by then
     # simbridge's router has the subscription and routes every later broadcast here
-    mesh.discover_run(session, wait_s, run_id, control_key=control_key)
+    mesh.discover_run(session, wait_s, run_id, control_key=control_key, member=member)
     cap = BroadcastCapture(out, start_utc)
     sorter = CycleSorter()
     bad_keys = 0
@@ -152,7 +154,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this long (0: at the run's end)")
     p.add_argument("--wait-s", type=float, default=30.0, help="wait this long for the run to answer")
     p.add_argument("--control-key", default="", metavar="FILE",
-                   help="the run's control key: its info is then checked (default: taken as it comes)")
+                   help="the run's control key or a member's (obu tls writes NAME.key): the run's info is "
+                        "then checked (default: taken as it comes)")
 
 
 def main_capture(args: argparse.Namespace) -> int:
@@ -161,7 +164,7 @@ def main_capture(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     t_end = time.monotonic() + args.duration_s if args.duration_s > 0 else None
     try:
-        key = find_key(args.control_key)
+        ck = find_key(args.control_key)
         session = open_client(check_endpoint(args.connect))
     except (RadioError, ValueError) as exc:  # (ControlKeyError)
         log.error("%s", exc)
@@ -169,7 +172,9 @@ def main_capture(args: argparse.Namespace) -> int:
     try:
         counters = capture_run(session, args.out, run=args.run, wait_s=args.wait_s,
                                stop=lambda: stop.is_set() or (t_end is not None and time.monotonic() > t_end),
-                               on_ready=lambda line: print(line, flush=True), control_key=key)
+                               on_ready=lambda line: print(line, flush=True),
+                               control_key=ck.key if ck is not None else b"",
+                               member=f"{ck.role}/{ck.name}" if ck is not None and ck.role else "")
     except (RadioError, KeyError) as exc:
         log.error("capture: %s", exc)
         return 2

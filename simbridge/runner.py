@@ -123,7 +123,8 @@ def check_run_inputs(scenario: Any) -> None:
         from obu.io.control_key import ControlKeyError, read_key
 
         try:
-            read_key(cosim.control_key_file)
+            if read_key(cosim.control_key_file).role:  # (a node's or router's: ensure_key's words)
+                raise ControlKeyError(f"{cosim.control_key_file}: holds a member's key, not the run's")
         except ControlKeyError as exc:
             raise ConfigError(f"[cosim] control_key_file: {exc}") from exc
 

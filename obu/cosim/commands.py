@@ -43,14 +43,21 @@ def add_cosim_arguments(p: argparse.ArgumentParser, *, host: bool = False) -> No
 
 
 def options_from_args(args: argparse.Namespace, *, fleet: bool, capacity: int) -> HostOptions:
-    """The host's options; ControlKeyError for a control key that cannot be read."""
-    return HostOptions(endpoint=args.zenoh_endpoint, run=args.cosim_run, host_id=args.host_id,
+    """The host's options, with its own control key (``control_key``: derived from the run's, or
+    the node's own file, whose name is the host id if none is given; a node joining with the run's
+    key and no id gets a random one); ControlKeyError for a key that cannot be read or is another's."""
+    ck = find_key(args.control_key, args.tls_dir, args.tls_name or args.host_id or "")
+    host_id = args.host_id or (ck.own_name("host") if ck is not None else "")
+    if not host_id and fleet and ck is not None:
+        host_id = f"j{uuid.uuid4().hex[:8]}"
+    key = ck.for_member("host", host_id) if ck is not None and host_id else b""
+    return HostOptions(endpoint=args.zenoh_endpoint, run=args.cosim_run, host_id=host_id,
                        road=args.road, capacity=capacity, fleet=fleet, margin_m=args.margin_m,
                        close_timeout_s=args.close_timeout_s, idle_timeout_s=args.idle_timeout_s,
                        parent_pid=args.parent_pid, allow_remote=args.allow_remote, tls_dir=args.tls_dir,
                        tls_name=args.tls_name, router=getattr(args, "router", False),
                        listen=tuple(getattr(args, "listen", None) or ()),
-                       control_key=find_key(args.control_key, args.tls_dir))
+                       control_key=key)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,7 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def join_options(opts: HostOptions, wait_s: float) -> HostOptions:
     """The options of a host joining a running co-simulation: the run's id, road and timeouts
-    (asked on a short-lived session, ``mesh.discover_run``), a random host id if none was given."""
+    (asked on a short-lived session, ``mesh.discover_run``)."""
     from obu.cosim import mesh
     from obu.cosim.credbox import HostKey  # the key the credentials of its assignments are sealed to
 
@@ -75,12 +82,12 @@ def join_options(opts: HostOptions, wait_s: float) -> HostOptions:
         probe = dataclasses.replace(probe, tls_name=opts.tls_name or opts.host_id or "client")
     session, _, _ = mesh.open_host_session(probe)
     try:
-        info = mesh.discover_run(session, wait_s, opts.run, control_key=opts.control_key)
+        info = mesh.discover_run(session, wait_s, opts.run, control_key=opts.control_key,
+                                 member=f"host/{opts.host_id}")
     finally:
         session.close()
     return dataclasses.replace(
-        opts, run=str(info["run"]), host_id=opts.host_id or f"j{uuid.uuid4().hex[:8]}",
-        road=str(info["road"]),
+        opts, run=str(info["run"]), road=str(info["road"]),
         margin_m=float(info["margin_m"]), close_timeout_s=float(info["close_timeout_s"]),
         idle_timeout_s=float(info["idle_timeout_s"]), joined=True, box_key=HostKey())
 

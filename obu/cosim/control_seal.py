@@ -2,11 +2,14 @@
 
 Any client of the run's zenoh router may publish on ``cosim/<run>/**`` (TLS, with
 ``allow_remote``, only protects each link, and a router of the mesh relays in the clear). So
-every control message carries a MAC made with the run's control key (32 random bytes, shared
-by simbridge, the hosts it starts and the nodes that join; obu/io/control_key.py):
+every control message carries a MAC made with the key of its host: ``member_key(run key, "host",
+host id)``, derived from the run's control key (32 random bytes that simbridge keeps;
+obu/io/control_key.py). simbridge derives every host's key; a node that joins holds only its own
+(``obu tls --name NODE`` writes it), so it can speak for no other host, and a mesh router holds
+its own ``router`` key, which proves its presence and nothing else:
 
     sealed = nonce (8) | seq (8, big-endian) | body (the protocol's msgpack) | tag (16)
-    tag    = HMAC-SHA256(key, CONTEXT | direction | 0 | run | 0 | host | 0 | nonce | seq | body)[:16]
+    tag    = HMAC-SHA256(host key, CONTEXT | direction | 0 | run | 0 | host | 0 | nonce | seq | body)[:16]
 
 ``direction`` is ``up`` (host -> simbridge) or ``down``; ``host`` is the host id of the key
 (``cosim/<run>/up/<host>``, ``.../down/<host>``), so a message cannot be moved to another host's
@@ -33,6 +36,7 @@ NONCE_BYTES = 8
 SEQ_BYTES = 8
 TAG_BYTES = 16
 HEADER_BYTES = NONCE_BYTES + SEQ_BYTES
+MAX_HOST_KEYS = 65536  # derived host keys simbridge keeps
 
 
 class SealError(ProtocolError):
@@ -72,6 +76,18 @@ def unseal(key: bytes, direction: str, run: str, host: str, data: bytes) -> tupl
 
 
 CHALLENGE_BYTES = 16
+MEMBER_ROLES = ("host", "router")
+
+
+def member_key(key: bytes, role: str, name: str) -> bytes:
+    """The key of one member of the run (a host or a mesh router, by its id), derived from the run's
+    control key: HMAC-SHA256(key, ``jamfront-<role>-key/v1`` | 0 | name). The member's key opens
+    nothing of another member's, and the run's key cannot be found from it."""
+    if role not in MEMBER_ROLES:
+        raise ValueError(f"a member is a {' or a '.join(MEMBER_ROLES)}, not {role!r}")
+    if not isinstance(name, str) or not name:
+        raise ValueError("a member has a name")
+    return hmac.digest(check_key(key), f"jamfront-{role}-key/v1\0{name}".encode(), hashlib.sha256)
 
 
 def proof(key: bytes, what: str, challenge: bytes, *parts: bytes) -> bytes:
@@ -133,16 +149,26 @@ class _Peer:
 
 
 class BridgeSeal:
-    """simbridge's end: opens what each host sends up, seals what it sends down to a host."""
+    """simbridge's end: opens what each host sends up, seals what it sends down to a host, each with
+    that host's key (``member_key`` of the run's key ``key``)."""
 
     def __init__(self, key: bytes, run: str) -> None:
         self.key = check_key(key)
         self.run = run
         self._peers: dict[str, _Peer] = {}
+        self._keys: dict[str, bytes] = {}
+
+    def host_key(self, host: str) -> bytes:
+        key = self._keys.get(host)
+        if key is None:
+            if len(self._keys) >= MAX_HOST_KEYS:  # (host ids come from outside: keep a bound)
+                self._keys.clear()
+            key = self._keys[host] = member_key(self.key, "host", host)
+        return key
 
     def open(self, host: str, data: bytes) -> tuple[bytes, int, bytes]:
         """``(nonce, seq, body)`` of a host's message whose tag is right (``take`` it once decoded)."""
-        return unseal(self.key, "up", self.run, host, data)
+        return unseal(self.host_key(host), "up", self.run, host, data)
 
     def take(self, host: str, nonce: bytes, seq: int, *, hello: bool) -> None:
         """Accept an opened message, or SealError. Only a Hello (``hello``) may come from a new
@@ -165,8 +191,9 @@ class BridgeSeal:
         gets a nonce of zeros, which no host has: it cannot open it)."""
         peer = self._peers.setdefault(host, _Peer())
         peer.down_seq += 1
-        return seal(self.key, "down", self.run, host, peer.nonce or bytes(NONCE_BYTES), peer.down_seq, body)
+        return seal(self.host_key(host), "down", self.run, host, peer.nonce or bytes(NONCE_BYTES),
+                    peer.down_seq, body)
 
 
-__all__ = ["CHALLENGE_BYTES", "KEY_BYTES", "NONCE_BYTES", "BridgeSeal", "HostSeal", "SealError",
-           "SupersededError", "proof", "seal", "tag_of", "unseal"]
+__all__ = ["CHALLENGE_BYTES", "KEY_BYTES", "MEMBER_ROLES", "NONCE_BYTES", "BridgeSeal", "HostSeal",
+           "SealError", "SupersededError", "member_key", "proof", "seal", "tag_of", "unseal"]

@@ -9,16 +9,18 @@ there (zenoh removes a token when its session or the link to it goes):
 ``cosim/_routers/<name>``
     every router of the mesh but simbridge's: a token and a queryable. simbridge asks every router
     every second (and at once when its token goes) with a fresh challenge; a router that answered
-    with the ``proof`` of the run's control key is there, and when it later does not answer the
-    run ends with a fault (the mesh is cut: the hosts behind it cannot be reached).
+    with the ``proof`` of its own key (router ``name``'s, or host ``name``'s for the router inside
+    ``obu fleet --router``) is there, and when it later does not answer the run ends with a fault
+    (the mesh is cut: the hosts behind it cannot be reached).
 ``cosim/<run>/alive/<host>``
     every host; a host that joined (not started by simbridge) is dead for simbridge when it goes.
 ``cosim/<run>/bridge``
     simbridge; a joined host exits when it goes.
 
 ``cosim/<run>/info`` is simbridge's queryable: a node started with ``obu fleet --connect
-tcp/HOST:PORT`` and no run id asks ``cosim/*/info`` with a challenge and joins the one run that
-answers with the proof of it.
+tcp/HOST:PORT`` and no run id asks ``cosim/*/info`` with a challenge and the member it is
+(``host/NAME``), and joins the one run that answers with the proof of it made with that
+member's key.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from typing import Any
 
 import zenoh
 
-from obu.cosim.control_seal import CHALLENGE_BYTES, TAG_BYTES, check_key, proof
+from obu.cosim.control_seal import CHALLENGE_BYTES, MEMBER_ROLES, TAG_BYTES, check_key, member_key, proof
 from obu.io.control_key import NO_KEY, find_key
 from obu.io.radio import RadioError, Router, open_client
 from obu.wire import keyspace as ks
@@ -84,7 +86,8 @@ class Presence:
     """A mesh router's liveliness token and its queryable on the same key (simbridge asks it
     whether the router is still reachable: a token alone is not enough, zenoh may re-announce a
     token of a router behind a cut link). It answers simbridge's challenge with a ``proof`` made
-    with the run's control key: a token and queryable of someone without the key never count."""
+    with its own key (``control_key``: router ``name``'s, or host ``name``'s): a token and
+    queryable of someone without it never count."""
 
     def __init__(self, session: zenoh.Session, name: str, control_key: bytes) -> None:
         key = router_token_key(name)
@@ -104,27 +107,45 @@ class Presence:
                 ent.undeclare()
 
 
-def open_mesh_router(listen: list[str], connect: list[str], *, control_key: bytes, name: str = "",
+def open_mesh_router(listen: list[str], connect: list[str], *, control_key: bytes, name: str,
                      tls: Any = None, allow_remote: bool = False) -> tuple[Router, Presence]:
-    """A router of the mesh and its presence (``cosim/_routers/<name>``: token and queryable)."""
+    """A router of the mesh and its presence (``cosim/_routers/<name>``: token and queryable),
+    ``control_key`` its own key."""
     router = Router(listen=listen, connect=connect, tls=tls, allow_remote=allow_remote)
-    return router, Presence(router.session, name or f"r{uuid.uuid4().hex[:8]}", control_key)
+    return router, Presence(router.session, name, control_key)
+
+
+def member_of_query(payload: bytes) -> tuple[bytes, str, str] | None:
+    """(challenge, role, name) of an info query: a challenge, then ``role/name`` of the member who
+    asks ("" and "": the run's key); None for anything else."""
+    challenge, rest = payload[:CHALLENGE_BYTES], payload[CHALLENGE_BYTES:]
+    if len(challenge) != CHALLENGE_BYTES:
+        return None
+    if not rest:
+        return challenge, "", ""
+    try:
+        role, name = rest.decode("ascii").split("/", 1)
+        ks._check_chunk("member name", name)
+    except (UnicodeDecodeError, ValueError, ks.ProtocolError):
+        return None
+    return (challenge, role, name) if role in MEMBER_ROLES else None
 
 
 def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None, *,
-                 control_key: bytes = b"") -> dict[str, Any]:
+                 control_key: bytes = b"", member: str = "") -> dict[str, Any]:
     """The info of the run to join (``run`` or the only one answering), asked until ``wait_s``.
-    Each query carries a fresh challenge; with ``control_key`` a reply counts only with
-    simbridge's ``proof`` of it, so a client without the key can neither lure nor block a node
-    (a joining node always has the key; a passive capture may go without, unverified)."""
+    Each query carries a fresh challenge and the ``member`` who asks (``host/NAME``; "" with the
+    run's key); with ``control_key`` (that member's) a reply counts only with simbridge's
+    ``proof`` of it, so a client without the key can neither lure nor block a node (a joining
+    node always has its key; a passive capture may go without, unverified)."""
     deadline = time.monotonic() + wait_s
     refused = 0
     while True:
         runs: dict[str, dict[str, Any]] = {}
         challenge = secrets.token_bytes(CHALLENGE_BYTES)
         # every reply (no consolidation: another queryable's must not hide simbridge's)
-        for reply in session.get(info_key(run) if run else INFO_SELECTOR, payload=challenge, timeout=1.0,
-                                 consolidation=zenoh.ConsolidationMode.NONE):
+        for reply in session.get(info_key(run) if run else INFO_SELECTOR, payload=challenge + member.encode(),
+                                 timeout=1.0, consolidation=zenoh.ConsolidationMode.NONE):
             ok = reply.ok
             if ok is None:
                 continue
@@ -144,17 +165,20 @@ def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None, 
         if len(runs) > 1:
             raise RadioError(f"several co-simulations answer ({', '.join(sorted(runs))}): give --cosim-run")
         if time.monotonic() > deadline:
-            hint = f" ({refused} answers without the run's control key refused)" if refused else ""
+            hint = f" ({refused} answers without the proof of this node's key refused)" if refused else ""
             raise RadioError(f"no co-simulation answered within {wait_s:.0f} s{hint}")
         time.sleep(0.2)
 
 
 def info_answer(info_bytes: bytes, control_key: bytes) -> Any:
-    """simbridge's queryable for its run info: the info and the proof of the query's challenge."""
+    """simbridge's queryable for its run info: the info and the proof of the query's challenge,
+    made with the key of the member who asks (derived from the run's ``control_key``)."""
     def answer(q: zenoh.Query) -> None:
-        challenge = q.payload.to_bytes() if q.payload is not None else b""
-        if len(challenge) == CHALLENGE_BYTES:  # (a proof of nothing else)
-            q.reply(q.key_expr, info_bytes + proof(control_key, "info", challenge, info_bytes))
+        asked = member_of_query(q.payload.to_bytes() if q.payload is not None else b"")
+        if asked is not None:  # (a proof of nothing else)
+            challenge, role, name = asked
+            key = member_key(control_key, role, name) if role else control_key
+            q.reply(q.key_expr, info_bytes + proof(key, "info", challenge, info_bytes))
 
     return answer
 
@@ -165,7 +189,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="endpoint to listen on, tcp/127.0.0.1:PORT (tls/HOST:PORT with --allow-remote)")
     p.add_argument("--connect", action="append", default=[],
                    help="another router of the mesh (repeatable)")
-    p.add_argument("--name", default="", help="this router's name in the mesh (default: random)")
+    p.add_argument("--name", default="",
+                   help="this router's name in the mesh (default: its key's, else random)")
     add_remote_arguments(p)
 
 
@@ -175,18 +200,21 @@ def add_remote_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tls-dir", default="", help="the run's certificate directory (obu tls)")
     p.add_argument("--tls-name", default="", help="this process's certificate name in --tls-dir")
     p.add_argument("--control-key", default="", metavar="FILE",
-                   help="the run's control key (default: $OBU_CONTROL_KEY, as simbridge gives it to the "
-                        "hosts it starts, else --tls-dir's control.key); a joining node or router needs it")
+                   help="this node's or router's own control key (obu tls writes NAME.key) or the run's "
+                        "(default: $OBU_CONTROL_KEY, as simbridge gives it to the hosts it starts, else "
+                        "--tls-dir's NAME.key, else its control.key); a joining node or router needs one")
 
 
 def main_router(args: argparse.Namespace) -> int:
     """``obu router``: one router of the mesh, until SIGTERM/SIGINT."""
     try:
-        key = find_key(args.control_key, args.tls_dir)
-        if not key:
+        ck = find_key(args.control_key, args.tls_dir, args.tls_name or args.name)
+        if ck is None:
             raise RadioError(f"obu router: {NO_KEY}")
-        router, presence = open_mesh_router(args.listen, args.connect, name=args.name, control_key=key,
-                                            tls=tls_files(args.tls_dir, args.tls_name or args.name),
+        name = args.name or ck.own_name("router") or f"r{uuid.uuid4().hex[:8]}"
+        router, presence = open_mesh_router(args.listen, args.connect, name=name,
+                                            control_key=ck.for_member("router", name),
+                                            tls=tls_files(args.tls_dir, args.tls_name or name),
                                             allow_remote=args.allow_remote)
     except (RadioError, ValueError) as exc:  # (ControlKeyError)
         log.error("%s", exc)

@@ -58,7 +58,7 @@ then, without ``recycle_hosts``, ``Shutdown`` (the host exits).
 
 All messages are msgpack arrays ``[PROTOCOL_VERSION, kind, *fields]``; ``decode`` validates the
 shape and types and raises ``ProtocolError`` on anything else. On the control keys each one
-travels sealed with the run's control key (``obu/cosim/control_seal.py``: nonce, seq, body, tag).
+travels sealed with its host's own key (``obu/cosim/control_seal.py``: nonce, seq, body, tag).
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ class HostOptions:
     # a joined host's X25519 key (obu.cosim.credbox.HostKey): the credentials of its assignments
     # come sealed to it in the Assign
     box_key: Any = None
-    # the run's control key (obu/cosim/control_seal.py): every control message is sealed with it
+    # this host's own key (obu/cosim/control_seal.py): its control messages are sealed with it
     control_key: bytes = b""
 
 
@@ -114,7 +114,7 @@ class Station:
         self.out_bus = None
         try:
             # zenoh CAN (a host on another machine): the buses are keys on the host's session
-            # (authenticated with the run's control key: obu/io/zenoh_can.py)
+            # (authenticated with this host's key: obu/io/zenoh_can.py)
             self.bus = canio.open_bus(assign.can_interface, assign.can_channel, port=assign.can_port,
                                       session=session, mac_key=opts.control_key,
                                       writer=assign.can_in_writer)

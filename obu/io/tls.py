@@ -170,18 +170,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", required=True, help="router or host name: writes NAME.pem and NAME-key.pem")
     p.add_argument("--host", action="append", default=[],
                    help="IP address or DNS name the certificate is valid for (repeatable; default 127.0.0.1)")
+    p.add_argument("--role", choices=("host", "router"), default="host",
+                   help="NAME.key is the control key of this fleet node (host, the default) or mesh router")
 
 
 def main_tls(args: argparse.Namespace) -> int:
-    """``obu tls``: a certificate of the run's CA for one router or host, and the run's control key
-    beside it if absent (copy the directory's ca.pem, control.key, NAME.pem and NAME-key.pem to
-    that machine; never ca-key.pem)."""
+    """``obu tls``: a certificate of the run's CA for one router or host, the run's control key
+    beside it if absent, and NAME's own control key, derived from it (copy the directory's
+    ca.pem, NAME.pem, NAME-key.pem and NAME.key to that machine; never ca-key.pem or control.key,
+    which only simbridge's machine needs)."""
     from obu.io import control_key
 
     try:
         files = issue(args.dir, args.name, args.host or ["127.0.0.1"])
-        key_path = Path(args.dir) / control_key.FILE_NAME
-        control_key.ensure_key(key_path)
+        run_key = control_key.ensure_key(Path(args.dir) / control_key.FILE_NAME)
+        key_path = control_key.write_member_key(Path(args.dir) / f"{args.name}.key", run_key, args.role,
+                                                args.name)
     except (TlsError, control_key.ControlKeyError) as exc:
         log.error("%s", exc)
         return 2

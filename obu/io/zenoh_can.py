@@ -14,8 +14,8 @@ simbridge, ``can_key``). Every frame is one sample in python-can's own wire form
   sample carries the sending bus's id in its attachment.
 - ``_recv_internal`` never blocks the zenoh thread: frames go from the subscriber callback into a
   queue, and a socket pair makes the bus selectable (``fileno``), as the hosts' event loops need.
-- ``mac_key`` (the co-simulation's control key, obu/io/control_key.py): every frame is
-  authenticated, as SecOC does on a vehicle bus: the attachment is ``bus id (8) | seq (8) | tag
+- ``mac_key`` (the key of the host the vehicle's OBU is on, obu/cosim/control_seal.py): every
+  frame is authenticated, as SecOC does on a vehicle bus: the attachment is ``bus id (8) | seq (8) | tag
   (16)``, the tag keyed BLAKE2s-128 (RFC 7693's MAC mode; a third of HMAC-SHA256's cost, and this
   runs per frame) over id, seq, the bus's key expression, 0 and the frame's bytes, keyed with
   ``can_mac_key(mac_key)`` (HMAC-SHA256 of the label ``jamfront-can/v1``: a key of its own); the

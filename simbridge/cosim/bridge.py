@@ -334,8 +334,7 @@ class Bridge(StationTurnover):
         self.bank = VehicleBusBank(base_port=s.can_base_port, frames_path=frames_path,
                                    record_dir=(self.out / "can") if record_can else None,
                                    geometry=geometry_of(obu_config),
-                                   zenoh_session=self.control.session, zenoh_run=self.run_id,
-                                   zenoh_key=self.control.key)  # (CAN over zenoh: obu/io/zenoh_can.py)
+                                   zenoh_session=self.control.session, zenoh_run=self.run_id)
         self.held = HeldFrames(self.bank, self._last_sent, holds_frames(s))
         self.capture = open_recording(self.scenario, self.out, record_can, self.control.session, s.road,
                                       obu_config.start_utc, s.close_timeout_s)

@@ -24,7 +24,7 @@ import zenoh
 
 from obu.cosim import mesh
 from obu.cosim import protocol as cp
-from obu.cosim.control_seal import CHALLENGE_BYTES, KEY_BYTES, BridgeSeal, SealError, proof
+from obu.cosim.control_seal import CHALLENGE_BYTES, KEY_BYTES, BridgeSeal, SealError, member_key, proof
 from obu.io import control_key
 from obu.io.logpace import worth_logging
 from obu.io.radio import Router
@@ -126,7 +126,8 @@ class ControlChannel:
         self.routers_seen: set[str] = set()  # routers that answered with the key's proof
         self.routers_lost: set[str] = set()
         self._routers_asked: set[str] = set()  # tokens whose router has not proved itself yet
-        self._probes: dict[str, tuple[Any, float, bytes]] = {}  # router -> (its replies, asked at, proof)
+        # router -> (its replies, asked at, the proofs that count)
+        self._probes: dict[str, tuple[Any, float, tuple[bytes, ...]]] = {}
         self._last_probe = time.monotonic()
         info_bytes = json.dumps({"run": run_id, **(info or {})}, sort_keys=True).encode()
         self._info = self.session.declare_queryable(mesh.info_key(run_id),
@@ -137,7 +138,7 @@ class ControlChannel:
 
         A host's token going is its end. A router is asked (``cosim/_routers/<name>``, a query
         with a fresh challenge) every ``PROBE_EVERY_S`` and at once when its token goes; it counts
-        as there once it answered with the ``proof`` of the run's control key (mesh.Presence), and
+        as there once it answered with the ``proof`` of its own key (mesh.Presence), and
         is lost when, after that, it does not answer within ``PROBE_TIMEOUT_S``: a token of a
         client without the key is asked, never counted, and cannot end the run. Tokens alone are
         not enough: after a cut link zenoh 1.x may announce the token of a router behind it again,
@@ -165,8 +166,9 @@ class ControlChannel:
             try:
                 while (reply := replies.try_recv()) is not None:
                     ok = reply.ok
-                    if ok is not None and hmac.compare_digest(ok.payload.to_bytes(), expected):
-                        answered = True
+                    if ok is not None:
+                        got = ok.payload.to_bytes()
+                        answered = answered or any(hmac.compare_digest(got, p) for p in expected)
             except zenoh.ZError:  # the query is over (its channel closed): no more replies
                 done = True
             if answered:
@@ -191,7 +193,10 @@ class ControlChannel:
             # every reply (no consolidation: another queryable's must not hide the router's)
             replies = self.session.get(key, zenoh.handlers.FifoChannel(4), payload=challenge,
                                        timeout=PROBE_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
-            self._probes[name] = (replies, now, proof(self.key, "router", challenge, name.encode()))
+            # a router proves with its own key: router name's, or host name's (obu fleet --router)
+            proofs = tuple(proof(member_key(self.key, role, name), "router", challenge, name.encode())
+                           for role in ("router", "host"))
+            self._probes[name] = (replies, now, proofs)
 
     @property
     def endpoint(self) -> str:
@@ -202,6 +207,10 @@ class ControlChannel:
             return
         self._pubs[host_id] = self.session.declare_publisher(
             ks.down_key(self.run_id, host_id), congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def host_key(self, host_id: str) -> bytes:
+        """The host's own key (its seal, and the tags of its vehicles' CAN frames over zenoh)."""
+        return self._seal.host_key(host_id)
 
     def send(self, host_id: str, msg: cp.Message) -> None:
         self._pubs[host_id].put(self._seal.down(host_id, msg.encode()))

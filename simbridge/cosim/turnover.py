@@ -42,7 +42,9 @@ class StationTurnover:
         host = self.pool.acquire()
         # a host that joined may be on another machine: its vehicles' buses go over zenoh
         zenoh_can = host.joined or self.settings.can_transport == "zenoh"
-        ep = self.bank.open(vid, transport="zenoh" if zenoh_can else None)
+        # (its frames tagged with the host's own key: another host cannot write them)
+        ep = (self.bank.open(vid, "zenoh", self.control.host_key(host.host_id), self.t_s) if zenoh_can
+              else self.bank.open(vid, t_s=self.t_s))
         events = self.out / "events" / f"obu-{vid}.jsonl"
         path, box = "", b""
         if self.keys is not None:  # a joined host: sealed to its key; a local one: a 0600 file

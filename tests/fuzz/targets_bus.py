@@ -257,9 +257,9 @@ _SEAL_KEY = bytes(range(32))
 
 
 def _sealed_seeds() -> list[bytes]:
-    from obu.cosim.control_seal import HostSeal
+    from obu.cosim.control_seal import HostSeal, member_key
 
-    host = HostSeal(_SEAL_KEY, "run1", "h1", bytes(8))
+    host = HostSeal(member_key(_SEAL_KEY, "host", "h1"), "run1", "h1", bytes(8))  # h1's own key
     return [host.up(body) for body in _cosim_seeds()]
 
 

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from obu.io import control_key, tls
+from obu.__main__ import main as obu_main
+from obu.io import control_key
 from simbridge import cosim
 from simbridge.cosim.bridge import Bridge
 from simbridge.scenario import SCENARIO_DIR, load_scenario
@@ -136,9 +137,10 @@ def one_router_run(tmp_path_factory):
 
 def test_three_routers_over_tls_give_the_event_logs_of_one_router(tmp_path, one_router_run):
     certs = tmp_path / "tls"
-    for name in ("r2", "node2", "node3"):
-        tls.issue(certs, name)
-    control_key.ensure_key(certs / control_key.FILE_NAME)  # as `obu tls` makes it, for the nodes
+    for name, role in (("r2", "router"), ("node2", "host"), ("node3", "host")):
+        # a certificate and the member's own control key, NAME.key: each finds its own in --tls-dir
+        # (and node3's router proves itself with node3's host key)
+        assert obu_main(["tls", "--dir", str(certs), "--name", name, "--role", role]) == 0
     p1, p2, p3 = _free_port(), _free_port(), _free_port()
     remote = ["--allow-remote", "--tls-dir", str(certs)]
     procs = Procs(tmp_path)
@@ -180,14 +182,17 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
     errors: list[BaseException] = []
     try:
         key = tmp_path / "control.key"
-        control_key.ensure_key(key)
+        run_key = control_key.ensure_key(key)
+        own = {name: str(control_key.write_member_key(tmp_path / f"{name}.key", run_key, role, name))
+               for name, role in (("r2", "router"), ("node2", "host"))}
+        # r2 and node2 with keys of their own (the name from the key), r3 and node3 with the run's
         procs.start("r2", "router", "--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tcp/127.0.0.1:{p1}",
-                    "--name", "r2", "--control-key", str(key))
+                    "--control-key", own["r2"])
         link = CutLink(p2)
         procs.start("r3", "router", "--listen", f"tcp/127.0.0.1:{p3}", "--connect",
                     f"tcp/127.0.0.1:{link.port}", "--name", "r3", "--control-key", str(key))
-        node2 = procs.start("node2", "fleet", "--connect", f"tcp/127.0.0.1:{p2}", "--host-id", "node2",
-                            "--control-key", str(key))
+        node2 = procs.start("node2", "fleet", "--connect", f"tcp/127.0.0.1:{p2}",
+                            "--control-key", own["node2"])
         procs.start("node3", "fleet", "--connect", f"tcp/127.0.0.1:{p3}", "--host-id", "node3",
                     "--control-key", str(key))
         out = tmp_path / "run"
@@ -209,7 +214,7 @@ def test_a_killed_node_is_survived_and_a_cut_link_ends_the_run(tmp_path):
         node2.kill()  # one node's host dies
         _wait_t(bridge, 50.0, thread, errors)  # ... and the run goes on
         procs.start("node2-again", "fleet", "--connect", f"tcp/127.0.0.1:{p2}", "--host-id", "node2",
-                    "--control-key", str(key))  # ... and it comes back under its name
+                    "--control-key", own["node2"])  # ... and it comes back under its name
         deadline = time.monotonic() + 60
         while not ((again := bridge.hosts.get("node2")) is not None and again.stations and not again.dead):
             assert thread.is_alive() and time.monotonic() < deadline, f"node2 got no vehicle again: {errors}"

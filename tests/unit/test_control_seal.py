@@ -18,8 +18,15 @@ from obu.io import control_key
 from simbridge.cosim.settings import CosimSettings
 from simbridge.scenario import SCENARIO_DIR
 
-KEY = bytes(range(32))
+KEY = bytes(range(32))  # the run's
 NONCE = b"\x01\x02\x03\x04\x05\x06\x07\x08"
+
+
+def _member(role: bytes, name: bytes) -> bytes:
+    return hmac.new(KEY, b"jamfront-" + role + b"-key/v1\0" + name, hashlib.sha256).digest()
+
+
+H1 = _member(b"host", b"h1")  # host h1's own key, as the docstring derives it
 
 
 def _by_hand(key: bytes, direction: bytes, run: bytes, host: bytes, nonce: bytes, seq: int,
@@ -31,18 +38,19 @@ def _by_hand(key: bytes, direction: bytes, run: bytes, host: bytes, nonce: bytes
 
 
 def test_a_hosts_messages_are_sealed_as_the_layout_says():
-    host = HostSeal(KEY, "run1", "h1", NONCE)
+    host = HostSeal(H1, "run1", "h1", NONCE)
     body = cp.Hello("h1", 42, 1).encode()
-    assert host.up(body) == _by_hand(KEY, b"up", b"run1", b"h1", NONCE, 1, body)
-    assert host.up(body) == _by_hand(KEY, b"up", b"run1", b"h1", NONCE, 2, body)
-    bridge = BridgeSeal(KEY, "run1")
+    assert host.up(body) == _by_hand(H1, b"up", b"run1", b"h1", NONCE, 1, body)
+    assert host.up(body) == _by_hand(H1, b"up", b"run1", b"h1", NONCE, 2, body)
+    bridge = BridgeSeal(KEY, "run1")  # simbridge holds the run's key and derives h1's
+    assert bridge.host_key("h1") == H1
     bridge.take("h1", NONCE, 1, hello=True)
     down = cp.Shutdown("done").encode()
-    assert bridge.down("h1", down) == _by_hand(KEY, b"down", b"run1", b"h1", NONCE, 1, down)
+    assert bridge.down("h1", down) == _by_hand(H1, b"down", b"run1", b"h1", NONCE, 1, down)
 
 
 def _pair() -> tuple[HostSeal, BridgeSeal]:
-    return HostSeal(KEY, "run1", "h1", NONCE), BridgeSeal(KEY, "run1")
+    return HostSeal(H1, "run1", "h1", NONCE), BridgeSeal(KEY, "run1")
 
 
 def _take(bridge: BridgeSeal, host: str, data: bytes, *, hello: bool = False) -> bytes:
@@ -73,14 +81,14 @@ def test_a_message_moved_altered_cut_or_of_another_key_does_not_open():
     with pytest.raises(SealError):
         BridgeSeal(bytes(32), "run1").open("h1", data)
     with pytest.raises(SealError):  # an up message put on a down key
-        unseal(KEY, "down", "run1", "h1", data)
+        unseal(H1, "down", "run1", "h1", data)
     assert isinstance(SealError("x"), cp.ProtocolError)  # counted where bad messages are
 
 
 def test_only_a_hello_starts_a_new_process_of_a_host_id():
     old, bridge = _pair()
     _take(bridge, "h1", old.up(b"hello"), hello=True)
-    new = HostSeal(KEY, "run1", "h1", b"\x09" * 8)  # the host id's next process
+    new = HostSeal(H1, "run1", "h1", b"\x09" * 8)  # the host id's next process
     with pytest.raises(SealError, match="did not say Hello"):
         _take(bridge, "h1", new.up(b"ack"))
     _take(bridge, "h1", new.up(b"hello"), hello=True)
@@ -98,7 +106,7 @@ def test_down_messages_open_for_their_process_once():
     assert host.down(first) == b"assign" and host.down(second) == b"close"
     with pytest.raises(SealError, match="played again"):
         host.down(first)
-    later = HostSeal(KEY, "run1", "h1", b"\x0a" * 8)
+    later = HostSeal(H1, "run1", "h1", b"\x0a" * 8)
     with pytest.raises(SealError, match="another process") as caught:  # what went to the earlier one
         later.down(bridge.down("h1", b"shutdown"))
     assert not isinstance(caught.value, SupersededError)  # (it took nothing yet: it may be the later)
@@ -113,7 +121,7 @@ def test_a_key_file_is_made_private_once_and_read_back(tmp_path):
     key = control_key.ensure_key(path)
     assert len(key) == 32 and stat.S_IMODE(path.stat().st_mode) == 0o600
     assert path.read_text() == key.hex() + "\n"
-    assert control_key.ensure_key(path) == key == control_key.read_key(path)
+    assert control_key.ensure_key(path) == key == control_key.read_key(path).key
 
 
 @pytest.mark.parametrize("text", ["", "zz" * 32, "ab" * 31, "ab" * 33])
@@ -180,3 +188,53 @@ def test_a_proof_answers_its_challenge_with_the_key():
     for bad in (b"", challenge + b"\0", challenge[:15]):
         with pytest.raises(ValueError):
             proof(KEY, "router", bad, b"r2")
+
+
+def test_a_hosts_own_key_speaks_for_it_alone():
+    """A node holds only its host key: it cannot seal as another host, nor open what goes to one."""
+    bridge = BridgeSeal(KEY, "run1")
+    h2_with_h1s_key = HostSeal(H1, "run1", "h2", NONCE)
+    with pytest.raises(SealError):
+        bridge.open("h2", h2_with_h1s_key.up(b"hello"))
+    h2 = HostSeal(_member(b"host", b"h2"), "run1", "h2", NONCE)
+    _take(bridge, "h2", h2.up(b"hello"), hello=True)
+    with pytest.raises(SealError):
+        HostSeal(H1, "run1", "h2", NONCE).down(bridge.down("h2", b"assign"))
+    # neither the run's key nor a router's is a host's
+    assert _member(b"router", b"h1") != H1 != KEY
+
+
+def test_member_key_files_are_written_private_read_back_and_kept_to_their_member(tmp_path):
+    path = control_key.write_member_key(tmp_path / "node2.key", KEY, "host", "node2")
+    node2 = _member(b"host", b"node2")
+    assert path.read_text() == f"host node2 {node2.hex()}\n" and stat.S_IMODE(path.stat().st_mode) == 0o600
+    ck = control_key.read_key(path)
+    assert (ck.key, ck.role, ck.name, ck.own_name("host"), ck.own_name("router")) == (node2, "host", "node2",
+                                                                                     "node2", "")
+    assert ck.for_member("host", "node2") == node2
+    with pytest.raises(control_key.ControlKeyError, match="host node2's, not host node3's"):
+        ck.for_member("host", "node3")
+    with pytest.raises(control_key.ControlKeyError, match="not the run's"):
+        control_key.ensure_key(path)  # simbridge needs the run's key
+    run = control_key.parse_key(KEY.hex(), "text")
+    assert run.role == "" and run.for_member("router", "r2") == _member(b"router", b"r2")
+    for bad in (f"guest node2 {node2.hex()}", f"host {node2.hex()}", f"host a b {node2.hex()}"):
+        with pytest.raises(control_key.ControlKeyError, match="no control key"):
+            control_key.parse_key(bad, "text")
+    with pytest.raises(control_key.ControlKeyError, match="a word"):
+        control_key.write_member_key(tmp_path / "x.key", KEY, "host", "two words")
+
+
+def test_obu_tls_writes_the_members_own_key_and_finds_it_by_name(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv(control_key.ENV_VAR, raising=False)
+    d = tmp_path / "tls"
+    assert obu_main(["tls", "--dir", str(d), "--name", "r2", "--role", "router"]) == 0
+    assert obu_main(["tls", "--dir", str(d), "--name", "node2"]) == 0
+    capsys.readouterr()
+    run_key = control_key.read_key(d / "control.key").key
+    for name, role in (("r2", "router"), ("node2", "host")):
+        ck = control_key.find_key("", str(d), name)
+        assert (ck.role, ck.name) == (role, name)
+        label = f"jamfront-{role}-key/v1\0{name}".encode()
+        assert ck.key == hmac.new(run_key, label, hashlib.sha256).digest()
+    assert control_key.find_key("", str(d), "other").role == ""  # no NAME.key: the run's
