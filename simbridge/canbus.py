@@ -279,21 +279,28 @@ class VehicleBusBank:
             del self._open[vid]
             self._unpolled.discard(vid)
             rec = ch.recorder
-        if transport == ZENOH:
-            ep = self._zenoh_endpoint(vid)
-        else:
-            ep = self._endpoint(vid, self._next_slot)
-            self._next_slot += 1
-        session = self._zenoh if ep.interface == ZENOH else None
-        zk = {"session": session, "mac_key": mac_key}
-        bus = (self._inputs.bus_for(ep.channel, ep.port) if ep.interface == "udp_multicast"
-               else open_bus(ep.interface, ep.channel, port=ep.port, receive=False, **zk))
+        try:
+            if transport == ZENOH:
+                ep = self._zenoh_endpoint(vid)
+            else:
+                ep = self._endpoint(vid, self._next_slot)
+                self._next_slot += 1
+            session = self._zenoh if ep.interface == ZENOH else None
+            zk = {"session": session, "mac_key": mac_key}
+            bus = (self._inputs.bus_for(ep.channel, ep.port) if ep.interface == "udp_multicast"
+                   else open_bus(ep.interface, ep.channel, port=ep.port, receive=False, **zk))
+        except Exception:
+            if rec is not None:  # (a vehicle moved: its recording ends here, whole)
+                rec.stop()
+            raise
         try:
             out_bus = open_bus(ep.interface, ep.out_channel, port=ep.out_port, **zk)
             if rec is None and self._record_dir is not None:
                 rec = open_recorder(self._record_dir / f"obu-{vid}.log")
         except Exception:
             bus.shutdown()
+            if rec is not None:
+                rec.stop()
             raise
         self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec, *datagram_socket(bus),
                                    mac_key=mac_key)

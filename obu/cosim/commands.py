@@ -29,7 +29,7 @@ def add_cosim_arguments(p: argparse.ArgumentParser, *, host: bool = False) -> No
     p.add_argument("--cosim-run", help="co-simulation run id given by simbridge: lockstep host mode"
                    + (" (default: join the one run the router knows of)" if host else ""))
     p.add_argument("--host-id", help="this host's id in the co-simulation protocol"
-                   + (" (default: a random one when joining)" if host else ""))
+                   + (" (default when joining: its own key's, else a random one)" if host else ""))
     p.add_argument("--margin-m", type=float, default=100.0,
                    help="ivc subscription margin, more than one step's travel (default 100)")
     p.add_argument("--close-timeout-s", type=float, default=10.0,

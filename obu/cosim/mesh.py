@@ -124,11 +124,12 @@ def member_of_query(payload: bytes) -> tuple[bytes, str, str] | None:
     if not rest:
         return challenge, "", ""
     try:
-        role, name = rest.decode("ascii").split("/", 1)
+        role, name = rest.decode("utf-8").split("/", 1)
         ks._check_chunk("member name", name)
     except (UnicodeDecodeError, ValueError, ks.ProtocolError):
         return None
-    return (challenge, role, name) if role in MEMBER_ROLES else None
+    # (a name with a space can have no key file: control_key.write_member_key)
+    return (challenge, role, name) if role in MEMBER_ROLES and not any(c.isspace() for c in name) else None
 
 
 def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None, *,
@@ -211,10 +212,11 @@ def main_router(args: argparse.Namespace) -> int:
         ck = find_key(args.control_key, args.tls_dir, args.tls_name or args.name)
         if ck is None:
             raise RadioError(f"obu router: {NO_KEY}")
-        name = args.name or ck.own_name("router") or f"r{uuid.uuid4().hex[:8]}"
-        router, presence = open_mesh_router(args.listen, args.connect, name=name,
-                                            control_key=ck.for_member("router", name),
-                                            tls=tls_files(args.tls_dir, args.tls_name or name),
+        name = args.name or ck.own_name("router") or ck.own_name("host") or f"r{uuid.uuid4().hex[:8]}"
+        # (a host's key of the same name proves a router too, as for the router inside obu fleet)
+        key = ck.key if (ck.role, ck.name) == ("host", name) else ck.for_member("router", name)
+        files = tls_files(args.tls_dir, args.tls_name or args.name or ck.name)
+        router, presence = open_mesh_router(args.listen, args.connect, name=name, control_key=key, tls=files,
                                             allow_remote=args.allow_remote)
     except (RadioError, ValueError) as exc:  # (ControlKeyError)
         log.error("%s", exc)

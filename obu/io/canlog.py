@@ -14,11 +14,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
-from can.io.player import MESSAGE_READERS
+
+from obu.io.logpace import worth_logging
 
 log = logging.getLogger(__name__)
 
-TEXT_LOGS = (".asc", ".trc", ".csv")  # python-can's line-based formats besides candump's
+TEXT_LOGS = {".asc": can.ASCReader, ".trc": can.TRCReader, ".csv": can.CSVReader}  # besides candump's
 MAX_HEADER_LINES = 1000  # a header given again to each reader after a bad line is at most this long
 
 
@@ -42,8 +43,9 @@ class LogFrames:
         self.bad_lines = 0
 
     def __iter__(self) -> Iterator[can.Message]:
-        if self.path.suffix in TEXT_LOGS:
-            yield from self._text_records(MESSAGE_READERS[self.path.suffix])
+        reader_class = TEXT_LOGS.get(self.path.suffix.lower())
+        if reader_class is not None:
+            yield from self._text_records(reader_class)
             return
         if self.path.suffix != ".log":
             yield from self._records()
@@ -53,17 +55,21 @@ class LogFrames:
                 if not line.strip() or line.lstrip().startswith("#"):
                     continue
                 try:
-                    msgs = list(can.CanutilsLogReader(io.StringIO(line)))
+                    msgs, why = list(can.CanutilsLogReader(io.StringIO(line))), "no frame"
                 except (ValueError, IndexError, TypeError) as exc:
-                    msgs = []
-                    log.warning("%s:%d: unreadable line skipped: %s", self.path, lineno, exc)
-                if not msgs or _too_wide_id(line):
+                    msgs, why = [], str(exc)
+                if msgs and _too_wide_id(line):
+                    msgs, why = [], "an id of more than 8 hex digits"
+                if not msgs:
                     self.bad_lines += 1
+                    if worth_logging(self.bad_lines):
+                        log.warning("%s:%d: unreadable line skipped: %s (%d so far)", self.path, lineno,
+                                    why, self.bad_lines)
                     continue
                 yield from msgs
 
     def _records(self) -> Iterator[can.Message]:
-        """The frames of a log python-can reads as a whole (blf, asc, trc, csv, mf4, ...). Its
+        """The frames of a binary log python-can reads as a whole (blf, mf4, ...). Its
         readers fail in their own ways on broken bytes (BLFParseError, struct.error, zlib.error, a
         missing optional library): a log that cannot be opened is a ValueError, a record that
         cannot be read ends the replay there, counted in ``bad_lines``."""
@@ -101,8 +107,9 @@ class LogFrames:
                     if not feed.took_new:  # the header given again fails by itself: counted before
                         return
                     self.bad_lines += 1
-                    log.warning("%s:%d: unreadable line skipped (%s: %s)", self.path, feed.lineno,
-                                type(exc).__name__, exc)
+                    if worth_logging(self.bad_lines):
+                        log.warning("%s:%d: unreadable line skipped (%s: %s; %d so far)", self.path,
+                                    feed.lineno, type(exc).__name__, exc, self.bad_lines)
                     if header is None:
                         header = feed.taken[:-1]
 

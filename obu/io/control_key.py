@@ -35,8 +35,8 @@ FILE_NAME = "control.key"
 # what a process that needs the key says without one (a joining node, a mesh router, a host)
 NO_KEY = ("no control key: a host started by simbridge gets it in $OBU_CONTROL_KEY; give a node or a "
           "router its own with --control-key FILE (obu tls --dir DIR --name NAME writes DIR/NAME.key; "
-          "--tls-dir DIR finds it there) or the run's (control.key: [cosim] control_key_file, by "
-          "default in the run folder or its tls_dir)")
+          "--tls-dir DIR with --tls-name, --host-id or --name NAME finds it there) or the run's "
+          "(control.key: [cosim] control_key_file, by default in the run folder or its tls_dir)")
 
 
 class ControlKeyError(ValueError):
@@ -131,6 +131,8 @@ def write_member_key(path: str | Path, run_key: bytes, role: str, name: str) -> 
     p = Path(path)
     if not name or any(c.isspace() for c in name):
         raise ControlKeyError(f"a member's name is a word, not {name!r}")
+    if p.name == FILE_NAME:  # (obu tls --name control): never over the run's key
+        raise ControlKeyError(f"{p}: is the run's control key's file; give the member another name")
     text = f"{role} {name} {member_key(run_key, role, name).hex()}\n"
     try:
         _write_new(p, text, replace=True)

@@ -167,7 +167,8 @@ def ensure_issued(directory: str | Path, name: str, hosts: Iterable[str] = ("127
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dir", required=True, help="the run's certificate directory (its CA is made if absent)")
-    p.add_argument("--name", required=True, help="router or host name: writes NAME.pem and NAME-key.pem")
+    p.add_argument("--name", required=True,
+                   help="router or host name: writes NAME.pem, NAME-key.pem and its control key NAME.key")
     p.add_argument("--host", action="append", default=[],
                    help="IP address or DNS name the certificate is valid for (repeatable; default 127.0.0.1)")
     p.add_argument("--role", choices=("host", "router"), default="host",
@@ -182,6 +183,8 @@ def main_tls(args: argparse.Namespace) -> int:
     from obu.io import control_key
 
     try:
+        if f"{args.name}.key" == control_key.FILE_NAME:  # NAME.key would be the run's key's file
+            raise control_key.ControlKeyError(f"--name {args.name}: the run's key is {control_key.FILE_NAME}")
         files = issue(args.dir, args.name, args.host or ["127.0.0.1"])
         run_key = control_key.ensure_key(Path(args.dir) / control_key.FILE_NAME)
         key_path = control_key.write_member_key(Path(args.dir) / f"{args.name}.key", run_key, args.role,

@@ -65,7 +65,7 @@ def can_key(run: str, vid: int, direction: str) -> str:
 
 
 def can_mac_key(key: bytes) -> bytes:
-    """The frames' own MAC key, derived from the run's control key (module docstring)."""
+    """The frames' own MAC key, derived from the key of the vehicle's host (module docstring)."""
     return hmac.digest(check_key(key), b"jamfront-can/v1", hashlib.sha256)
 
 

@@ -4,7 +4,8 @@ simbridge opens a zenoh session in router mode listening on one loopback port (t
 to install); every OBU host is a client of it. The hosts' messages come in on one up subscriber
 (``ks.up_selector(run_id)``), pulled from a FIFO channel in the bridge's thread: no Python callback
 in a zenoh thread, no GIL hand-off per ack. Each host has its down publisher. Every message is
-sealed with the run's control key (obu/cosim/control_seal.py); one without a valid seal is
+sealed with its host's key, derived from the run's control key (obu/cosim/control_seal.py); one
+without a valid seal is
 dropped and counted (``control_refused``), as is one that does not decode (``bad_messages``).
 """
 

@@ -238,3 +238,6 @@ def test_obu_tls_writes_the_members_own_key_and_finds_it_by_name(tmp_path, monke
         label = f"jamfront-{role}-key/v1\0{name}".encode()
         assert ck.key == hmac.new(run_key, label, hashlib.sha256).digest()
     assert control_key.find_key("", str(d), "other").role == ""  # no NAME.key: the run's
+    assert obu_main(["tls", "--dir", str(d), "--name", "control"]) == 2  # its NAME.key: the run's file
+    assert "the run's key is control.key" in capsys.readouterr().err
+    assert control_key.read_key(d / "control.key").key == run_key and not (d / "control.pem").exists()
