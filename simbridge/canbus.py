@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import selectors
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -52,6 +51,7 @@ from obu.wire.canframes import (
     VehicleFrameEncoder,
     load_dbc,
 )
+from simbridge.canchannel import Endpoint, VehicleChannel
 from simbridge.canports import PortBlocks, PortsInUseError
 from simbridge.obuoutput import ObuOutput, count_and_format
 from simbridge.udpframes import SharedInputSocket, StepFrames, Templates, datagram_socket, send_datagrams
@@ -69,39 +69,6 @@ BATCH_MIN = 8  # encode_steps: fewer vehicles go one by one (cheaper than the ar
 
 def _items(column: Any) -> list[Any]:
     return column.tolist() if isinstance(column, np.ndarray) else list(column)
-
-
-@dataclass(frozen=True, slots=True)
-class Endpoint:
-    """Where a vehicle's buses are: the input bus (``channel``, ``port``) and the output bus the
-    OBU writes (``out_channel``, ``out_port``); ``obu_args`` gives the ``obu run`` options."""
-
-    interface: str
-    channel: str
-    port: int | None
-    out_channel: str
-    out_port: int | None
-
-    def obu_args(self) -> list[str]:
-        args = ["--can-interface", self.interface, "--can-channel", self.channel]
-        if self.port is not None:
-            args += ["--can-port", str(self.port)]
-        args += ["--can-out-channel", self.out_channel]
-        if self.out_port is not None:
-            args += ["--can-out-port", str(self.out_port)]
-        return args
-
-
-@dataclass
-class _Channel:
-    endpoint: Endpoint
-    bus: can.BusABC          # the input bus: simbridge writes the vehicle's frames
-    out_bus: can.BusABC      # the output bus: the OBU writes, simbridge reads
-    decoder: ObuOutputDecoder
-    recorder: can.Listener | None
-    sock: Any = None         # udp_multicast: the input bus's socket and destination (datagrams)
-    dest: Any = None
-    mac_key: bytes = b""     # zenoh: the key of the host the vehicle's OBU is on
 
 
 class VehicleBusBank:
@@ -134,7 +101,7 @@ class VehicleBusBank:
         self._encoders: dict[int, Any] = {}  # without: each vehicle's general encoder
         self._templates = Templates()
         self._inputs = SharedInputSocket()  # udp_multicast: the input buses' one socket
-        self._open: dict[int, _Channel] = {}
+        self._open: dict[int, VehicleChannel] = {}
         self._sel: selectors.BaseSelector | None = None  # udp output buses: one poll finds those with frames
         self._unpolled: set[int] = set()         # virtual output buses: drained every time
         self._frames: IO[str] | None = None
@@ -302,8 +269,8 @@ class VehicleBusBank:
             if rec is not None:
                 rec.stop()
             raise
-        self._open[vid] = _Channel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec, *datagram_socket(bus),
-                                   mac_key=mac_key)
+        self._open[vid] = VehicleChannel(ep, bus, out_bus, ObuOutputDecoder(self._db), rec,
+                                         *datagram_socket(bus), mac_key=mac_key)
         if ep.interface in ("udp_multicast", ZENOH):
             if ep.interface == "udp_multicast":
                 hear_only_own_group(out_bus)  # not the input group on the same port
@@ -317,6 +284,12 @@ class VehicleBusBank:
     def in_writer(self, vid: int) -> bytes:
         """The open vehicle's zenoh input bus as its one writer (``ZenohCanBus.writer``; b"": udp)."""
         return getattr(self._open[vid].bus, "writer", b"")
+
+    def take_only(self, vid: int, writer: bytes) -> None:
+        """From now on the vehicle's zenoh output bus takes the frames of ``writer`` alone (its OBU's)."""
+        ch = self._open.get(vid)
+        if writer and ch is not None and hasattr(ch.out_bus, "take_only"):
+            ch.out_bus.take_only(writer)
 
     def send(self, vid: int, msgs: list[can.Message] | StepFrames) -> int:
         """Send a step's messages on the vehicle's input bus, in order; the number sent (a frame
@@ -341,7 +314,7 @@ class VehicleBusBank:
         self.frames_sent += sent
         return sent
 
-    def _send_datagrams(self, vid: int, ch: _Channel, step: StepFrames) -> int:  # python-can's bytes
+    def _send_datagrams(self, vid: int, ch: VehicleChannel, step: StepFrames) -> int:  # python-can's bytes
         sent, refused = send_datagrams(ch.sock, ch.dest, step)
         for fid, reason in refused:
             self.send_errors += 1
@@ -412,7 +385,7 @@ class VehicleBusBank:
         if ch.recorder is not None:
             ch.recorder.stop()
 
-    def close_buses(self, vid: int, ch: _Channel, t_s: float = 0.0) -> None:
+    def close_buses(self, vid: int, ch: VehicleChannel, t_s: float = 0.0) -> None:
         """Drain the vehicle's output bus and shut both buses (zenoh: count the dropped samples)."""
         with contextlib.suppress(Exception):
             self.drain_vehicle(vid, t_s)

@@ -201,7 +201,7 @@ class LockstepHost:
         self.stations[msg.station] = st
         self._by_fd[st.bus.fileno()] = st
         self._epoll.register(st.bus.fileno(), select.EPOLLIN)
-        self.send(cp.Ready(self.opts.host_id, msg.station, True, ""))
+        self.send(cp.Ready(self.opts.host_id, msg.station, True, "", getattr(st.out_bus, "writer", b"")))
 
     def _release(self, station: int, last_t_ms: int = -1) -> None:
         st = self.stations.get(station)

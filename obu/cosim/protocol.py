@@ -70,7 +70,8 @@ import msgpack
 
 from obu.wire.keyspace import IvcKeyMemo, ProtocolError, parse_ivc_key
 
-# 2: CloseAck.dropped; 3: every message sealed (obu/cosim/control_seal.py); 4: Assign.can_in_writer
+# 2: CloseAck.dropped; 3: every message sealed (obu/cosim/control_seal.py); 4: the zenoh CAN buses'
+# writers (Assign.can_in_writer, Ready.can_out_writer)
 PROTOCOL_VERSION = 4
 
 # ---------------------------------------------------------------------------------------------
@@ -220,11 +221,14 @@ class Ready(Message):
     """host -> bridge: the assigned station's bus, core and log are open (or why not)."""
 
     KIND: ClassVar[str] = "ready"
-    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "bool", "str")
+    TYPES: ClassVar[tuple[str, ...]] = ("str", "int", "bool", "str", "bytes")
     host: str
     station: int
     ok: bool
     error: str
+    # zenoh CAN: the OBU's output bus as its one writer (``ZenohCanBus.writer``): simbridge takes
+    # the vehicle's output frames from it alone from now on (b"": another bus)
+    can_out_writer: bytes = b""
 
 
 @dataclass(frozen=True, slots=True)

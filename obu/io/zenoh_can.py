@@ -112,11 +112,8 @@ class ZenohCanBus(can.BusABC):
         self._seq = 0
         self._last_seq: dict[bytes, int] = {}  # sending bus id -> the last seq taken
         self._only = b""  # with ``writer``: the one sending bus id taken
-        if writer and self._mac:
-            if not isinstance(writer, bytes) or len(writer) != 16:
-                raise can.CanInitializationError(f"zenoh CAN bus {key}: a writer is 16 bytes, got {writer!r}")
-            self._only = writer[:8]
-            self._last_seq[self._only] = int.from_bytes(writer[8:], "big")
+        if writer and self._mac and not self.take_only(writer):
+            raise can.CanInitializationError(f"zenoh CAN bus {key}: a writer is 16 bytes, got {writer!r}")
         self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                               reliability=zenoh.Reliability.RELIABLE)
         self._sub = session.declare_subscriber(key, self._on_sample) if receive else None
@@ -157,6 +154,15 @@ class ZenohCanBus(can.BusABC):
         if seq <= self._last_seq.get(sender, 0):
             raise ValueError(f"a frame played again (seq {seq})")
         self._last_seq[sender] = seq
+
+    def take_only(self, writer: bytes) -> bool:
+        """From now on take only the frames ``writer`` (``ZenohCanBus.writer`` of the sending bus)
+        sends after it was read; False (and nothing changed) for a writer of another size."""
+        if not isinstance(writer, bytes) or len(writer) != 16:
+            return False
+        self._only = writer[:8]
+        self._last_seq = {self._only: int.from_bytes(writer[8:], "big")}
+        return True
 
     def take_bad_frames(self) -> int:
         """The samples dropped since the last call (a host counts them with its CAN input's)."""

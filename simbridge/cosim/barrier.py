@@ -44,6 +44,7 @@ class LockstepBarrier:
         self._ready_pending: dict[int, str] = {}   # station -> host it was assigned to
         self._ready_done: dict[int, tuple[str, bool, str]] = {}  # station -> (host, ok, error)
         self._release_pending: dict[int, str] = {}  # station -> host told to release it
+        self.out_writers: dict[int, bytes] = {}  # station -> its OBU's zenoh output bus (Ready), until taken
         self.ignored: Counter[str] = Counter()
 
     # ------------------------------------------------------------------ what came in
@@ -95,6 +96,8 @@ class LockstepBarrier:
             return False
         del self._ready_pending[msg.station]
         self._ready_done[msg.station] = (msg.host, msg.ok, msg.error)
+        if msg.ok and msg.can_out_writer:
+            self.out_writers[msg.station] = msg.can_out_writer
         return True
 
     def station_gone(self, station: int) -> None:

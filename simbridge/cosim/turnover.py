@@ -71,6 +71,7 @@ class StationTurnover:
             for vid, hid, ok, error in self.barrier.take_ready():
                 if ok:
                     self.pool.station_host[vid] = hid
+                    self.bank.take_only(vid, self.barrier.out_writers.pop(vid, b""))
                 elif error == HOST_DIED:  # the host's death took it: killed, maybe restarted (_reap)
                     continue
                 else:

@@ -160,6 +160,10 @@ def test_three_routers_over_tls_give_the_event_logs_of_one_router(tmp_path, one_
     assert info["faults"] == [] and info["router_endpoint"] == f"tls/127.0.0.1:{p1}"
     joined = {h: v for h, v in info["hosts"].items() if v["joined"]}
     assert len(joined) == 2 and all(v["assigned"] > 0 for v in info["hosts"].values()), info["hosts"]
+    # the OBUs' output frames (over zenoh from the joined nodes, each bus bound to its OBU at Ready)
+    ref_counters = json.loads((one_router_run / "cosim.json").read_text())["counters"]
+    assert info["counters"]["obu_frames_rejected"] == 0 and info["obu_frames_rejected_by_reason"] == {}
+    assert info["counters"]["obu_frames_received"] == ref_counters["obu_frames_received"] > 0
     ref = _logs(one_router_run)
     assert len(ref) >= 10
     logs = _logs(out)

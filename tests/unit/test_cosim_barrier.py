@@ -129,6 +129,18 @@ def test_station_starts_wait_for_the_ready_of_the_assigned_host():
     assert b.ignored == {"ready_unexpected": 3}
 
 
+def test_a_ready_gives_its_obus_output_writer_and_only_the_expected_one_counts():
+    b = LockstepBarrier()
+    for station in (3, 4, 5):
+        b.expect_ready(station, "h1")
+    writer = bytes(range(16))
+    assert not b.feed(cp.Ready("h2", 3, True, "", bytes(16)))  # another host's: ignored
+    assert b.feed(cp.Ready("h1", 3, True, "", writer))
+    assert b.feed(cp.Ready("h1", 4, False, "bus did not open", bytes(16)))  # a failed start: none
+    assert b.feed(cp.Ready("h1", 5, True, ""))  # a udp bus: none
+    assert b.out_writers == {3: writer}
+
+
 def test_a_host_that_dies_before_ready_fails_its_starts_only():
     b = LockstepBarrier()
     b.expect_ready(3, "h1")

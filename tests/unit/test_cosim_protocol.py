@@ -85,6 +85,7 @@ def test_messages_roundtrip():
                   {"ivc": {"range_m": 250.0}}, 9, 1234.5),
         cp.Assign(8, "virtual", "v8", 0, "", 0, "/tmp/x/obu-8.jsonl", {}, 0, float("inf")),
         cp.Ready("h1", 7, True, ""),
+        cp.Ready("h1", 7, True, "", bytes(range(16))),
         cp.Release(7),
         cp.Release(7, 1750),
         cp.Released("h1", 7, 1750),

@@ -222,6 +222,15 @@ def test_can_over_zenoh_with_the_runs_key_takes_only_its_frames():
                 s.close()
 
 
+def _drained(bus, done, timeout_s: float = 5.0) -> list[can.Message]:
+    got: list[can.Message] = []
+    deadline = time.monotonic() + timeout_s
+    while not (got and done()) and time.monotonic() < deadline:
+        got += canio.drain(bus)
+        time.sleep(0.02)
+    return got + canio.drain(bus)
+
+
 def test_a_bus_made_with_its_writer_takes_only_that_writers_later_frames():
     """An OBU restarted on a joined host gets a new input bus: told its writer (Assign.can_in_writer)
     it must not take the vehicle's earlier frames played to it again, nor another key holder's."""
@@ -271,6 +280,12 @@ def test_a_bus_made_with_its_writer_takes_only_that_writers_later_frames():
                 heard += canio.drain(anyone)
                 time.sleep(0.02)
             assert sorted(m.arbitration_id for m in heard) == [0x100, 0x101, 0x102, 0x1EE, 0x1FF]
+            # ... until told its writer (simbridge, at the OBU's Ready: its output bus)
+            assert anyone.take_only(b"short") is False
+            assert anyone.take_only(tx.writer) is True
+            forger.send(can.Message(arbitration_id=0x1ED, data=b"\x01", is_extended_id=False))
+            tx.send(can.Message(arbitration_id=0x1FE, data=b"\x02", is_extended_id=False))
+            assert [m.arbitration_id for m in _drained(anyone, lambda: anyone.bad_frames >= 1)] == [0x1FE]
         finally:
             for bus in buses:
                 bus.shutdown()
