@@ -7,7 +7,9 @@ it is safe) and forks one child per request, which then runs ``obu <argv>`` exac
 command line would, with its output in the given log file.
 
 Protocol (JSON lines; the client is ``simbridge.cosim``):
-- stdin, one request a line: ``{"tag": str, "argv": [str, ...], "log": path}``, or once before
+- stdin, one request a line: ``{"tag": str, "argv": [str, ...], "log": path, "key": str}``
+  (``key``, optional: the child's control key as a key file holds it, ``host ID HEX``, put in its
+  ``$OBU_CONTROL_KEY``: the zygote itself holds none), or once before
   the first ``{"warm": {"obu_tree": {...}, "root": hex, "aa": hex, "crl": hex}}`` (``warm``: the
   run's config and trust anchors built before the forks, replied ``{"warm": "ok"}`` or the error);
 - stdout, one reply a line: ``{"tag": str, "pid": int}`` when forked (``"error"`` if not), and
@@ -105,10 +107,14 @@ def _exit_code(status: int) -> int:
     return os.waitstatus_to_exitcode(status)
 
 
-def _child(argv: list[str], log_path: str, zygote_pid: int) -> None:
-    """In the forked child: become ``obu <argv>``; never returns."""
+def _child(argv: list[str], log_path: str, zygote_pid: int, key: str = "") -> None:
+    """In the forked child: become ``obu <argv>`` (with ``key`` in its environment); never returns."""
     code = 70
     try:
+        if key:
+            from obu.io.control_key import ENV_VAR
+
+            os.environ[ENV_VAR] = key
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -221,6 +227,7 @@ def serve(parent_pid: int) -> int:
                     _reply(out, {"warm": _warm_reply(req["warm"])})
                     continue
                 tag, argv, log_path = str(req["tag"]), [str(a) for a in req["argv"]], str(req["log"])
+                key = str(req.get("key", ""))
             except (ValueError, KeyError, TypeError) as exc:
                 _reply(out, {"tag": None, "error": f"bad request: {exc}"})
                 continue
@@ -230,7 +237,7 @@ def serve(parent_pid: int) -> int:
                 _reply(out, {"tag": tag, "error": f"fork: {exc}"})
                 continue
             if pid == 0:
-                _child(argv, log_path, me)
+                _child(argv, log_path, me, key)
             children.add(pid)
             _reply(out, {"tag": tag, "pid": pid})
 

@@ -4,8 +4,8 @@ The run's key (``obu/cosim/control_seal.py``) is 32 random bytes, kept as 64 hex
 newline in a file of mode 0600: ``[cosim] control_key_file``, by default ``<tls_dir>/control.key``
 with ``allow_remote`` (made beside the run's CA) and ``<run folder>/control.key`` otherwise.
 simbridge makes the file when it is absent and keeps it from run to run; the hosts simbridge
-starts get it in their environment (``OBU_CONTROL_KEY``), never on a command line, which every
-user can read.
+starts get their own member key (below) in their environment (``OBU_CONTROL_KEY``, as a key file
+holds it), never on a command line, which every user can read.
 
 A member's key (``member_key``: one host's or one mesh router's) is kept as ``<role> <name> <64
 hex digits>`` in a 0600 file: ``obu tls --dir DIR --name NAME`` writes ``DIR/NAME.key`` beside

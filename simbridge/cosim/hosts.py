@@ -105,9 +105,10 @@ class HostPool:
         self.logs.mkdir(parents=True, exist_ok=True)
         log_file = (log_path := self.logs / f"host-{host_id}.log").open("ab")
         proc: subprocess.Popen | ForkedProc | None = None
+        key = f"host {host_id} {self.control.host_key(host_id).hex()}"  # its own key, not the run's
         if zygote is not None:
             try:
-                proc = zygote.fork(argv, log_path, self.settings.ready_timeout_s)
+                proc = zygote.fork(argv, log_path, self.settings.ready_timeout_s, key)
             except ZygoteError as exc:  # no fork server: start processes directly from now on
                 self._fault("zygote_failed", error=str(exc))
                 self._zygote_off = True
@@ -115,7 +116,7 @@ class HostPool:
         if proc is None:
             proc = subprocess.Popen([self.python, "-m", "obu", *argv], stdout=log_file,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=_child_env(self.control.key), cwd=ROOT)
+                                    env=_child_env(key), cwd=ROOT)
             set_host_sched(proc.pid, "normal" if self.fleet else self.settings.host_sched)
         self.control.add_host(host_id)
         host = Host(host_id, proc, 100_000 if self.fleet else 1, log_file, time.monotonic(),
@@ -142,7 +143,7 @@ class HostPool:
             self._zygote_log.close()
         self.logs.mkdir(parents=True, exist_ok=True)
         self._zygote_log = (self.logs / "zygote.log").open("ab")
-        self._zygote = Zygote(self.python, ROOT, _child_env(self.control.key), self._zygote_log)
+        self._zygote = Zygote(self.python, ROOT, _child_env(""), self._zygote_log)
         set_host_sched(self._zygote.pid, self.settings.host_sched)  # (its forks inherit it)
         if self.zygote_warm is not None:
             self._zygote.warm(self.zygote_warm)
@@ -332,7 +333,9 @@ class HostPool:
             self._zygote_log.close()
 
 
-def _child_env(key: bytes) -> dict[str, str]:
-    """A host's environment: the run's control key in it (obu/io/control_key.py), not on its
-    command line, which every user of the machine can read."""
-    return {"PYTHONUNBUFFERED": "1", **os.environ, control_key.ENV_VAR: key.hex()}
+def _child_env(key: str) -> dict[str, str]:
+    """A host's environment: its own control key in it (``host ID HEX``, obu/io/control_key.py),
+    not on its command line, which every user of the machine can read ("": none, the zygote's)."""
+    env = {"PYTHONUNBUFFERED": "1", **os.environ}
+    env.pop(control_key.ENV_VAR, None)
+    return {**env, control_key.ENV_VAR: key} if key else env

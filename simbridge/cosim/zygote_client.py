@@ -95,10 +95,12 @@ class Zygote:
         except OSError as exc:
             log.warning("zygote: cannot send the warm-up: %s", exc)
 
-    def fork(self, argv: list[str], log_path: Path, timeout_s: float) -> ForkedProc:
+    def fork(self, argv: list[str], log_path: Path, timeout_s: float, key: str = "") -> ForkedProc:
+        """A child running ``obu <argv>``, its output in ``log_path``, ``key`` its control key
+        (``host ID HEX``, in its environment)."""
         self._next += 1
         tag = str(self._next)
-        req = json.dumps({"tag": tag, "argv": argv, "log": str(log_path)}) + "\n"
+        req = json.dumps({"tag": tag, "argv": argv, "log": str(log_path), "key": key}) + "\n"
         try:
             self.proc.stdin.write(req.encode())
             self.proc.stdin.flush()

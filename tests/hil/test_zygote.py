@@ -125,3 +125,22 @@ def test_warm_requests_are_answered_and_the_zygote_forks_after_a_bad_one(tmp_pat
         assert z.reply(60.0)["code"] == 0
     finally:
         assert z.close() == 0
+
+
+def test_a_child_gets_the_key_of_its_request_and_the_zygote_holds_none(tmp_path, monkeypatch):
+    monkeypatch.delenv("OBU_CONTROL_KEY", raising=False)
+    z = _Zygote(tmp_path)
+    try:
+        environ = Path(f"/proc/{z.proc.pid}/environ").read_bytes().split(b"\0")
+        assert not any(v.startswith(b"OBU_CONTROL_KEY=") for v in environ)
+        argv = ["fleet", "--connect", "tcp/127.0.0.1:9", "--join-wait-s", "0.2"]
+        for tag, key in (("with", f"host z1 {'ab' * 32}"), ("without", "")):
+            req = {"tag": tag, "argv": argv, "log": str(tmp_path / f"{tag}.log"), "key": key}
+            z.send(json.dumps(req).encode())
+            pid = z.reply()["pid"]
+            assert z.reply(60.0) == {"exit": pid, "code": 2}
+        # with the key it went on to join (and found no run); without, it stopped for want of one
+        assert "cannot join" in (tmp_path / "with.log").read_text()
+        assert "no control key" in (tmp_path / "without.log").read_text()
+    finally:
+        assert z.close() == 0
