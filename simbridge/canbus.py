@@ -241,6 +241,8 @@ class VehicleBusBank:
         rec = None
         if ch is not None:
             if (ch.endpoint.interface == ZENOH) == (transport == ZENOH) and ch.mac_key == mac_key:
+                if hasattr(ch.out_bus, "take_none"):  # a new OBU on the same buses: none till its Ready
+                    ch.out_bus.take_none()
                 return ch.endpoint
             self.close_buses(vid, ch, t_s)
             del self._open[vid]

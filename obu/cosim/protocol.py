@@ -70,9 +70,9 @@ import msgpack
 
 from obu.wire.keyspace import IvcKeyMemo, ProtocolError, parse_ivc_key
 
-# 2: CloseAck.dropped; 3: every message sealed (obu/cosim/control_seal.py); 4: the zenoh CAN buses'
-# writers (Assign.can_in_writer, Ready.can_out_writer)
-PROTOCOL_VERSION = 4
+# 2: CloseAck.dropped; 3: every message sealed (obu/cosim/control_seal.py); 4: Assign.can_in_writer;
+# 5: Ready.can_out_writer
+PROTOCOL_VERSION = 5
 
 # ---------------------------------------------------------------------------------------------
 # control messages

@@ -238,6 +238,7 @@ def serve(parent_pid: int) -> int:
                 continue
             if pid == 0:
                 _child(argv, log_path, me, key)
+            del line, req, key  # (a later child must not find this one's key in its memory)
             children.add(pid)
             _reply(out, {"tag": tag, "pid": pid})
 

@@ -26,6 +26,8 @@ simbridge, ``can_key``). Every frame is one sample in python-can's own wire form
   this bus is made (``Assign.can_in_writer``): frames of any other bus, and the writer's frames
   up to that point, are dropped and counted. A new receiver (an OBU restarted on a joined host)
   would otherwise take every earlier frame of the vehicle played to it again, in order.
+  ``take_only(writer)`` binds a bus already open the same way (simbridge binds a vehicle's output
+  bus to its OBU's, named in ``Ready.can_out_writer``); ``take_none`` refuses every frame until then.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from obu.wire.keyspace import ProtocolError, _check_chunk
 log = logging.getLogger(__name__)
 
 CAN_PREFIX = "can"
+NOBODY = b"\xff" * 9  # as ``_only``: no sending bus has this id (they are 8 bytes)
 DIRECTIONS = ("in", "out")
 
 
@@ -160,9 +163,16 @@ class ZenohCanBus(can.BusABC):
         sends after it was read; False (and nothing changed) for a writer of another size."""
         if not isinstance(writer, bytes) or len(writer) != 16:
             return False
-        self._only = writer[:8]
-        self._last_seq = {self._only: int.from_bytes(writer[8:], "big")}
+        sender, seq = writer[:8], int.from_bytes(writer[8:], "big")
+        # (never below what was taken: a frame taken before cannot be played again; the floor
+        # first, then the sender, as the zenoh thread reads them)
+        self._last_seq = {sender: max(seq, self._last_seq.get(sender, 0))}
+        self._only = sender
         return True
+
+    def take_none(self) -> None:
+        """Take no frame until ``take_only`` names the next writer (a new OBU on a reused bus)."""
+        self._only = NOBODY
 
     def take_bad_frames(self) -> int:
         """The samples dropped since the last call (a host counts them with its CAN input's)."""

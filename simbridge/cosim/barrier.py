@@ -121,6 +121,7 @@ class LockstepBarrier:
     # ------------------------------------------------------------------ station starts
     def expect_ready(self, station: int, host: str) -> None:
         self._ready_done.pop(station, None)
+        self.out_writers.pop(station, None)
         self._ready_pending[station] = host
 
     def ready_waiting(self) -> dict[int, str]:

@@ -69,6 +69,8 @@ class StationTurnover:
         deadline = time.monotonic() + self.settings.ready_timeout_s
         while True:
             for vid, hid, ok, error in self.barrier.take_ready():
+                if ok and self.pool.hosts[hid].dead:  # it died meanwhile: the death decided (_reap)
+                    continue
                 if ok:
                     self.pool.station_host[vid] = hid
                     self.bank.take_only(vid, self.barrier.out_writers.pop(vid, b""))

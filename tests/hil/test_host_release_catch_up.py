@@ -53,10 +53,11 @@ def test_a_release_that_overtakes_the_frames_waits_for_them(tmp_path):
     ch = ControlChannel(run)  # simbridge's side: the router on a free loopback port
     ch.add_host("h1")
     events = tmp_path / "events" / f"obu-{STATION}.jsonl"
+    # its own key, as simbridge gives it to the hosts it starts
     host = subprocess.Popen([sys.executable, "-m", "obu", "run", "--cosim-run", run, "--host-id", "h1",
                              "--zenoh-endpoint", ch.endpoint, "--close-timeout-s", "5",
                              "--parent-pid", str(os.getpid())],
-                            env={**os.environ, "OBU_CONTROL_KEY": ch.key.hex()})  # as simbridge gives it
+                            env={**os.environ, "OBU_CONTROL_KEY": f"host h1 {ch.host_key('h1').hex()}"})
     try:
         _wait_for(ch, cp.Hello)
         with VehicleBusBank("udp_multicast") as bank:

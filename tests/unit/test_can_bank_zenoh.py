@@ -45,11 +45,17 @@ def test_a_vehicle_moved_to_a_host_of_another_key_gets_new_buses_and_keeps_its_r
         try:
             ep = bank.open(7, "zenoh", H1)
             assert (ep.interface, ep.channel, ep.out_channel) == ("zenoh", "can/r1/7/in", "can/r1/7/out")
-            assert bank.open(7, "zenoh", H1) == ep  # the same host's key: the same buses
+            # the same host's key: the same buses, which take no output until the OBU's Ready
+            assert bank.open(7, "zenoh", H1) == ep
             rx1 = canio.open_bus("zenoh", ep.channel, session=node, mac_key=H1, writer=bank.in_writer(7))
             out1 = canio.open_out_bus("zenoh", ep.out_channel, session=node, mac_key=H1)
             buses += [rx1, out1]
             time.sleep(0.2)
+            out1.send(_frame(0x7FA))
+            time.sleep(0.3)
+            bank.drain(0.25)
+            assert bank.counters["obu_frames_received"] == 0
+            bank.take_only(7, out1.writer)  # (Ready.can_out_writer)
             assert bank.send(7, bank.encode_messages(7, 0.25, 20.0, 100.0, 0)) == 4
             assert len(_take(rx1, 4)) == 4
             out1.send(_frame(0x7FF))  # the first OBU writes a frame of no known id, not yet read
@@ -74,7 +80,7 @@ def test_a_vehicle_moved_to_a_host_of_another_key_gets_new_buses_and_keeps_its_r
                 bus.shutdown()
             sim.close()
             node.close()
-    assert bank.rejected.get("unauthenticated") == 1  # counted when the bus closed
+    assert bank.rejected.get("unauthenticated") == 2  # 0x7FA and 0x7FE, counted when the buses closed
     log = tmp_path / "can" / "obu-7.log"
     ids = [m.arbitration_id for m in LogFrames(log)]
     assert len(ids) == 4 + 1 + 4 and ids[4] == 0x7FF  # both OBUs' times in one recording

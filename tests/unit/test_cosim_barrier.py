@@ -139,6 +139,8 @@ def test_a_ready_gives_its_obus_output_writer_and_only_the_expected_one_counts()
     assert b.feed(cp.Ready("h1", 4, False, "bus did not open", bytes(16)))  # a failed start: none
     assert b.feed(cp.Ready("h1", 5, True, ""))  # a udp bus: none
     assert b.out_writers == {3: writer}
+    b.expect_ready(3, "h2")  # station 3 started anew (a writer not taken is not kept for it)
+    assert b.out_writers == {}
 
 
 def test_a_host_that_dies_before_ready_fails_its_starts_only():

@@ -15,7 +15,11 @@ class Turnover(StationTurnover):
         self.barrier = LockstepBarrier()
         self.settings = SimpleNamespace(ready_timeout_s=5.0)
         self.counters = {"ready_failures": 0}
-        self.pool = SimpleNamespace(station_host={}, hosts={"h1": SimpleNamespace(stations={7, 8})})
+        hosts = {"h1": SimpleNamespace(stations={7, 8}, dead=False),
+                 "h2": SimpleNamespace(stations={9}, dead=True)}
+        self.pool = SimpleNamespace(station_host={}, hosts=hosts)
+        self.bank = SimpleNamespace(take_only=lambda vid, writer: self.bound.append((vid, writer)))
+        self.bound: list[tuple[int, bytes]] = []
         self.no_obu: set[int] = set()
         self.restart: set[int] = set()
         self.fleet = True
@@ -38,3 +42,14 @@ def test_a_start_whose_host_died_is_left_to_the_death_and_a_refused_one_fails():
     assert t.counters["ready_failures"] == 1 and t.no_obu == {8}
     assert t.faults == [("station_failed", {"vid": 8, "host": "h1", "error": "bad config"})]
     assert t.pool.station_host == {}
+
+
+def test_a_ready_from_a_host_that_died_meanwhile_is_left_to_the_death_and_a_live_one_binds():
+    t = Turnover()
+    t.barrier.expect_ready(9, "h2")
+    t.barrier.expect_ready(7, "h1")
+    t.barrier.feed(cp.Ready("h2", 9, True, "", bytes(16)))  # fed, then h2 was reaped in the same wait
+    t.barrier.feed(cp.Ready("h1", 7, True, "", bytes(range(16))))
+    t._wait_ready()
+    assert t.pool.station_host == {7: "h1"} and t.bound == [(7, bytes(range(16)))]
+    assert t.faults == [] and t.no_obu == set()

@@ -222,13 +222,27 @@ def test_can_over_zenoh_with_the_runs_key_takes_only_its_frames():
                 s.close()
 
 
-def _drained(bus, done, timeout_s: float = 5.0) -> list[can.Message]:
+def _until_heard(bus, senders: dict, timeout_s: float = 10.0) -> None:
+    """Send a frame of each id from its bus until ``bus`` took one of each."""
+    heard: set[int] = set()
+    deadline = time.monotonic() + timeout_s
+    while not heard >= senders.keys():
+        assert time.monotonic() < deadline, f"only {sorted(heard)} came through"
+        for fid, sender in senders.items():
+            if fid not in heard:
+                sender.send(can.Message(arbitration_id=fid, data=b"\x00", is_extended_id=False))
+        time.sleep(0.1)
+        heard |= {m.arbitration_id for m in canio.drain(bus)}
+
+
+def _drained(bus, done, timeout_s: float = 5.0, n: int = 1, rejected=None) -> list[can.Message]:
+    """What ``bus`` takes until it holds ``n`` frames and ``done()``, or ``timeout_s``."""
     got: list[can.Message] = []
     deadline = time.monotonic() + timeout_s
-    while not (got and done()) and time.monotonic() < deadline:
-        got += canio.drain(bus)
+    while not (len(got) >= n and done()) and time.monotonic() < deadline:
+        got += canio.drain(bus, rejected=rejected)
         time.sleep(0.02)
-    return got + canio.drain(bus)
+    return got + canio.drain(bus, rejected=rejected)
 
 
 def test_a_bus_made_with_its_writer_takes_only_that_writers_later_frames():
@@ -250,45 +264,57 @@ def test_a_bus_made_with_its_writer_takes_only_that_writers_later_frames():
             deadline = time.monotonic() + 5.0
             while len(raw) < 3 and time.monotonic() < deadline:
                 time.sleep(0.02)
-            assert len(raw) == 3
+            tap.undeclare()  # (what c sends below must not come back into the list being played)
+            earlier = list(raw)
+            assert len(earlier) == 3
             # the writer: the sending bus's id (as its frames carry it) and its last seq, 3
-            assert tx.writer == raw[0][1][:8] + (3).to_bytes(8, "big")
+            assert tx.writer == earlier[0][1][:8] + (3).to_bytes(8, "big")
             with pytest.raises(canio.BusOpenError):
                 canio.open_bus("zenoh", key, session=b, mac_key=key_a, writer=b"short")
             fresh = canio.open_bus("zenoh", key, session=b, mac_key=key_a, writer=tx.writer)
             anyone = canio.open_bus("zenoh", key, session=b, mac_key=key_a)  # no writer given
             buses += [fresh, anyone]
-            time.sleep(0.2)
-            for payload, att in raw:  # the vehicle's earlier frames, in order
+            # the routes from sessions a and c to the new buses are up once a frame from each came
+            # through (a client may drop what it sends before it knows of a subscriber); not from
+            # tx, whose seq the buses would then take
+            probe = canio.open_out_bus("zenoh", key, session=a, mac_key=key_a)
+            buses.append(probe)
+            _until_heard(anyone, {0x150: forger, 0x152: probe})
+            time.sleep(0.3)  # (probes still on the way)
+            canio.drain(fresh, rejected=collections.Counter())  # (the probes' refusals taken)
+            base, rejected = fresh.bad_frames, collections.Counter()
+            for payload, att in earlier:  # the vehicle's earlier frames, in order
                 c.put(key, payload, attachment=att)
             forger.send(can.Message(arbitration_id=0x1EE, data=b"\x01", is_extended_id=False))
+            # (then tx's next frame: across sessions zenoh keeps no order, and a bus that took it
+            # first would refuse the earlier ones as played again)
+            heard = [m for m in _drained(anyone, lambda: fresh.bad_frames >= base + 4, n=4)
+                     if m.arbitration_id not in (0x150, 0x152)]
             tx.send(can.Message(arbitration_id=0x1FF, data=b"\x02", is_extended_id=False))
-            deadline = time.monotonic() + 5.0
-            got: list[can.Message] = []
-            rejected: collections.Counter[str] = collections.Counter()
-            while (len(got) < 1 or fresh.bad_frames < 4) and time.monotonic() < deadline:
-                got += canio.drain(fresh, rejected=rejected)
-                time.sleep(0.02)
-            got += canio.drain(fresh, rejected=rejected)
+            got = _drained(fresh, lambda: fresh.bad_frames >= base + 4, rejected=rejected)
             assert [m.arbitration_id for m in got] == [0x1FF]
-            assert fresh.bad_frames == 4 and rejected == {"unauthenticated": 4}
+            assert fresh.bad_frames == base + 4 and rejected == {"unauthenticated": 4}
             assert canio.drain(fresh, rejected=rejected) == [] and rejected == {"unauthenticated": 4}
             # without a writer the played-again frames and the other key holder's get through
-            heard: list[can.Message] = []
-            deadline = time.monotonic() + 5.0
-            while len(heard) < 5 and time.monotonic() < deadline:
-                heard += canio.drain(anyone)
-                time.sleep(0.02)
+            heard += [m for m in _drained(anyone, lambda: True) if m.arbitration_id not in (0x150, 0x152)]
             assert sorted(m.arbitration_id for m in heard) == [0x100, 0x101, 0x102, 0x1EE, 0x1FF]
             # ... until told its writer (simbridge, at the OBU's Ready: its output bus)
             assert anyone.take_only(b"short") is False
             assert anyone.take_only(tx.writer) is True
             forger.send(can.Message(arbitration_id=0x1ED, data=b"\x01", is_extended_id=False))
             tx.send(can.Message(arbitration_id=0x1FE, data=b"\x02", is_extended_id=False))
-            assert [m.arbitration_id for m in _drained(anyone, lambda: anyone.bad_frames >= 1)] == [0x1FE]
+            assert [m.arbitration_id for m in _drained(anyone, lambda: anyone.bad_frames >= 1)
+                    if m.arbitration_id not in (0x150, 0x152)] == [0x1FE]
+            # a writer named with an older seq does not lower the floor: what was taken stays taken
+            assert anyone.take_only(earlier[0][1][:8] + bytes(8))
+            c.put(key, earlier[0][0], attachment=earlier[0][1])
+            _drained(anyone, lambda: anyone.bad_frames >= 2, n=0)
+            anyone.take_none()  # ... and none at all until the next writer is named
+            tx.send(can.Message(arbitration_id=0x1FD, data=b"\x03", is_extended_id=False))
+            _drained(anyone, lambda: anyone.bad_frames >= 3, n=0)
+            assert anyone.bad_frames == 3 and canio.drain(anyone) == []
         finally:
             for bus in buses:
                 bus.shutdown()
-            tap.undeclare()
             for s in (a, b, c):
                 s.close()
