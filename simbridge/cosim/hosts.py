@@ -267,6 +267,8 @@ class HostPool:
         """Hosts that died since the last call, each with the stations it ran (now dropped);
         a host that was leaving and had no station is only marked dead."""
         died = []
+        if self._zygote is not None:
+            self._zygote.refresh()  # (its replies: a fork given up that came late is ended there)
         for host in self.hosts.values():
             if host.dead or host.proc.poll() is None:
                 continue

@@ -37,6 +37,7 @@ class Zygote:
         self._buf = b""
         self.exited: dict[int, int] = {}
         self._pids: dict[str, int | str] = {}
+        self._abandoned: set[str] = set()  # requests given up (fork timed out): their late child is ended
         self._next = 0
         self._looked_at = -1.0  # refresh(): when the pipe and the zygote were last looked at
         self._alive = True
@@ -80,11 +81,23 @@ class Zygote:
                     if rep["warm"] != "ok":
                         log.warning("zygote: not warmed: %s", str(rep["warm"])[:300])
                 elif isinstance(rep.get("pid"), int):
-                    self._pids[str(rep["tag"])] = rep["pid"]
+                    self._took(str(rep["tag"]), rep["pid"])
+                elif str(rep.get("tag")) in self._abandoned:
+                    self._abandoned.discard(str(rep.get("tag")))
                 else:
                     self._pids[str(rep.get("tag"))] = str(rep.get("error", "no pid"))
             except (ValueError, KeyError, TypeError):
                 log.warning("zygote: unreadable reply %r", line[:200])
+
+    def _took(self, tag: str, pid: int) -> None:
+        if tag not in self._abandoned:
+            self._pids[tag] = pid
+            return
+        # the pool started that host another way: a second process of its host id must not run
+        self._abandoned.discard(tag)
+        log.warning("zygote: a fork given up came late (pid %d): ended", pid)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGTERM)
 
     def warm(self, request: dict[str, Any]) -> None:
         """Have the zygote build the run's config and trust anchors before its first fork
@@ -109,6 +122,7 @@ class Zygote:
         deadline = time.monotonic() + timeout_s
         while tag not in self._pids:
             if time.monotonic() > deadline or not self.alive():
+                self._abandoned.add(tag)
                 raise ZygoteError("the OBU zygote did not fork within "
                                  f"{timeout_s} s (alive: {self.alive()})")
             select.select([self.proc.stdout], [], [], 0.05)

@@ -144,3 +144,29 @@ def test_a_child_gets_the_key_of_its_request_and_the_zygote_holds_none(tmp_path,
         assert "no control key" in (tmp_path / "without.log").read_text()
     finally:
         assert z.close() == 0
+
+
+def test_a_fork_given_up_that_comes_late_is_ended(tmp_path):
+    """simbridge gives a fork up after its timeout and starts the host another way: the child the
+    zygote forks later must not run beside it as a second process of the same host id."""
+    import random
+
+    from obu.io import control_key
+    from simbridge.cosim.zygote_client import Zygote, ZygoteError
+
+    key = tmp_path / "control.key"
+    control_key.ensure_key(key)
+    with (tmp_path / "zygote.log").open("ab") as log:
+        z = Zygote(sys.executable, str(ROOT), dict(os.environ), log)
+        try:
+            argv = ["router", "--listen", f"tcp/127.0.0.1:{random.randint(30000, 39999)}", "--name", "late",
+                    "--control-key", str(key)]  # runs until it is told to end
+            with pytest.raises(ZygoteError, match="did not fork within"):
+                z.fork(argv, tmp_path / "late.log", 0.0)
+            deadline = time.monotonic() + 30
+            while not z.exited and time.monotonic() < deadline:
+                select.select([z.proc.stdout], [], [], 0.1)
+                z.pump()
+            assert len(z.exited) == 1, "the late child was not ended"
+        finally:
+            z.close()
