@@ -23,7 +23,7 @@ from typing import Any
 
 from obu.core.config import ConfigError
 from obu.cosim import protocol as cp
-from obu.io.control_key import ENV_VAR as CONTROL_KEY_ENV
+from obu.io.control_key import env_without_key
 from simbridge.attack_plan import (
     ATTACKER_HOST,
     INSIDER_STATION,
@@ -66,7 +66,7 @@ class AttackDriver:
         self._config_path = path
         control.add_host(ATTACKER_HOST)
         self._log = (logs / "attacker.log").open("ab")
-        env = {k: v for k, v in os.environ.items() if k != CONTROL_KEY_ENV} | {"PYTHONUNBUFFERED": "1"}
+        env = env_without_key(os.environ) | {"PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen([sys.executable, "-m", "simbridge.attacker", str(path)],
                                      stdout=self._log,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT, env=env)

@@ -222,9 +222,9 @@ def _interpreter(child_conn: Any) -> subprocess.Popen:
     """The child as a fresh interpreter: this module as its main (not the caller's script, which
     spawn would import again) with the caller's import path (a checkout's own code)."""
     fd = child_conn.fileno()
-    from obu.io.control_key import ENV_VAR  # (a user's control key is none of the traffic's matter)
+    from obu.io.control_key import env_without_key  # (a user's control key is none of the traffic's matter)
 
-    env = {k: v for k, v in os.environ.items() if k != ENV_VAR}
+    env = env_without_key(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
     return subprocess.Popen([sys.executable, "-m", __spec__.name, str(fd)], pass_fds=(fd,), env=env)
 

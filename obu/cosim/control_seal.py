@@ -79,6 +79,12 @@ CHALLENGE_BYTES = 16
 MEMBER_ROLES = ("host", "router")
 
 
+def member_name_ok(name: str) -> bool:
+    """A member's name is one word that can be a key chunk: no space, none of ``/ * $ ? #`` (a key
+    file holds it between spaces, ``obu/io/control_key.py``)."""
+    return isinstance(name, str) and bool(name) and not any(c.isspace() or c in "/*$?#" for c in name)
+
+
 def member_key(key: bytes, role: str, name: str) -> bytes:
     """The key of one member of the run (a host or a mesh router, by its id), derived from the run's
     control key: HMAC-SHA256(key, ``jamfront-<role>-key/v1`` | 0 | name). The member's key opens
@@ -196,4 +202,5 @@ class BridgeSeal:
 
 
 __all__ = ["CHALLENGE_BYTES", "KEY_BYTES", "MEMBER_ROLES", "NONCE_BYTES", "BridgeSeal", "HostSeal",
-           "SealError", "SupersededError", "member_key", "proof", "seal", "tag_of", "unseal"]
+           "SealError", "SupersededError", "member_key", "member_name_ok", "proof", "seal", "tag_of",
+           "unseal"]

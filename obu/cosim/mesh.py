@@ -39,7 +39,15 @@ from typing import Any
 
 import zenoh
 
-from obu.cosim.control_seal import CHALLENGE_BYTES, MEMBER_ROLES, TAG_BYTES, check_key, member_key, proof
+from obu.cosim.control_seal import (
+    CHALLENGE_BYTES,
+    MEMBER_ROLES,
+    TAG_BYTES,
+    check_key,
+    member_key,
+    member_name_ok,
+    proof,
+)
 from obu.io.control_key import NO_KEY, find_key
 from obu.io.radio import RadioError, Router, open_client
 from obu.wire import keyspace as ks
@@ -125,11 +133,9 @@ def member_of_query(payload: bytes) -> tuple[bytes, str, str] | None:
         return challenge, "", ""
     try:
         role, name = rest.decode("utf-8").split("/", 1)
-        ks._check_chunk("member name", name)
-    except (UnicodeDecodeError, ValueError, ks.ProtocolError):
+    except (UnicodeDecodeError, ValueError):
         return None
-    # (a name with a space can have no key file: control_key.write_member_key)
-    return (challenge, role, name) if role in MEMBER_ROLES and not any(c.isspace() for c in name) else None
+    return (challenge, role, name) if role in MEMBER_ROLES and member_name_ok(name) else None
 
 
 def discover_run(session: zenoh.Session, wait_s: float, run: str | None = None, *,

@@ -21,10 +21,11 @@ import contextlib
 import logging
 import os
 import secrets
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from obu.cosim.control_seal import KEY_BYTES, MEMBER_ROLES, member_key
+from obu.cosim.control_seal import KEY_BYTES, MEMBER_ROLES, member_key, member_name_ok
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,17 @@ class ControlKey:
     def own_name(self, role: str) -> str:
         """The member name the key is for, if it is a ``role``'s ("" otherwise)."""
         return self.name if self.role == role else ""
+
+
+def key_text(key: bytes, role: str = "", name: str = "") -> str:
+    """A key as its file (and ``$OBU_CONTROL_KEY``) holds it: the run's ``HEX``, a member's
+    ``ROLE NAME HEX`` (``parse_key`` reads it back)."""
+    return f"{role} {name} {key.hex()}" if role else key.hex()
+
+
+def env_without_key(env: Mapping[str, str]) -> dict[str, str]:
+    """``env`` without ``$OBU_CONTROL_KEY`` (for a child that is to have none, or its own)."""
+    return {k: v for k, v in env.items() if k != ENV_VAR}
 
 
 def parse_key(text: str, where: str) -> ControlKey:
@@ -114,7 +126,7 @@ def ensure_key(path: str | Path) -> bytes:
     p = Path(path)
     if not p.exists():
         try:
-            _write_new(p, secrets.token_bytes(KEY_BYTES).hex() + "\n", replace=False)
+            _write_new(p, key_text(secrets.token_bytes(KEY_BYTES)) + "\n", replace=False)
             log.info("made the co-simulation's control key %s", p)
         except FileExistsError:
             pass  # made by another process meanwhile: read it
@@ -129,11 +141,11 @@ def ensure_key(path: str | Path) -> bytes:
 def write_member_key(path: str | Path, run_key: bytes, role: str, name: str) -> Path:
     """``role`` ``name``'s key, derived from the run's, written to ``path`` (0600, replaced whole)."""
     p = Path(path)
-    if not name or any(c.isspace() for c in name):
-        raise ControlKeyError(f"a member's name is a word, not {name!r}")
+    if not member_name_ok(name):
+        raise ControlKeyError(f"a member's name is a word (no space, none of / * $ ? #), not {name!r}")
     if p.name == FILE_NAME:  # (obu tls --name control): never over the run's key
         raise ControlKeyError(f"{p}: is the run's control key's file; give the member another name")
-    text = f"{role} {name} {member_key(run_key, role, name).hex()}\n"
+    text = key_text(member_key(run_key, role, name), role, name) + "\n"
     try:
         _write_new(p, text, replace=True)
     except OSError as exc:
@@ -161,5 +173,5 @@ def find_key(path: str = "", tls_dir: str = "", name: str = "") -> ControlKey | 
     return key
 
 
-__all__ = ["ENV_VAR", "FILE_NAME", "NO_KEY", "ControlKey", "ControlKeyError", "ensure_key", "find_key",
-           "key_from_env", "parse_key", "read_key", "write_member_key"]
+__all__ = ["ENV_VAR", "FILE_NAME", "NO_KEY", "ControlKey", "ControlKeyError", "ensure_key", "env_without_key",
+           "find_key", "key_from_env", "key_text", "parse_key", "read_key", "write_member_key"]

@@ -105,7 +105,7 @@ class HostPool:
         self.logs.mkdir(parents=True, exist_ok=True)
         log_file = (log_path := self.logs / f"host-{host_id}.log").open("ab")
         proc: subprocess.Popen | ForkedProc | None = None
-        key = f"host {host_id} {self.control.host_key(host_id).hex()}"  # its own key, not the run's
+        key = control_key.key_text(self.control.host_key(host_id), "host", host_id)  # its own, not the run's
         if zygote is not None:
             try:
                 proc = zygote.fork(argv, log_path, self.settings.ready_timeout_s, key)
@@ -338,6 +338,5 @@ class HostPool:
 def _child_env(key: str) -> dict[str, str]:
     """A host's environment: its own control key in it (``host ID HEX``, obu/io/control_key.py),
     not on its command line, which every user of the machine can read ("": none, the zygote's)."""
-    env = {"PYTHONUNBUFFERED": "1", **os.environ}
-    env.pop(control_key.ENV_VAR, None)
+    env = {"PYTHONUNBUFFERED": "1", **control_key.env_without_key(os.environ)}
     return {**env, control_key.ENV_VAR: key} if key else env
