@@ -86,7 +86,6 @@ class LogFrames:
         finally:
             reader.stop()
 
-
     def _text_records(self, reader_class: type) -> Iterator[can.Message]:
         """The frames of a text log python-can reads (asc, trc, csv): its reader stops at a line it
         cannot read (its generator ends with the error), so a new reader goes on after that line,
