@@ -4,7 +4,6 @@ coming from a udp_multicast host) gets new buses, while the vehicle's recording 
 
 from __future__ import annotations
 
-import random
 import time
 
 import can
@@ -38,7 +37,7 @@ def _frame(fid: int) -> can.Message:
 
 
 def test_a_vehicle_moved_to_a_host_of_another_key_gets_new_buses_and_keeps_its_recording(tmp_path):
-    with radio.Router(random.randint(20000, 40000)) as r:
+    with radio.Router() as r:  # (a free loopback port)
         sim, node = radio.open_client(r.endpoint), radio.open_client(r.endpoint)
         bank = VehicleBusBank(zenoh_session=sim, zenoh_run="r1", record_dir=tmp_path / "can")
         buses: list[can.BusABC] = []
@@ -87,7 +86,7 @@ def test_a_vehicle_moved_to_a_host_of_another_key_gets_new_buses_and_keeps_its_r
 
 
 def test_a_vehicle_from_a_udp_host_to_a_joined_one_gets_zenoh_buses():
-    with radio.Router(random.randint(20000, 40000)) as r:
+    with radio.Router() as r:  # (a free loopback port)
         sim = radio.open_client(r.endpoint)
         bank = VehicleBusBank(zenoh_session=sim, zenoh_run="r2")
         try:

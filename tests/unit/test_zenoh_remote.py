@@ -9,7 +9,6 @@ import hashlib
 import hmac
 import json
 import logging
-import random
 import select
 import time
 
@@ -78,7 +77,7 @@ def test_certificates_of_the_run_ca(tmp_path):
 
 
 def _port() -> int:
-    return random.randint(20000, 40000)
+    return radio.free_loopback_port()  # (a random one collided with another worker's)
 
 
 def test_tls_router_and_client_on_loopback_with_mutual_authentication(tmp_path):
