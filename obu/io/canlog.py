@@ -1,8 +1,9 @@
 """Recorded CAN logs (shell): the candump ``.log`` writer of a recording and the frames of any log
 python-can reads, for ``obu replay``. Outside bytes: an unreadable line or record is counted in
 ``LogFrames.bad_lines``, a file that is no log is a ValueError; never a crash. In a text log
-(candump ``.log``, ``.asc``, ``.trc``, ``.csv``) the frames after a bad line are read too; in a
-binary one (``.blf``, ``.mf4``) the replay ends at a bad record."""
+(candump ``.log``, ``.asc``, ``.trc``, ``.csv``) the frames after a bad line are read too, in a
+``.blf`` the frames after a bad block (from its next container on); in another binary log (``.mf4``)
+the replay ends at a bad record."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import can
 
+from obu.io.blflog import read_blf
 from obu.io.logpace import worth_logging
 
 log = logging.getLogger(__name__)
@@ -46,6 +48,9 @@ class LogFrames:
         reader_class = TEXT_LOGS.get(self.path.suffix.lower())
         if reader_class is not None:
             yield from self._text_records(reader_class)
+            return
+        if self.path.suffix.lower() == ".blf":
+            yield from self._blf_records()
             return
         if self.path.suffix != ".log":
             yield from self._records()
@@ -85,6 +90,15 @@ class LogFrames:
                         self.path, type(exc).__name__, exc)
         finally:
             reader.stop()
+
+    def _blf_records(self) -> Iterator[can.Message]:
+        """The frames of a ``.blf`` (obu/io/blflog.py): a block that cannot be read is skipped and
+        counted in ``bad_lines``, the frames after it read."""
+        def bad(why: str) -> None:
+            self.bad_lines += 1
+            if worth_logging(self.bad_lines):
+                log.warning("%s: %s (%d so far)", self.path, why, self.bad_lines)
+        yield from read_blf(self.path, bad)
 
     def _text_records(self, reader_class: type) -> Iterator[can.Message]:
         """The frames of a text log python-can reads (asc, trc, csv): its reader stops at a line it

@@ -19,6 +19,9 @@ from tests.fuzz.target import Target, _denm_broadcast_seeds
 from tests.fuzz.targets_bus import (
     _asc_decode,
     _asc_seeds,
+    _blf_check,
+    _blf_decode,
+    _blf_seeds,
     _can_in_check,
     _can_in_decode,
     _can_in_seeds,
@@ -114,6 +117,8 @@ def targets() -> list[Target]:
                (b" (", b") vcan0 ", b"#", b"##", b"R", b"\n", b"0" * 20, b"1.5e400", b"FFFFFFFF")),
         Target("asc_log", _asc_decode, (), _asc_seeds, _candump_check,
                (b" Rx ", b" d ", b"base dec", b"CANFD", b"\n", b" 8 ", b"1.5e400", b"FFFFFFFFx")),
+        Target("blf_log", _blf_decode, (ValueError,), _blf_seeds, _blf_check,
+               (b"LOBJ", b"LOGG", b"\x0a\x00\x00\x00", b"\xff\xff\xff\x7f")),
         Target("cosim_control", _cosim_decode, e["protocol"], _cosim_seeds, _cosim_check),
         Target("cosim_sealed", _sealed_decode, e["protocol"], _sealed_seeds, _cosim_check),
         Target("ivc_key", _ivc_key_decode, e["protocol"],

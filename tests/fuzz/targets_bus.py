@@ -211,6 +211,30 @@ def _asc_seeds() -> list[bytes]:
     return [path.read_bytes()]
 
 
+_blf_decode = _log_decoder("replay.blf")
+
+
+def _blf_seeds() -> list[bytes]:
+    """Two small logs: containers of whole frames, and frames across containers' edges."""
+    import can
+
+    out = []
+    for size in (480, 100):
+        path = _read_file(b"", f"seed{size}.blf")
+        with can.BLFWriter(str(path), max_container_size=size) as w:
+            for i in range(24):
+                w.on_message_received(can.Message(timestamp=5.0 + 0.25 * i, arbitration_id=0x101 + i % 4,
+                                                  data=bytes([i, 0x5A] * 4), is_extended_id=i == 3))
+        out.append(path.read_bytes())
+    return out
+
+
+def _blf_check(data: bytes, result: Any) -> None:
+    msgs, bad = result
+    assert bad <= data.count(b"LOBJ") + 1  # one per block skipped, and a cut-short end
+    assert all(isinstance(m.arbitration_id, int) and isinstance(m.data, bytes | bytearray) for m in msgs)
+
+
 def _candump_check(data: bytes, result: Any) -> None:
     msgs, bad = result
     assert bad <= len(data.splitlines())  # (str.splitlines splits at more characters than a file)

@@ -1,0 +1,173 @@
+"""A damaged ``.blf`` (Vector's binary log, python-can's reader): the frames of every container
+but the broken one are replayed, the broken block counted once.
+
+The files are python-can's BLFWriter's with a chosen container size. The test finds the containers
+by the BLF framing itself (each top-level object: "LOBJ", header size, header version, object
+size, object type; 4-byte padding) and says from the sizes alone which frames a broken container
+takes with it: a classic CAN frame is a 48-byte object (base header 16, v1 header 16, CAN_MESSAGE
+16), so frame i is bytes [48 i, 48 i + 48) of the uncompressed stream that the writer cuts into
+containers of ``size`` bytes."""
+
+from __future__ import annotations
+
+import itertools
+import struct
+import tracemalloc
+import zlib
+from pathlib import Path
+
+import can
+import pytest
+
+from obu.io.canlog import LogFrames
+
+FRAME_OBJECT_BYTES = 48
+LOG_CONTAINER = 10
+
+
+def _write(path: Path, n: int, container_bytes: int) -> Path:
+    with can.BLFWriter(str(path), max_container_size=container_bytes) as w:
+        for i in range(n):
+            w.on_message_received(can.Message(timestamp=1.0 + i * 0.01, arbitration_id=0x100 + i % 4,
+                                              data=bytes([i % 256] * 8), is_extended_id=False))
+    return path
+
+
+def _containers(data: bytes) -> list[tuple[int, int]]:
+    """(offset, object size) of each top-level container."""
+    pos, out = struct.unpack_from("<L", data, 4)[0], []
+    while pos + 16 <= len(data):
+        sig, _hsize, _hver, size, kind = struct.unpack_from("<4sHHLL", data, pos)
+        assert sig == b"LOBJ"
+        if kind == LOG_CONTAINER:
+            out.append((pos, size))
+        pos += size + size % 4
+    return out
+
+
+def _ids(frames: list[can.Message]) -> list[int]:
+    return [m.data[0] for m in frames]
+
+
+def _lost(n: int, container_bytes: int, broken: int) -> set[int]:
+    """The frames whose bytes lie in container ``broken`` (wholly or in part)."""
+    lo, hi = broken * container_bytes, (broken + 1) * container_bytes
+    return {i for i in range(n) if FRAME_OBJECT_BYTES * i < hi and FRAME_OBJECT_BYTES * (i + 1) > lo}
+
+
+def _read(path: Path) -> tuple[list[can.Message], int]:
+    frames = LogFrames(path)
+    got = list(frames)
+    return got, frames.bad_lines
+
+
+@pytest.mark.parametrize("container_bytes", [480, 100])  # 10 frames each; frames across containers
+def test_a_broken_container_costs_its_frames_only(tmp_path, container_bytes):
+    n = 200
+    good = _write(tmp_path / "good.blf", n, container_bytes)
+    data = bytearray(good.read_bytes())
+    boxes = _containers(bytes(data))
+    assert len(boxes) == -(-n * FRAME_OBJECT_BYTES // container_bytes)
+    at, size = boxes[3]
+    data[at + 32:at + size] = b"\xff" * (size - 32)  # the compressed bytes after the container's header
+    broken = tmp_path / "broken.blf"
+    broken.write_bytes(bytes(data))
+    got, bad = _read(broken)
+    assert bad == 1
+    want = [i for i in range(n) if i not in _lost(n, container_bytes, 3)]
+    assert _ids(got) == want
+    # the reader after the bad block was given the file's header: the same time base as python-can's
+    # reader of the whole file gives
+    whole = list(can.BLFReader(str(good)))
+    assert [m.timestamp for m in got] == [whole[i].timestamp for i in want]
+
+
+def test_a_container_header_that_is_none_is_skipped(tmp_path):
+    n = 100
+    data = bytearray(_write(tmp_path / "good.blf", n, 480).read_bytes())
+    boxes = _containers(bytes(data))
+    for k in (2, 5):
+        at, _size = boxes[k]
+        data[at:at + 4] = b"XXXX"  # its signature
+    broken = tmp_path / "broken.blf"
+    broken.write_bytes(bytes(data))
+    got, bad = _read(broken)
+    assert bad == 2
+    assert _ids(got) == [i for i in range(n) if i // 10 not in (2, 5)]
+
+
+def test_garbage_after_the_header_ends_the_replay_counted(tmp_path):
+    data = _write(tmp_path / "good.blf", 20, 480).read_bytes()
+    header_bytes = struct.unpack_from("<L", data, 4)[0]
+    path = tmp_path / "garbage.blf"
+    path.write_bytes(data[:header_bytes] + b"\x00noise" * 300)
+    got, bad = _read(path)
+    assert got == [] and bad == 1
+
+
+def test_a_log_cut_short_keeps_its_frames_and_says_so(tmp_path):
+    data = _write(tmp_path / "good.blf", 100, 480).read_bytes()
+    at, size = _containers(data)[6]
+    path = tmp_path / "cut.blf"
+    path.write_bytes(data[:at + size // 2])
+    got, bad = _read(path)
+    # python-can reads what the half container's compressed bytes give: its first frames, whole
+    assert _ids(got)[:60] == list(range(60)) and _ids(got)[60:] == list(range(60, len(got))) and len(got) < 70
+    assert bad == 1  # the container cut short
+
+
+def test_a_header_with_a_wrong_size_is_a_value_error(tmp_path):
+    data = bytearray(_write(tmp_path / "good.blf", 10, 480).read_bytes())
+    data[4:8] = struct.pack("<L", 10 ** 9)
+    path = tmp_path / "bad_header.blf"
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="not a readable CAN log"):
+        list(LogFrames(path))
+
+
+def _container(objects: bytes, *, compress: bool = True) -> bytes:
+    """A top-level log container of ``objects`` (BLF framing: base header, method, size, data)."""
+    body = zlib.compress(objects) if compress else objects
+    payload = struct.pack("<H6xL4x", 2 if compress else 0, len(objects)) + body
+    size = 16 + len(payload)
+    return struct.pack("<4sHHLL", b"LOBJ", 16, 1, size, LOG_CONTAINER) + payload + b"\x00" * (size % 4)
+
+
+def _splice(tmp_path: Path, name: str, k: int, new: bytes) -> tuple[Path, int]:
+    """A log of 100 frames in containers of 10 with container ``k`` replaced by ``new``."""
+    data = _write(tmp_path / "good.blf", 100, 480).read_bytes()
+    at, size = _containers(data)[k]
+    path = tmp_path / name
+    path.write_bytes(data[:at] + new + data[at + size + size % 4:])
+    return path, 100
+
+
+def test_an_object_of_size_zero_is_a_bad_block_not_an_endless_loop(tmp_path):
+    # python-can's parser steps on by the object's size: 0 yields the same frame for ever (#1584)
+    frame = struct.pack("<4sHHLL", b"LOBJ", 16, 1, 0, 1) + struct.pack("<LHHQ", 2, 0, 0, 0) \
+        + struct.pack("<HBBL8s", 1, 0, 8, 0x123, bytes(8))
+    path, n = _splice(tmp_path, "zero.blf", 4, _container(frame * 3))
+    frames = LogFrames(path)
+    got = list(itertools.islice(frames, 1000))
+    assert frames.bad_lines == 1
+    assert _ids(got) == [i for i in range(n) if i // 10 != 4]
+
+
+def test_a_zlib_bomb_is_a_bad_block_read_in_bounded_memory(tmp_path):
+    z = zlib.compressobj()
+    zeros = bytes(1 << 20)
+    body = b"".join(z.compress(zeros) for _ in range(200)) + z.flush()  # 200 MB inflated, ~200 kB here
+    payload = struct.pack("<H6xL4x", 2, 4096) + body
+    size = 16 + len(payload)
+    bomb = struct.pack("<4sHHLL", b"LOBJ", 16, 1, size, LOG_CONTAINER) + payload + b"\x00" * (size % 4)
+    path, n = _splice(tmp_path, "bomb.blf", 2, bomb)
+    tracemalloc.start()
+    try:
+        frames = LogFrames(path)
+        got = list(frames)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert frames.bad_lines == 1
+    assert _ids(got) == [i for i in range(n) if i // 10 != 2]
+    assert peak < 64 << 20  # python-can alone inflates all 200 MB
