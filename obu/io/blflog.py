@@ -1,15 +1,18 @@
-"""Vector's binary log (``.blf``) for ``obu replay`` (shell): python-can's reader, kept going past a
-bad block and kept from the two ways its reader fails on crafted bytes.
+"""Vector's binary log (``.blf``) for ``obu replay`` (shell): the log's containers read and checked
+here, their objects parsed into frames by python-can's BLFReader.
 
-python-can's BLFReader reads top-level objects (log containers, zlib-compressed), each as its
-header, its data and its padding, and parses a container's objects, an object split between two
-containers carried over. On outside bytes it raises on a broken block and ends there; this reader
-goes on at the next container instead, given the file's header again (its time base), and drops
-what that container holds of an object begun in the bad block. It also refuses, as a bad block:
-- a container that inflates beyond ``MAX_CONTAINER_BYTES`` (python-can inflates it whole: a
-  zlib bomb of a few kB would take GBs of memory);
-- an object smaller than its own header, where python-can's parser would loop on the same
-  object for ever (python-can#1584: size 0).
+A ``.blf`` is a file header, then top-level objects: log containers (zlib-compressed or stored)
+whose bytes, joined, are the stream of objects (frames and others), an object split between two
+containers where one ends. python-can's reader trusts every size field, so that on outside bytes
+it ends the replay at a broken block, inflates a zlib bomb whole, loops for ever on an object of
+size 0 (python-can#1584), joins every later container to an object of a huge size and drops
+frames of a log cut short without a word. So the containers are read here: each is checked
+(a size within bounds, its own declared inflated size, a known compression method), its objects
+are walked by python-can's own rule (the next "LOBJ" within 8 bytes of the last object's end) and
+bounded, and only whole objects go on to python-can, in stored containers of this module's
+making: the frames are python-can's reading of the same object bytes. A bad block is counted
+(``on_bad``) and skipped; reading goes on at the next container (the first plausible object in it:
+what it holds of an object begun in the bad block is dropped with it).
 """
 
 from __future__ import annotations
@@ -26,42 +29,45 @@ from can.io.blf import (
     FILE_HEADER_STRUCT,
     LOG_CONTAINER,
     LOG_CONTAINER_STRUCT,
+    NO_COMPRESSION,
     OBJ_HEADER_BASE_STRUCT,
     ZLIB_DEFLATE,
-    BLFParseError,
 )
+
+from obu.io.blfscan import ObjectWalk, next_container
 
 log = logging.getLogger(__name__)
 
 MAX_HEADER_BYTES = 1 << 16  # python-can writes 144; a larger size field is a broken file
 MAX_CONTAINER_BYTES = 1 << 24  # a container's objects inflated (python-can and Vector's tools: 128 kB)
-_HEADER = OBJ_HEADER_BASE_STRUCT.size
-_SCAN_CHUNK_BYTES = 1 << 20
+# deflate's worst case for that much (stored blocks: 5 bytes per 16 kB, and zlib's header and check)
+MAX_CONTAINER_FILE_BYTES = MAX_CONTAINER_BYTES + (MAX_CONTAINER_BYTES >> 10) * 5 + 64
+# bytes read and inflated in vain (bad blocks, the search for the next container) per byte of the
+# file, beyond 64 MiB: then the rest is not read (crafted bytes cost time linear in their size)
+WASTE_PER_FILE_BYTE = 8
+CUT_SHORT = "the log is cut short"
+# a compressed body is read in pieces from 1 kB, doubling to 1 MiB: a bad one fails early, cheaply
+_FIRST_PIECE_BYTES, _MOST_PIECE_BYTES = 1 << 10, 1 << 20
+_BASE = OBJ_HEADER_BASE_STRUCT.size
+_CONTAINER_HEAD = _BASE + LOG_CONTAINER_STRUCT.size
+
+OnBad = Callable[[str], None]
 
 
-def read_blf(path: Path, on_bad: Callable[[str], None]) -> Iterator[can.Message]:
-    """The frames of ``path`` in file order; ``on_bad(why)`` for each block skipped and for an
-    end cut short. A file whose header cannot be read is a ValueError."""
+def read_blf(path: Path, on_bad: OnBad) -> Iterator[can.Message]:
+    """The frames of ``path`` in file order; ``on_bad(why)`` for each block or object skipped and for
+    an end cut short. A file whose header cannot be read is a ValueError."""
     with path.open("rb") as f:
-        feed = _Feed(f, _file_header(f, path))
+        header = _file_header(f, path)
+        blocks = _Containers(f, len(header), on_bad)
         try:
-            reader: can.BLFReader = _Reader(feed)
+            reader = can.BLFReader(_Stream(header, blocks.objects()))
         except Exception as exc:  # python-can's reader on outside bytes
             raise ValueError(f"{path}: not a readable CAN log ({type(exc).__name__}: {exc})") from None
-        while True:
-            try:
-                yield from reader
-                if feed.cut_short:  # python-can reads what there is of the last object
-                    on_bad("the log is cut short in its last block")
-                return
-            except Exception as exc:  # python-can's reader on a block of outside bytes
-                at = _next_container(f, feed.object_start + 1)
-                on_bad(f"unreadable block at byte {feed.object_start} skipped ({type(exc).__name__}: {exc})"
-                       + ("" if at is not None else "; no container after it"))
-                if at is None:
-                    return
-                feed.restart(at)
-                reader = _Reader(feed, resuming=True)
+        try:
+            yield from reader
+        except Exception as exc:  # objects that passed the walk but not python-can's parser
+            on_bad(f"python-can's reader stopped ({type(exc).__name__}: {exc}); no frame after it is read")
 
 
 def _file_header(f: io.BufferedIOBase, path: Path) -> bytes:
@@ -79,114 +85,138 @@ def _file_header(f: io.BufferedIOBase, path: Path) -> bytes:
     return header
 
 
-def _next_container(f: io.BufferedIOBase, start: int) -> int | None:
-    """The offset of the first log container at or after ``start`` (an object header "LOBJ" of
-    type LOG_CONTAINER, large enough for its own header), or None."""
-    pos, least = start, _HEADER + LOG_CONTAINER_STRUCT.size
-    while True:
-        f.seek(pos)
-        data = f.read(_SCAN_CHUNK_BYTES + _HEADER - 1)
-        k = data.find(b"LOBJ")
-        while 0 <= k <= len(data) - _HEADER:
-            _sig, _hsize, _hver, obj_size, obj_type = OBJ_HEADER_BASE_STRUCT.unpack_from(data, k)
-            if obj_type == LOG_CONTAINER and obj_size >= least:
-                return pos + k
-            k = data.find(b"LOBJ", k + 1)
-        if len(data) < _SCAN_CHUNK_BYTES + _HEADER - 1:
-            return None
-        pos += _SCAN_CHUNK_BYTES  # the last bytes again: a header across the chunks' edge
+class _Containers:
+    """The top-level objects of a log from ``start`` on, checked (``objects``: the whole objects
+    of its containers, in order)."""
 
-
-def _check_container(header: bytes, data: bytes) -> None:
-    """Raise BLFParseError for a zlib log container that inflates beyond MAX_CONTAINER_BYTES."""
-    if len(header) < _HEADER or len(data) < LOG_CONTAINER_STRUCT.size:
-        return  # python-can fails on it by itself
-    if OBJ_HEADER_BASE_STRUCT.unpack(header)[4] != LOG_CONTAINER:
-        return
-    method, _declared = LOG_CONTAINER_STRUCT.unpack_from(data)
-    if method != ZLIB_DEFLATE:
-        return  # stored as it is: no larger in memory than in the file
-    try:
-        size = len(zlib.decompressobj().decompress(memoryview(data)[LOG_CONTAINER_STRUCT.size:],
-                                                   MAX_CONTAINER_BYTES + 1))
-    except zlib.error:
-        return  # python-can's own error for it
-    if size > MAX_CONTAINER_BYTES:
-        raise BLFParseError(f"a container that inflates beyond {MAX_CONTAINER_BYTES} bytes")
-
-
-class _Feed:
-    """A ``.blf`` as a file for python-can's reader: the file's header, then its bytes from the
-    offset of the last ``restart`` on. python-can reads each top-level object in three reads (header,
-    data, padding): ``object_start`` is where the last object began (where a failed block began), a
-    container's data is checked (``_check_container``) before python-can inflates it, and
-    ``cut_short`` tells that a read found fewer bytes than asked (other than none for a header: the end)."""
-
-    def __init__(self, f: io.BufferedIOBase, header: bytes) -> None:
-        self._file, self._header = f, header
+    def __init__(self, f: io.BufferedIOBase, start: int, on_bad: OnBad) -> None:
+        self._f, self._start, self._on_bad = f, start, on_bad
         self._file_bytes = os.fstat(f.fileno()).st_size
-        self.restart(len(header))
+        self._waste_left = WASTE_PER_FILE_BYTE * self._file_bytes + (64 << 20)
+        self._work = 0  # bytes read and inflated
+        self._walk = ObjectWalk()
 
-    def restart(self, offset: int) -> None:
-        self._file.seek(offset)
-        self._pending, self.object_start, self.cut_short = self._header, offset, False
-        self._part, self._object_header = 0, b""
-
-    def read(self, n: int = -1) -> bytes:
-        if self._pending:
-            n = len(self._pending) if n < 0 else n
-            head, self._pending = self._pending[:n], self._pending[n:]
-            return head
-        at = self._file.tell()
-        # a size field of a broken object may ask for GBs: no buffer larger than what is left
-        data = self._file.read(min(n, max(0, self._file_bytes - at)) if n >= 0 else n)
-        part, self._part = self._part, (self._part + 1) % 3
-        if part == 0:
-            self.object_start, self._object_header = at, data
-            self.cut_short = self.cut_short or 0 < len(data) < n
-        else:
-            self.cut_short = self.cut_short or len(data) < n
-            if part == 1:
-                _check_container(self._object_header, data)
+    def _read(self, pos: int, n: int) -> bytes:
+        self._f.seek(pos)
+        data = self._f.read(max(0, min(n, self._file_bytes - pos)))  # a size field may ask for GBs
+        self._work += len(data)
         return data
 
+    def objects(self) -> Iterator[bytes]:
+        pos: int | None = self._start
+        while pos is not None and pos < self._file_bytes:
+            if self._waste_left < 0:
+                self._on_bad("so much of the log is damaged that the rest is not read")
+                return
+            head = self._read(pos, _BASE)
+            if len(head) < _BASE:
+                self._on_bad(CUT_SHORT)
+                return
+            sig, _hsize, _hver, size, kind = OBJ_HEADER_BASE_STRUCT.unpack(head)
+            if sig != b"LOBJ" or not _CONTAINER_HEAD <= size <= _CONTAINER_HEAD + MAX_CONTAINER_FILE_BYTES:
+                pos = self._skip_bad(pos, f"no object header at byte {pos}" if sig != b"LOBJ"
+                                     else f"an object of {size} bytes at byte {pos}")
+                continue
+            end = pos + size + size % 4  # python-can's padding of a top-level object
+            if kind != LOG_CONTAINER:
+                pos = end  # python-can skips such an object too
+                continue
+            work = self._work
+            data, why = self._container(pos, size)
+            if why is not None:
+                self._waste_left -= self._work - work
+            whole, wrong = self._walk.whole(data) if data else (b"", [])
+            if whole:
+                yield whole
+            for what in wrong if why is None else ():  # in a bad block: that block's one count
+                self._on_bad(what)
+            if why is None:
+                pos = end
+            elif why == CUT_SHORT:
+                self._walk.lost()
+                self._on_bad(why)
+                return
+            else:
+                pos = self._skip_bad(pos, why)
+        if self._walk.pending:
+            self._on_bad(f"{CUT_SHORT} in an object")
+
+    def _skip_bad(self, pos: int, why: str) -> int | None:
+        """Count a bad block at ``pos``; where the next container after it begins (None: none)."""
+        self._walk.lost()
+        at, read = next_container(self._f, pos + 1, self._file_bytes, _CONTAINER_HEAD)
+        self._waste_left -= read
+        self._on_bad(f"{why}: skipped" + ("" if at is not None else "; no container after it"))
+        return at
+
+    def _container(self, pos: int, size: int) -> tuple[bytes, str | None]:
+        """The inflated bytes of the container at ``pos`` (what there is of them) and why it is a
+        bad block (None: it is not; CUT_SHORT: the file ends in it). Its fields are checked before
+        its body is read, and a compressed body is read and inflated piece by piece, so that a bad
+        one costs what is read of it until it fails."""
+        head = self._read(pos + _BASE, LOG_CONTAINER_STRUCT.size)
+        if len(head) < LOG_CONTAINER_STRUCT.size:
+            return b"", CUT_SHORT
+        method, declared = LOG_CONTAINER_STRUCT.unpack(head)
+        body_bytes = size - _CONTAINER_HEAD
+        if method == NO_COMPRESSION:
+            if declared != body_bytes:
+                return b"", f"a stored container at byte {pos} of {body_bytes} bytes that declares {declared}"
+            out = self._read(pos + _CONTAINER_HEAD, body_bytes)
+            return out, None if len(out) == body_bytes else CUT_SHORT
+        if method != ZLIB_DEFLATE:
+            return b"", f"a container of compression method {method} at byte {pos}"
+        if declared > MAX_CONTAINER_BYTES:
+            return b"", f"a container at byte {pos} that declares {declared} bytes inflated"
+        return self._inflate(pos, body_bytes, declared)
+
+    def _inflate(self, pos: int, body_bytes: int, declared: int) -> tuple[bytes, str | None]:
+        z, pieces, got = zlib.decompressobj(), [], 0
+        at, left, step = pos + _CONTAINER_HEAD, body_bytes, _FIRST_PIECE_BYTES
+        while left > 0 and not z.eof:
+            chunk = self._read(at, min(left, step))
+            if not chunk:
+                return b"".join(pieces), CUT_SHORT
+            at, left, step = at + len(chunk), left - len(chunk), min(2 * step, _MOST_PIECE_BYTES)
+            try:
+                piece = z.decompress(chunk, declared - got + 1)  # more than it declares: a bad block
+            except zlib.error as exc:
+                return b"", f"a container at byte {pos} that does not inflate ({exc})"
+            pieces.append(piece)
+            got += len(piece)
+            self._work += len(piece)
+            if got > declared:
+                return b"", f"a container at byte {pos} that inflates beyond the {declared} bytes it declares"
+        out = b"".join(pieces)
+        if not z.eof or left > 0 or z.unused_data or got != declared:
+            return out, (f"a container at byte {pos} whose body is not one zlib stream of the {declared} "
+                         "bytes it declares")
+        return out, None
+
+
+class _Stream:
+    """The file python-can's reader reads: the log's header, then each piece of whole objects in a
+    stored container of its own (python-can reads a container's objects as they come)."""
+
+    def __init__(self, header: bytes, pieces: Iterator[bytes]) -> None:
+        self._buffer, self._pieces = header, pieces
+
+    def read(self, n: int = -1) -> bytes:
+        while (n < 0 or len(self._buffer) < n) and self._fill():
+            pass
+        n = len(self._buffer) if n < 0 else n
+        out, self._buffer = self._buffer[:n], self._buffer[n:]
+        return out
+
+    def _fill(self) -> bool:
+        piece = next(self._pieces, None)
+        if piece is None:
+            return False
+        size = _CONTAINER_HEAD + len(piece)
+        self._buffer += b"".join((OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", _BASE, 1, size, LOG_CONTAINER),
+                                  LOG_CONTAINER_STRUCT.pack(NO_COMPRESSION, len(piece)), piece,
+                                  bytes(size % 4)))
+        return True
+
     def close(self) -> None:
-        """(python-can's reader closes its file at the end; ``read_blf``'s ``with`` does.)"""
-
-
-def _object_smaller_than_header(data: bytes) -> int | None:
-    """python-can's walk over a container's objects (the next "LOBJ" within 8 bytes, then on by
-    the object's size): the size of the first object smaller than its base header, or None."""
-    pos, end = 0, len(data)
-    while True:
-        k = data.find(b"LOBJ", pos, pos + 8)
-        if k < 0 or k + _HEADER > end:
-            return None  # python-can: the container's end, or its own error
-        obj_size = OBJ_HEADER_BASE_STRUCT.unpack_from(data, k)[3]
-        if obj_size < _HEADER:
-            return obj_size
-        if k + obj_size > end:
-            return None  # continued in the next container
-        pos = k + obj_size
-
-
-class _Reader(can.BLFReader):
-    """python-can's BLF reader with the container check of this module; ``resuming``: it starts at
-    a container after a bad block, whose first bytes before an object header are the end of an
-    object begun in that block, dropped."""
-
-    def __init__(self, feed: _Feed, resuming: bool = False) -> None:
-        super().__init__(feed)
-        self._resuming = resuming
-
-    def _parse_container(self, data: bytes) -> Iterator[can.Message]:
-        if self._resuming:
-            k = data.find(b"LOBJ")
-            if k < 0:
-                return  # all of it the end of that object: the next container goes on
-            self._resuming, data = False, data[k:]
-        size = _object_smaller_than_header(self._tail + data)
-        if size is not None:
-            self._tail = b""
-            raise BLFParseError(f"an object of {size} bytes, less than its header")
-        yield from super()._parse_container(data)
+        """(python-can's reader closes its file at the end; ``read_blf``'s ``with`` closes the log.)"""

@@ -2,8 +2,8 @@
 python-can reads, for ``obu replay``. Outside bytes: an unreadable line or record is counted in
 ``LogFrames.bad_lines``, a file that is no log is a ValueError; never a crash. In a text log
 (candump ``.log``, ``.asc``, ``.trc``, ``.csv``) the frames after a bad line are read too, in a
-``.blf`` the frames after a bad block (from its next container on); in another binary log (``.mf4``)
-the replay ends at a bad record."""
+``.blf`` the frames after a bad block (obu/io/blflog.py); in another binary log (``.mf4``) the
+replay ends at a bad record."""
 
 from __future__ import annotations
 
