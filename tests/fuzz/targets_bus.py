@@ -230,9 +230,29 @@ def _blf_seeds() -> list[bytes]:
 
 
 def _blf_check(data: bytes, result: Any) -> None:
+    """Where nothing was counted bad, the frames are what python-can's own reader gives for the file
+    (an independent reading), if that reader ends by itself (it loops on some broken bytes)."""
+    import itertools
+    import logging
+
+    import can
+
     msgs, bad = result
     assert isinstance(bad, int) and bad >= 0
     assert all(isinstance(m.arbitration_id, int) and isinstance(m.data, bytes | bytearray) for m in msgs)
+    if bad:
+        return
+    logging.getLogger("can.io.blf").setLevel(logging.ERROR)
+    theirs, ended = [], True
+    try:
+        for m in itertools.islice(can.BLFReader(str(_read_file(data, "check.blf"))), len(msgs) + 1):
+            theirs.append(m)
+    except Exception:  # python-can's reader stops where ours counted nothing: what it gave before
+        ended = False
+    def fields(frames: list) -> list[tuple]:
+        return [(m.timestamp, m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.is_error_frame,
+                 m.is_fd, m.dlc, bytes(m.data), m.channel) for m in frames]
+    assert fields(msgs if ended else msgs[:len(theirs)]) == fields(theirs)
 
 
 def _candump_check(data: bytes, result: Any) -> None:
