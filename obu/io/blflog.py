@@ -39,7 +39,7 @@ from obu.io.blfscan import ObjectWalk, next_container
 log = logging.getLogger(__name__)
 
 MAX_HEADER_BYTES = 1 << 16  # python-can writes 144; a larger size field is a broken file
-MAX_CONTAINER_BYTES = 1 << 24  # a container's objects inflated (python-can and Vector's tools: 128 kB)
+MAX_CONTAINER_BYTES = 1 << 20  # a container's objects inflated (python-can and Vector's tools: 128 kB)
 # deflate's worst case for that much (stored blocks: 5 bytes per 16 kB, and zlib's header and check)
 MAX_CONTAINER_FILE_BYTES = MAX_CONTAINER_BYTES + (MAX_CONTAINER_BYTES >> 10) * 5 + 64
 # bytes read and inflated in vain (bad blocks, the search for the next container) per byte of the
@@ -117,21 +117,20 @@ class _Containers:
                 pos = self._skip_bad(pos, f"no object header at byte {pos}" if sig != b"LOBJ"
                                      else f"an object of {size} bytes at byte {pos}")
                 continue
-            end = pos + size + size % 4  # python-can's padding of a top-level object
-            if kind != LOG_CONTAINER:
-                pos = end  # python-can skips such an object too
+            if kind != LOG_CONTAINER:  # python-can skips it, but no writer puts one here: a broken field
+                pos = self._skip_bad(pos, f"an object of type {kind} at byte {pos}, not a container")
                 continue
             work = self._work
             data, why = self._container(pos, size)
-            if why is not None:
+            objects, problems = self._walk.take(data) if data else (b"", [])
+            if why is not None or problems:
                 self._waste_left -= self._work - work
-            whole, wrong = self._walk.whole(data) if data else (b"", [])
-            if whole:
-                yield whole
-            for what in wrong if why is None else ():  # in a bad block: that block's one count
-                self._on_bad(what)
-            if why is None:
-                pos = end
+            if objects:
+                yield objects
+            if why is None:  # (in a bad block, what its objects had wrong is that block's one count)
+                for problem in problems:
+                    self._on_bad(problem)
+                pos = pos + size + size % 4  # python-can's padding of a top-level object
             elif why == CUT_SHORT:
                 self._walk.lost()
                 self._on_bad(why)

@@ -314,3 +314,35 @@ def test_a_whole_log_gives_what_python_cans_reader_gives(tmp_path, container_byt
     want = [_fields(m) for m in can.BLFReader(str(path))]
     got, bad = _read(path)
     assert bad == 0 and len(want) == 600 and [_fields(m) for m in got] == want
+
+
+def test_a_container_whose_type_field_is_broken_is_a_bad_block(tmp_path):
+    data = bytearray(_write(tmp_path / "good.blf", 100, 480).read_bytes())
+    at = _containers(bytes(data))[3][0]
+    data[at + 12] = 11  # python-can would skip it as an object of another kind, without a word
+    path = tmp_path / "kind.blf"
+    path.write_bytes(bytes(data))
+    got, bad = _read(path)
+    assert bad == 1 and _ids(got) == [i for i in range(100) if i // 10 != 3]
+
+
+@pytest.mark.parametrize("size", [32, 47, 57, 144])  # a CAN_MESSAGE (v1 headers) is 48 bytes
+def test_a_frame_object_of_a_size_it_cannot_have_cuts_its_container_there(tmp_path, size):
+    data = _write(tmp_path / "good.blf", 100, 480).read_bytes()
+    objects = bytearray(_inflated(data, 3))
+    objects[5 * 48 + 8:5 * 48 + 12] = struct.pack("<L", size)  # frame 35's size field
+    path = tmp_path / "frame_size.blf"
+    path.write_bytes(_rewrite(data, 3, bytes(objects)))
+    got, bad = _read(path)
+    assert bad == 1 and _ids(got) == [i for i in range(100) if not 35 <= i < 40]
+
+
+@pytest.mark.parametrize("cut", [1, 3])  # the first bytes of "LOBJ"
+def test_a_log_cut_in_an_objects_signature_at_a_containers_end_is_counted(tmp_path, cut):
+    frame = _inflated(_write(tmp_path / "one.blf", 1, 480).read_bytes(), 0)
+    assert len(frame) == 48
+    path = tmp_path / "cut.blf"
+    head = _write(tmp_path / "good.blf", 10, 480).read_bytes()
+    path.write_bytes(head + _container(frame * 2 + frame[:cut]))
+    got, bad = _read(path)
+    assert bad == 1 and _ids(got) == [*range(10), 0, 0]
