@@ -393,6 +393,8 @@ class VehicleBusBank:
             self.drain_vehicle(vid, t_s)
         if getattr(ch.out_bus, "bad_frames", 0):  # zenoh: forged, altered or replayed frames
             self._reject("unauthenticated", ch.out_bus.bad_frames)
+        if getattr(ch.out_bus, "overflow", 0):  # zenoh: frames that found the queue full
+            self._reject("overflow", ch.out_bus.overflow)
         if self._sel is not None:
             with contextlib.suppress(Exception):
                 self._sel.unregister(ch.out_bus.fileno())

@@ -364,9 +364,8 @@ def drain(bus: can.BusABC, max_frames: int = 100_000, rejected: Counter[str] | N
         out.append(msg)
     take_bad = getattr(bus, "take_bad_frames", None)
     if take_bad is not None and rejected is not None:
-        n = take_bad()
-        if n:
-            rejected["unauthenticated"] += n
+        for reason, n in take_bad().items():
+            rejected[reason] += n
     return out
 
 

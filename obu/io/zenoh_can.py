@@ -56,6 +56,9 @@ log = logging.getLogger(__name__)
 CAN_PREFIX = "can"
 NOBODY = b"\xff" * 9  # as ``_only``: no sending bus has this id (they are 8 bytes)
 DIRECTIONS = ("in", "out")
+# frames a bus holds unread (a udp_multicast bus's 4 MiB socket buffer holds about as many): a
+# reader that stops does not make its bus take all memory
+MAX_QUEUED_FRAMES = 4096
 
 
 def can_key(run: str, vid: int, direction: str) -> str:
@@ -109,7 +112,8 @@ class ZenohCanBus(can.BusABC):
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self.bad_frames = 0  # samples that are not python-can frames, or not authenticated (dropped)
-        self._bad_taken = 0
+        self.overflow = 0  # frames that came while MAX_QUEUED_FRAMES waited unread (dropped)
+        self._bad_taken = self._overflow_taken = 0
         self._mac = can_mac_key(mac_key) if mac_key else b""
         self._key_z = key.encode() + b"\0"
         self._seq = 0
@@ -141,6 +145,12 @@ class ZenohCanBus(can.BusABC):
             return
         msg.channel = self._key
         msg.is_rx = True
+        if len(self._queue) >= MAX_QUEUED_FRAMES:  # as a full socket buffer drops what comes
+            self.overflow += 1
+            if worth_logging(self.overflow):
+                log.warning("%s: %d frames wait unread, dropped one (%d so far)", self.channel_info,
+                            MAX_QUEUED_FRAMES, self.overflow)
+            return
         self._queue.append(msg)
         with contextlib.suppress(BlockingIOError):
             self._wake_w.send(b"\0")
@@ -174,11 +184,14 @@ class ZenohCanBus(can.BusABC):
         """Take no frame until ``take_only`` names the next writer (a new OBU on a reused bus)."""
         self._only = NOBODY
 
-    def take_bad_frames(self) -> int:
-        """The samples dropped since the last call (a host counts them with its CAN input's)."""
-        bad = self.bad_frames
-        n, self._bad_taken = bad - self._bad_taken, bad
-        return n
+    def take_bad_frames(self) -> dict[str, int]:
+        """The samples dropped since the last call, by reason (``unauthenticated``: not python-can's
+        frames or not this bus's writer's; ``overflow``: the queue was full); a host counts them with
+        its CAN input's."""
+        bad, over = self.bad_frames, self.overflow
+        out = {"unauthenticated": bad - self._bad_taken, "overflow": over - self._overflow_taken}
+        self._bad_taken, self._overflow_taken = bad, over
+        return {reason: n for reason, n in out.items() if n}
 
     @property
     def writer(self) -> bytes:
