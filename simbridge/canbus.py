@@ -391,10 +391,9 @@ class VehicleBusBank:
         """Drain the vehicle's output bus and shut both buses (zenoh: count the dropped samples)."""
         with contextlib.suppress(Exception):
             self.drain_vehicle(vid, t_s)
-        if getattr(ch.out_bus, "bad_frames", 0):  # zenoh: forged, altered or replayed frames
-            self._reject("unauthenticated", ch.out_bus.bad_frames)
-        if getattr(ch.out_bus, "overflow", 0):  # zenoh: frames that found the queue full
-            self._reject("overflow", ch.out_bus.overflow)
+        take_bad = getattr(ch.out_bus, "take_bad_frames", None)  # zenoh: forged, replayed, overflowed
+        for reason, n in (take_bad() if take_bad is not None else {}).items():
+            self._reject(reason, n)
         if self._sel is not None:
             with contextlib.suppress(Exception):
                 self._sel.unregister(ch.out_bus.fileno())

@@ -34,7 +34,7 @@ from can.io.blf import (
     ZLIB_DEFLATE,
 )
 
-from obu.io.blfscan import ObjectWalk, next_container
+from obu.io.blfscan import ObjectWalk
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,8 @@ WASTE_PER_FILE_BYTE = 8
 CUT_SHORT = "the log is cut short"
 # a compressed body is read in pieces from 1 kB, doubling to 1 MiB: a bad one fails early, cheaply
 _FIRST_PIECE_BYTES, _MOST_PIECE_BYTES = 1 << 10, 1 << 20
+# the search for the next container after a bad block: 1 kB first, doubling to 1 MiB
+_FIRST_SCAN_BYTES, _SCAN_CHUNK_BYTES = 1 << 10, 1 << 20
 _BASE = OBJ_HEADER_BASE_STRUCT.size
 _CONTAINER_HEAD = _BASE + LOG_CONTAINER_STRUCT.size
 
@@ -143,10 +145,28 @@ class _Containers:
     def _skip_bad(self, pos: int, why: str) -> int | None:
         """Count a bad block at ``pos``; where the next container after it begins (None: none)."""
         self._walk.lost()
-        at, read = next_container(self._f, pos + 1, self._file_bytes, _CONTAINER_HEAD)
-        self._waste_left -= read
+        work = self._work
+        at = self._next_container(pos + 1)
+        self._waste_left -= self._work - work
         self._on_bad(f"{why}: skipped" + ("" if at is not None else "; no container after it"))
         return at
+
+    def _next_container(self, start: int) -> int | None:
+        """The offset of the first log container at or after ``start`` (an object header "LOBJ" of
+        type LOG_CONTAINER, large enough for a container's headers), or None. It reads 1 kB when
+        the container is near, twice as much at each step of the search on."""
+        pos, chunk = start, _FIRST_SCAN_BYTES
+        while pos < self._file_bytes:
+            data = self._read(pos, chunk + _BASE - 1)
+            k = data.find(b"LOBJ")
+            while 0 <= k <= len(data) - _BASE:
+                _sig, _hsize, _version, size, kind = OBJ_HEADER_BASE_STRUCT.unpack_from(data, k)
+                if kind == LOG_CONTAINER and size >= _CONTAINER_HEAD:
+                    return pos + k
+                k = data.find(b"LOBJ", k + 1)
+            pos += chunk  # the last bytes again: a header across the chunks' edge
+            chunk = min(2 * chunk, _SCAN_CHUNK_BYTES)
+        return None
 
     def _container(self, pos: int, size: int) -> tuple[bytes, str | None]:
         """The inflated bytes of the container at ``pos`` (what there is of them) and why it is a

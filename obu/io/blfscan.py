@@ -1,6 +1,5 @@
-"""The objects inside a ``.blf``'s containers, walked as python-can's reader walks them (pure but for
-``next_container``'s reads), so that only whole, bounded objects reach that reader
-(obu/io/blflog.py).
+"""The objects inside a ``.blf``'s containers, walked as python-can's reader walks them (pure), so
+that only whole, bounded objects reach that reader (obu/io/blflog.py).
 
 python-can's rule: an object begins where "LOBJ" is found within 8 bytes of the last object's end
 (its padding), and ends its object size later; an object that ends beyond the container's bytes
@@ -9,8 +8,6 @@ there.
 """
 
 from __future__ import annotations
-
-import io
 
 from can.io.blf import (
     CAN_ERROR_EXT,
@@ -22,7 +19,6 @@ from can.io.blf import (
     CAN_MESSAGE,
     CAN_MESSAGE2,
     CAN_MSG_STRUCT,
-    LOG_CONTAINER,
     OBJ_HEADER_BASE_STRUCT,
     OBJ_HEADER_V1_STRUCT,
     OBJ_HEADER_V2_STRUCT,
@@ -43,8 +39,6 @@ _FRAME_BODY_BYTES = {
     CAN_FD_MESSAGE: (CAN_FD_MSG_STRUCT.size, CAN_FD_MSG_STRUCT.size + 8),
     CAN_FD_MESSAGE_64: (CAN_FD_MSG_64_STRUCT.size, CAN_FD_MSG_64_STRUCT.size + 64 + 64),
 }
-_FIRST_SCAN_BYTES = 1 << 10
-_SCAN_CHUNK_BYTES = 1 << 20
 
 
 def size_ok(kind: int, version: int, size: int) -> bool:
@@ -133,23 +127,3 @@ def first_object(data: bytes) -> int | None:
             return k
         k = data.find(b"LOBJ", k + 1)
     return None
-
-
-def next_container(f: io.BufferedIOBase, start: int, file_bytes: int, least: int) -> tuple[int | None, int]:
-    """The offset of the first log container at or after ``start`` (an object header "LOBJ" of
-    type LOG_CONTAINER and a size of at least ``least``; None if there is none) and the bytes read
-    to find it: 1 kB when it is near, more as the search goes on."""
-    pos, chunk, read = start, _FIRST_SCAN_BYTES, 0
-    while pos < file_bytes:
-        f.seek(pos)
-        data = f.read(chunk + _BASE - 1)
-        read += len(data)
-        k = data.find(b"LOBJ")
-        while 0 <= k <= len(data) - _BASE:
-            _sig, _hsize, _version, size, kind = OBJ_HEADER_BASE_STRUCT.unpack_from(data, k)
-            if kind == LOG_CONTAINER and size >= least:
-                return pos + k, read
-            k = data.find(b"LOBJ", k + 1)
-        pos += chunk  # the last bytes again: a header across the chunks' edge
-        chunk = min(2 * chunk, _SCAN_CHUNK_BYTES)
-    return None, read

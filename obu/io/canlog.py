@@ -74,10 +74,10 @@ class LogFrames:
                 yield from msgs
 
     def _records(self) -> Iterator[can.Message]:
-        """The frames of a binary log python-can reads as a whole (blf, mf4, ...). Its
-        readers fail in their own ways on broken bytes (BLFParseError, struct.error, zlib.error, a
-        missing optional library): a log that cannot be opened is a ValueError, a record that
-        cannot be read ends the replay there, counted in ``bad_lines``."""
+        """The frames of another binary log python-can reads as a whole (mf4, ...). Its readers
+        fail in their own ways on broken bytes (struct.error, zlib.error, a missing optional
+        library): a log that cannot be opened is a ValueError, a record that cannot be read ends
+        the replay there, counted in ``bad_lines``."""
         try:
             reader = can.LogReader(str(self.path))
         except Exception as exc:  # any reader's failure on outside bytes

@@ -4,7 +4,6 @@ coming from a udp_multicast host) gets new buses, while the vehicle's recording 
 
 from __future__ import annotations
 
-import collections
 import time
 
 import can
@@ -102,40 +101,3 @@ def test_a_vehicle_from_a_udp_host_to_a_joined_one_gets_zenoh_buses():
             bank.close_all()
             sim.close()
 
-
-def _until_heard(tx: can.BusABC, rx: can.BusABC) -> None:
-    """Probe frames until one arrives (a zenoh client may drop puts before it knows the
-    subscriber), then nothing waits."""
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        tx.send(_frame(0x001))
-        time.sleep(0.05)
-        if canio.drain(rx):
-            break
-    time.sleep(0.2)
-    canio.drain(rx)  # (probes that came late)
-
-
-def test_a_bus_nobody_reads_holds_a_bounded_queue_and_counts_the_rest(monkeypatch):
-    from obu.io import zenoh_can
-
-    monkeypatch.setattr(zenoh_can, "MAX_QUEUED_FRAMES", 50)
-    with radio.Router() as r:
-        a, b = radio.open_client(r.endpoint), radio.open_client(r.endpoint)
-        rx = canio.open_bus("zenoh", "can/r1/9/in", session=b)
-        tx = canio.open_out_bus("zenoh", "can/r1/9/in", session=a)
-        try:
-            _until_heard(tx, rx)
-            for i in range(80):
-                tx.send(can.Message(arbitration_id=0x100, data=bytes([i]), is_extended_id=False))
-            _until(lambda: rx.overflow >= 30)
-            rejected: collections.Counter[str] = collections.Counter()
-            got = canio.drain(rx, rejected=rejected)
-            assert [m.data[0] for m in got] == list(range(50))  # the first 50, in order; the newest dropped
-            assert rx.overflow == 30 and rejected == {"overflow": 30}
-            assert canio.drain(rx, rejected=rejected) == [] and rejected == {"overflow": 30}
-        finally:
-            for bus in (rx, tx):
-                bus.shutdown()
-            a.close()
-            b.close()

@@ -317,3 +317,32 @@ def test_a_bus_made_with_its_writer_takes_only_that_writers_later_frames():
                 bus.shutdown()
             for s in (a, b, c):
                 s.close()
+
+
+def test_a_bus_nobody_reads_holds_a_bounded_queue_and_counts_the_rest(monkeypatch):
+    from obu.io import zenoh_can
+
+    monkeypatch.setattr(zenoh_can, "MAX_QUEUED_FRAMES", 50)
+    with radio.Router() as r:
+        a, b = radio.open_client(r.endpoint), radio.open_client(r.endpoint)
+        rx = canio.open_bus("zenoh", "can/r1/9/in", session=b)
+        tx = canio.open_out_bus("zenoh", "can/r1/9/in", session=a)
+        try:
+            _until_heard(rx, {0x001: tx})
+            time.sleep(0.2)
+            canio.drain(rx)  # (probes that came late)
+            for i in range(80):
+                tx.send(can.Message(arbitration_id=0x100, data=bytes([i]), is_extended_id=False))
+            deadline = time.monotonic() + 5.0
+            while rx.overflow < 30 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            rejected: collections.Counter[str] = collections.Counter()
+            got = canio.drain(rx, rejected=rejected)
+            assert [m.data[0] for m in got] == list(range(50))  # the first 50, in order; the newest dropped
+            assert rx.overflow == 30 and rejected == {"overflow": 30}
+            assert canio.drain(rx, rejected=rejected) == [] and rejected == {"overflow": 30}
+        finally:
+            for bus in (rx, tx):
+                bus.shutdown()
+            a.close()
+            b.close()
