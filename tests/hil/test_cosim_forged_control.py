@@ -104,23 +104,40 @@ def test_forged_and_replayed_control_messages_are_refused_and_the_run_goes_on(tm
 
 def test_a_hung_obu_is_given_up_after_one_timeout(tmp_path):
     # an OBU process stopped (SIGSTOP: it neither reads nor acks) is waited for once, then given
-    # up like a dead one: the run goes on at its pace
+    # up like a dead one: the run goes on at its pace. The one stopped is the host of the first
+    # Ready, the moment it is heard (its pid from its Hello), so that it holds a station: an idle
+    # warm host stopped before its Hello was never given one, and one whose vehicle had left was
+    # never waited for
+    port = random.randint(30000, 39999)
     out = tmp_path / "run"
-    sim = _start_run(out, random.randint(30000, 39999), step_timeout_s=5.0)
+    sim = _start_run(out, port, step_timeout_s=5.0)
+    pids: dict[str, int] = {}  # host -> its process (Hello)
     stopped: list[int] = []
+    done = threading.Event()
+
+    def on_sample(sample) -> None:
+        if done.is_set():
+            return
+        host = str(sample.key_expr).split("/")[-1]
+        data = sample.payload.to_bytes()
+        msg = cp.decode(data[HEADER_BYTES:-TAG_BYTES])  # sealed, not encrypted: anyone can read it
+        if isinstance(msg, cp.Hello):
+            pids[msg.host] = msg.pid
+        elif isinstance(msg, cp.Ready) and msg.ok and host in pids:
+            os.kill(pids[host], signal.SIGSTOP)
+            stopped.append(pids[host])
+            done.set()
+
+    session = None
     try:
-        deadline = time.monotonic() + 60
-        while not stopped and time.monotonic() < deadline:
-            obus = _obu_processes(sim.pid)
-            if len(obus) >= 3:  # the first: it runs a station or is about to get one
-                stopped.append(obus[0])
-                os.kill(obus[0], signal.SIGSTOP)
-            time.sleep(0.2)
-        assert stopped, "no OBU process came up"
+        session = _open_client(f"tcp/127.0.0.1:{port}", time.monotonic() + 60)
+        sub = session.declare_subscriber(f"{ks.COSIM_PREFIX}/**", on_sample)
+        assert done.wait(60), "no Ready of a host heard saying Hello"
         # waited for once: at a barrier step (then given up), a close, or its first Ready (then
         # its host gets no other station); before, every later barrier step or Ready waited again,
         # ~30 x step_timeout_s over the vehicle's time on the road
         _, err = sim.communicate(timeout=150)
+        sub.undeclare()
         assert sim.returncode == 0, err
         report = json.loads((out / "cosim.json").read_text())
         counters, kinds = report["counters"], [f["kind"] for f in report["faults"]]
@@ -130,20 +147,7 @@ def test_a_hung_obu_is_given_up_after_one_timeout(tmp_path):
         for pid in stopped:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
+        if session is not None:
+            session.close()
         if sim.poll() is None:
             sim.kill()
-
-
-def _obu_processes(pid: int) -> list[int]:
-    """The OBU processes of simbridge ``pid``: the children of its zygote (``obu zygote`` forks
-    them), oldest first."""
-    procs = {}  # pid -> (ppid, start time, argv)
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
-                procs[int(d.name)] = (int(stat[1]), int(stat[19]), (d / "cmdline").read_bytes())
-            except OSError:
-                continue
-    zygotes = {p for p, (pp, _, argv) in procs.items() if pp == pid and b"zygote" in argv}
-    return [p for _, p in sorted((t, p) for p, (pp, t, _) in procs.items() if pp in zygotes)]
